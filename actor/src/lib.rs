@@ -8,4 +8,5 @@ pub mod dataset;
 pub mod env;
 pub mod eval;
 pub mod select;
+pub mod remote;
 pub mod replay;

@@ -2,12 +2,110 @@ use std::path::PathBuf;
 
 use clap::{Parser, Subcommand};
 
-/// Steps environments for Selective Sampling.
+/// Steps environments for Selective Sampling: `actor --env NAME --connect ENDPOINT` joins a
+/// learner; the subcommands are tools.
 #[derive(Parser)]
-#[command(version, about)]
+#[command(version, about, args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    serve: ServeArgs,
+}
+
+#[derive(clap::Args)]
+struct ServeArgs {
+    /// Environment (hopper-v3, halfcheetah-v3, walker2d-v3, ant-v3, reacher-v2, pendulum-v1).
+    #[arg(long, required = true)]
+    env: Option<String>,
+    /// Zenoh endpoint of the learner (or of a zenohd router), e.g. tcp/127.0.0.1:7447; repeatable.
+    #[arg(long, required = true)]
+    connect: Vec<String>,
+    /// A zenoh JSON5 config (TLS, credentials); --connect is applied on top of it.
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// Environments stepped in lockstep by this process.
+    #[arg(long, default_value_t = 1)]
+    envs: usize,
+    /// Actor id (default: drawn at random), also used in the env seeds.
+    #[arg(long)]
+    id: Option<u32>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Join this run (32 hex digits); default: the first learner that answers.
+    #[arg(long)]
+    run_id: Option<String>,
+    /// Transitions per batch sent to the learner.
+    #[arg(long, default_value_t = 32)]
+    batch: usize,
+    /// Batches sent but not yet trained on before the actor waits.
+    #[arg(long, default_value_t = 2)]
+    window: u64,
+    /// Seconds without an acknowledgement before unacknowledged batches count as lost.
+    #[arg(long, default_value_t = 2.0)]
+    ack_timeout: f64,
+    /// Seconds without a word from the clusterer before its model counts as stale.
+    #[arg(long, default_value_t = 10.0)]
+    model_timeout: f64,
+    /// sac, softmax (the paper), argmax-group (the authors' code).
+    #[arg(long, value_enum, default_value = "sac")]
+    exploration: actor::select::Exploration,
+    #[arg(long, default_value_t = 30)]
+    candidates: usize,
+    #[arg(long, default_value_t = 3)]
+    groups: usize,
+    #[arg(long, default_value_t = 1.0)]
+    temperature: f32,
+    /// Serve Prometheus metrics on this address, e.g. 0.0.0.0:9101.
+    #[arg(long)]
+    metrics: Option<std::net::SocketAddr>,
+    /// Stop after this many env steps.
+    #[arg(long)]
+    max_steps: Option<u64>,
+    /// Write a JSON summary (weight latencies, drops) here at the end.
+    #[arg(long)]
+    stats_out: Option<PathBuf>,
+}
+
+fn parse_run_id(s: &str) -> anyhow::Result<proto::wire::RunId> {
+    let id = u128::from_str_radix(s.trim(), 16).map_err(|e| anyhow::anyhow!("--run-id '{s}' is not 32 hex digits: {e}"))?;
+    Ok(proto::wire::RunId(id))
+}
+
+fn serve(a: ServeArgs) -> anyhow::Result<()> {
+    let env = a.env.ok_or_else(|| anyhow::anyhow!("--env is required"))?;
+    anyhow::ensure!(!a.connect.is_empty(), "--connect ENDPOINT is required (e.g. tcp/127.0.0.1:7447)");
+    // Fail on a bad env name before touching the network.
+    actor::env::make(&env)?;
+    let finite = |v: f64, flag: &str| -> anyhow::Result<std::time::Duration> {
+        anyhow::ensure!(v.is_finite() && v > 0.0, "{flag} must be a positive number of seconds, got {v}");
+        Ok(std::time::Duration::from_secs_f64(v))
+    };
+    let opts = actor::remote::ActorOptions {
+        env,
+        link: proto::bus::Link::Connect(a.connect),
+        zenoh_config: a.zenoh_config,
+        envs: a.envs,
+        id: a.id.unwrap_or_else(|| rand::random::<u32>() % 1_000_000),
+        seed: a.seed,
+        run: a.run_id.as_deref().map(parse_run_id).transpose()?,
+        batch: a.batch,
+        window: a.window,
+        ack_timeout: finite(a.ack_timeout, "--ack-timeout")?,
+        model_timeout: finite(a.model_timeout, "--model-timeout")?,
+        select: actor::select::SelectConfig {
+            mode: a.exploration,
+            candidates: a.candidates,
+            groups: a.groups,
+            temperature: a.temperature,
+        },
+        metrics: a.metrics,
+        max_steps: a.max_steps,
+        stats_out: a.stats_out,
+    };
+    anyhow::ensure!(opts.select.candidates > 0 && opts.select.groups > 0, "--candidates and --groups must be at least 1");
+    anyhow::ensure!(opts.select.temperature > 0.0, "--temperature must be positive");
+    actor::remote::run(&opts)
 }
 
 #[derive(Subcommand)]
@@ -39,7 +137,14 @@ enum Command {
 }
 
 fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    let cli = Cli::parse();
+    let Some(command) = cli.command else { return serve(cli.serve) };
+    match command {
         Command::Replay { env, init, actions } => {
             let state = actor::replay::read_state(&init)?;
             let stdout = std::io::stdout().lock();

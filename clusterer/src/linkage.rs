@@ -182,3 +182,25 @@ mod tests {
         assert_eq!(d, vec![5.0, 10.0, 5.0]);
     }
 }
+
+impl std::str::FromStr for ClusterCount {
+    type Err = String;
+
+    /// `largest-gap:MIN:MAX`, `threshold:HEIGHT` or `fixed:N`.
+    fn from_str(s: &str) -> Result<Self, String> {
+        let parts: Vec<&str> = s.split(':').collect();
+        let bad = || format!("cluster_count '{s}' must be largest-gap:MIN:MAX, threshold:HEIGHT or fixed:N");
+        Ok(match parts[..] {
+            ["largest-gap", lo, hi] => {
+                let (min, max): (usize, usize) = (lo.parse().map_err(|_| bad())?, hi.parse().map_err(|_| bad())?);
+                if min == 0 || min > max {
+                    return Err(format!("cluster_count '{s}': need 1 <= MIN <= MAX"));
+                }
+                ClusterCount::LargestGap { min, max }
+            }
+            ["threshold", h] => ClusterCount::Threshold { height: h.parse().map_err(|_| bad())? },
+            ["fixed", n] => ClusterCount::Fixed { n: n.parse().map_err(|_| bad())? },
+            _ => return Err(bad()),
+        })
+    }
+}

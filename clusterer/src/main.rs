@@ -7,12 +7,91 @@ use clusterer::linkage::{ClusterCount, Linkage, cluster_count, merge_heights};
 use proto::cluster::kmeans::kmeans;
 use rand::SeedableRng;
 
-/// Builds and publishes the cluster model for selective sampling.
+/// Builds and publishes the cluster model for selective sampling: `clusterer --connect
+/// ENDPOINT` serves a learner's run; the subcommands are tools.
 #[derive(Parser)]
-#[command(version, about)]
+#[command(version, about, args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    serve: ServeArgs,
+}
+
+#[derive(clap::Args)]
+struct ServeArgs {
+    /// Zenoh endpoint of the learner (or of a zenohd router); repeatable.
+    #[arg(long, required = true)]
+    connect: Vec<String>,
+    /// A zenoh JSON5 config (TLS, credentials); --connect is applied on top of it.
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// Join this run (32 hex digits); default: the first learner that answers.
+    #[arg(long)]
+    run_id: Option<String>,
+    /// on:off:expert mix of the clustering buffer, e.g. 112, 211, 110.
+    #[arg(long, default_value = "112")]
+    ratio: String,
+    /// Members of the clustering buffer.
+    #[arg(long, default_value_t = 4096)]
+    size: usize,
+    /// The on-policy part is drawn from this many latest transitions.
+    #[arg(long, default_value_t = 2048)]
+    on_policy_degree: usize,
+    #[arg(long, value_enum, default_value = "ward")]
+    linkage: Linkage,
+    /// largest-gap:MIN:MAX, threshold:HEIGHT or fixed:N.
+    #[arg(long, default_value = "largest-gap:8:64")]
+    cluster_count: String,
+    /// Z-score the buffer before clustering (true/false).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
+    standardize: bool,
+    /// Global env steps between rebuilds.
+    #[arg(long, default_value_t = 1000)]
+    cluster_every: u64,
+    /// Newest transitions kept for drawing the buffer.
+    #[arg(long, default_value_t = 200_000)]
+    capacity: usize,
+    /// Expert demonstrations: a Minari dataset folder, or a Minari / D4RL HDF5 file.
+    #[arg(long)]
+    expert_dataset: Option<PathBuf>,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Serve Prometheus metrics on this address, e.g. 0.0.0.0:9102.
+    #[arg(long)]
+    metrics: Option<std::net::SocketAddr>,
+}
+
+fn serve(a: ServeArgs) -> anyhow::Result<()> {
+    anyhow::ensure!(!a.connect.is_empty(), "--connect ENDPOINT is required (e.g. tcp/127.0.0.1:7447)");
+    let ratio = a.ratio.parse().map_err(|e| anyhow::anyhow!("--ratio: {e}"))?;
+    let count = a.cluster_count.parse().map_err(|e| anyhow::anyhow!("--cluster-count: {e}"))?;
+    let run = match &a.run_id {
+        Some(s) => Some(proto::wire::RunId(
+            u128::from_str_radix(s.trim(), 16).map_err(|e| anyhow::anyhow!("--run-id '{s}' is not 32 hex digits: {e}"))?,
+        )),
+        None => None,
+    };
+    let opts = clusterer::service::ClustererOptions {
+        link: proto::bus::Link::Connect(a.connect),
+        zenoh_config: a.zenoh_config,
+        run,
+        cluster: clusterer::build::ClusterConfig {
+            size: a.size,
+            ratio,
+            on_policy_degree: a.on_policy_degree,
+            linkage: a.linkage,
+            count,
+            standardize: a.standardize,
+            kmeans_iters: 100,
+        },
+        cluster_every: a.cluster_every,
+        capacity: a.capacity,
+        expert_dataset: a.expert_dataset,
+        seed: a.seed,
+        metrics: a.metrics,
+    };
+    clusterer::service::run(&opts)
 }
 
 #[derive(Subcommand)]
@@ -36,7 +115,14 @@ struct Points {
 }
 
 fn main() -> anyhow::Result<()> {
-    match Cli::parse().command {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+    let cli = Cli::parse();
+    let Some(command) = cli.command else { return serve(cli.serve) };
+    match command {
         Command::BenchRebuild { points, linkage, repeats } => {
             let text = std::fs::read_to_string(&points).with_context(|| format!("cannot read {}", points.display()))?;
             let p: Points = serde_json::from_str(&text).with_context(|| format!("{} is not {{dim, points}}", points.display()))?;

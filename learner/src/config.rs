@@ -155,20 +155,7 @@ mod defaults {
 
 /// Parses `largest-gap:MIN:MAX`, `threshold:HEIGHT` or `fixed:N`.
 pub fn parse_cluster_count(s: &str) -> anyhow::Result<ClusterCount> {
-    let parts: Vec<&str> = s.split(':').collect();
-    let bad = || anyhow::anyhow!("cluster_count '{s}' must be largest-gap:MIN:MAX, threshold:HEIGHT or fixed:N");
-    Ok(match parts[..] {
-        ["largest-gap", lo, hi] => {
-            let (min, max) = (lo.parse().map_err(|_| bad())?, hi.parse().map_err(|_| bad())?);
-            if min == 0 || min > max {
-                bail!("cluster_count '{s}': need 1 <= MIN <= MAX");
-            }
-            ClusterCount::LargestGap { min, max }
-        }
-        ["threshold", h] => ClusterCount::Threshold { height: h.parse().map_err(|_| bad())? },
-        ["fixed", n] => ClusterCount::Fixed { n: n.parse().map_err(|_| bad())? },
-        _ => return Err(bad()),
-    })
+    s.parse::<ClusterCount>().map_err(|e| anyhow::anyhow!(e))
 }
 
 impl TrainConfig {

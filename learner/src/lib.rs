@@ -1,7 +1,8 @@
 //! The learner: SAC on candle, the replay buffer, and the training loop.
 //!
 //! Where things happen: a SAC update in [`sac`], sampling minibatches in [`replay`], the
-//! synchronous training run (env steps, updates, evaluation, checkpoints) in [`train`].
+//! training loop (updates, evaluation, checkpoints; env steps local or from actors) in
+//! [`train`], the distributed learner's Zenoh side in [`serve`].
 
 pub mod adam;
 pub mod aggregate;
@@ -15,4 +16,5 @@ pub mod progress;
 pub mod replay;
 pub mod rng;
 pub mod sac;
+pub mod serve;
 pub mod train;

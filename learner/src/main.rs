@@ -7,12 +7,16 @@ use learner::train::{Outcome, Trainer, stop_on_signals};
 use proto::nets::LogStdMode;
 use serde::Serialize;
 
-/// Trains SAC (with selective sampling) and serves policy weights to actors.
+/// Trains SAC (with selective sampling) and serves policy weights to actors:
+/// `learner --listen ENDPOINT --env NAME --out DIR` trains from actors, `learner train` in one
+/// process.
 #[derive(Parser)]
-#[command(version, about)]
+#[command(version, about, args_conflicts_with_subcommands = true, subcommand_negates_reqs = true)]
 struct Cli {
     #[command(subcommand)]
-    command: Command,
+    command: Option<Command>,
+    #[command(flatten)]
+    serve: TrainArgs,
 }
 
 #[derive(Subcommand)]
@@ -89,6 +93,30 @@ struct TrainArgs {
     resume: Option<Option<PathBuf>>,
     #[command(flatten)]
     hyper: HyperFlags,
+    #[command(flatten)]
+    net: NetArgs,
+}
+
+/// Training from actors over Zenoh instead of a local env.
+#[derive(Args)]
+struct NetArgs {
+    /// Accept actors and the clusterer on this Zenoh endpoint (e.g. tcp/0.0.0.0:7447); the
+    /// learner is then their router, no zenohd needed. Repeatable.
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Join a zenohd router instead (several hosts). Repeatable.
+    #[arg(long, conflicts_with = "listen")]
+    connect: Vec<String>,
+    /// A zenoh JSON5 config (TLS, credentials); --listen/--connect are applied on top.
+    #[arg(long)]
+    zenoh_config: Option<PathBuf>,
+    /// Publish the policy every this many critic updates. 128 is about what two actors have in
+    /// flight (2 × window 2 × batch 32), so batches arrive at most ~1 version behind.
+    #[arg(long, default_value_t = 128)]
+    publish_every: u64,
+    /// Serve Prometheus metrics on this address, e.g. 0.0.0.0:9100.
+    #[arg(long)]
+    metrics: Option<std::net::SocketAddr>,
 }
 
 /// Every hyperparameter as an optional flag; a flag that is set overrides the file and preset.
@@ -293,8 +321,23 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     }
     tracing::info!(env = %cfg.env, steps = cfg.steps, seed = cfg.seed, preset = ?cfg.preset, out = %out.display(), "training");
     let stop = stop_on_signals()?;
-    let mut trainer = Trainer::new(cfg, &out, resume)?;
-    let summary = trainer.run(&stop)?;
+    let link = match (args.net.listen.is_empty(), args.net.connect.is_empty()) {
+        (false, _) => Some(proto::bus::Link::Listen(args.net.listen.clone())),
+        (true, false) => Some(proto::bus::Link::Connect(args.net.connect.clone())),
+        (true, true) => None,
+    };
+    let summary = match link {
+        None => Trainer::new(cfg, &out, resume)?.run(&stop)?,
+        Some(link) => {
+            let opts = learner::serve::ServeOptions {
+                link,
+                zenoh_config: args.net.zenoh_config.clone(),
+                publish_every: args.net.publish_every,
+                metrics: args.net.metrics,
+            };
+            learner::serve::serve(cfg, &out, resume, &opts, &stop)?
+        }
+    };
     match summary.outcome {
         Outcome::Finished => {
             if let Some((mean, std)) = summary.final_eval {
@@ -342,7 +385,15 @@ fn main() -> anyhow::Result<()> {
         .with_writer(std::io::stderr)
         .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
         .init();
-    match Cli::parse().command {
+    let cli = Cli::parse();
+    let Some(command) = cli.command else {
+        anyhow::ensure!(
+            !cli.serve.net.listen.is_empty() || !cli.serve.net.connect.is_empty(),
+            "pass --listen ENDPOINT (or --connect) to train from actors, or use `learner train` for one process"
+        );
+        return train(cli.serve);
+    };
+    match command {
         Command::Train(args) => train(args),
         Command::Grid { file } => {
             print!("{}", learner::grid::run(&file)?);

@@ -1,6 +1,7 @@
-//! The synchronous training run: one process steps the env, updates SAC, evaluates, and writes
-//! metrics and checkpoints. Env stepping and evaluation come from the `actor` crate, the update
-//! from [`crate::sac`]; this module only schedules them.
+//! The training loop: insert experience, update SAC, evaluate, write metrics and checkpoints.
+//! Experience comes from a local env (the synchronous run: env stepping from the `actor` crate,
+//! in this process) or from a [`Remote`] (the distributed learner, [`crate::serve`]); the
+//! schedule of updates, evaluations, logs and checkpoints is the same code for both.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -40,6 +41,27 @@ pub const SELECTION_HEADER: [&str; 9] = [
 ];
 pub const TRAIN_HEADER: [&str; 9] =
     ["step", "wall_s", "q_loss", "q_mean", "policy_loss", "entropy", "alpha", "rejected_updates", "steps_per_s"];
+
+/// Transitions from elsewhere, as one batch.
+pub struct Incoming {
+    pub actor_id: u32,
+    pub seq: u64,
+    pub transitions: Vec<proto::Transition>,
+    pub episodes: Vec<EpisodeEnd>,
+}
+
+/// The distributed learner's source of experience and sink of weights.
+pub trait Remote {
+    /// The next batch, or `None` after a short wait without one (the loop then checks for a
+    /// stop signal and asks again).
+    fn receive(&mut self) -> anyhow::Result<Option<Incoming>>;
+    /// Called after every update round: publishes the weights when they are due.
+    fn updated(&mut self, sac: &Sac, critic_updates: u64, step: u64) -> anyhow::Result<()>;
+    /// The batch has been inserted and trained on: the actor may send more.
+    fn consumed(&mut self, batch: &Incoming, step: u64, critic_updates: u64) -> anyhow::Result<()>;
+    /// After each evaluation.
+    fn evaluated(&mut self, _mean: f64) {}
+}
 
 /// How a run ended.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -96,6 +118,7 @@ pub struct Trainer {
     train_log: CsvLog,
     tb: EventWriter,
     selective: Option<Selective>,
+    remote: Option<Box<dyn Remote>>,
 }
 
 /// The state selective sampling adds to a run.
@@ -169,6 +192,7 @@ impl Trainer {
         };
         let mut t = Self {
             selective,
+            remote: None,
             eval_env: env::make(&cfg.env)?,
             explore_rng: stream(cfg.seed, STREAM_EXPLORE),
             sample_rng: stream(cfg.seed, STREAM_SAMPLE),
@@ -207,6 +231,17 @@ impl Trainer {
 
     pub fn step(&self) -> u64 {
         self.step
+    }
+
+    /// Takes experience from `remote` instead of the local env (whose state is still saved in
+    /// checkpoints but never stepped); selection then happens in the actors.
+    pub fn set_remote(&mut self, remote: Box<dyn Remote>) {
+        self.selective = None;
+        self.remote = Some(remote);
+    }
+
+    pub fn critic_updates(&self) -> u64 {
+        self.critic_updates
     }
 
     pub fn sac(&self) -> &Sac {
@@ -427,6 +462,24 @@ impl Trainer {
         self.tb.flush()
     }
 
+    /// One step of the local env: warm-up or exploration action, with a cluster rebuild first
+    /// when one is due.
+    fn local_step(&mut self) -> anyhow::Result<Incoming> {
+        // A model is built as learning starts, then every `cluster_every` steps.
+        let due = self.step == self.cfg.learning_starts || self.step % self.cfg.cluster_every == 0;
+        if self.cfg.exploration.uses_clusters() && self.step >= self.cfg.learning_starts && due && !self.replay.is_empty()
+        {
+            self.rebuild_clusters()?;
+        }
+        let action = if self.step < self.cfg.learning_starts {
+            uniform_action(self.collector.env(), &mut self.explore_rng)
+        } else {
+            self.explore()
+        };
+        let (transition, end) = self.collector.step(&action)?;
+        Ok(Incoming { actor_id: 0, seq: 0, transitions: vec![transition], episodes: end.into_iter().collect() })
+    }
+
     /// Trains until `cfg.steps` env steps, or until `stop` is raised (then checkpoints).
     pub fn run(&mut self, stop: &AtomicBool) -> anyhow::Result<Summary> {
         let clock = Instant::now();
@@ -441,42 +494,49 @@ impl Trainer {
                 progress.finish(&format!("interrupted at step {}; checkpoint written", self.step));
                 return Ok(Summary { outcome: Outcome::Interrupted { step: self.step }, step: self.step, final_eval });
             }
-            // A model is built as learning starts, then every `cluster_every` steps.
-            let due = self.step == self.cfg.learning_starts || self.step % self.cfg.cluster_every == 0;
-            if self.cfg.exploration.uses_clusters()
-                && self.step >= self.cfg.learning_starts
-                && due
-                && !self.replay.is_empty()
-            {
-                self.rebuild_clusters()?;
-            }
-            let action = if self.step < self.cfg.learning_starts {
-                uniform_action(self.collector.env(), &mut self.explore_rng)
-            } else {
-                self.explore()
+            let incoming = match self.remote.as_mut() {
+                Some(remote) => match remote.receive()? {
+                    Some(batch) => batch,
+                    None => continue,
+                },
+                None => self.local_step()?,
             };
-            let (transition, end) = self.collector.step(&action)?;
-            self.replay.push(&transition)?;
-            self.step += 1;
-            if let Some(end) = end {
-                self.log_episode(end, wall(self.wall_offset))?;
+            for transition in &incoming.transitions {
+                if self.step == self.cfg.steps {
+                    break;
+                }
+                self.replay.push(transition)?;
+                self.step += 1;
+                if self.step > self.cfg.learning_starts && self.step % self.cfg.update_every == 0 {
+                    self.update_round()?;
+                    if let Some(remote) = self.remote.as_mut() {
+                        remote.updated(&self.sac, self.critic_updates, self.step)?;
+                    }
+                }
+                if self.step % self.cfg.log_every == 0 {
+                    let (t0, s0) = rate_mark;
+                    steps_per_s = (self.step - s0) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+                    rate_mark = (Instant::now(), self.step);
+                    self.log_train(wall(self.wall_offset), steps_per_s)?;
+                    self.log_selection(wall(self.wall_offset))?;
+                }
+                let at_end = self.step == self.cfg.steps;
+                if at_end || (self.cfg.eval_every > 0 && self.step % self.cfg.eval_every == 0) {
+                    let eval = self.evaluate(wall(self.wall_offset))?;
+                    if let Some(remote) = self.remote.as_mut() {
+                        remote.evaluated(eval.0);
+                    }
+                    final_eval = Some(eval);
+                }
+                if self.cfg.checkpoint_every > 0 && self.step % self.cfg.checkpoint_every == 0 && !at_end {
+                    self.checkpoint(wall(self.wall_offset))?;
+                }
             }
-            if self.step > self.cfg.learning_starts && self.step % self.cfg.update_every == 0 {
-                self.update_round()?;
+            for end in &incoming.episodes {
+                self.log_episode(*end, wall(self.wall_offset))?;
             }
-            if self.step % self.cfg.log_every == 0 {
-                let (t0, s0) = rate_mark;
-                steps_per_s = (self.step - s0) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
-                rate_mark = (Instant::now(), self.step);
-                self.log_train(wall(self.wall_offset), steps_per_s)?;
-                self.log_selection(wall(self.wall_offset))?;
-            }
-            let at_end = self.step == self.cfg.steps;
-            if at_end || (self.cfg.eval_every > 0 && self.step % self.cfg.eval_every == 0) {
-                final_eval = Some(self.evaluate(wall(self.wall_offset))?);
-            }
-            if self.cfg.checkpoint_every > 0 && self.step % self.cfg.checkpoint_every == 0 && !at_end {
-                self.checkpoint(wall(self.wall_offset))?;
+            if let Some(remote) = self.remote.as_mut() {
+                remote.consumed(&incoming, self.step, self.critic_updates)?;
             }
             progress.update(self.step, self.last_return, final_eval.map(|e| e.0), steps_per_s);
         }

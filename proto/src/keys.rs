@@ -7,7 +7,9 @@
 //! | `ss/<run>/transitions/<actor>` | actor | learner, clusterer | [`crate::wire::TransitionBatch`] |
 //! | `ss/<run>/weights` | learner (also a queryable: the latest, for late joiners) | actors | [`crate::wire::PolicyWeights`] |
 //! | `ss/<run>/cluster_model` | clusterer (also a queryable) | actors | [`crate::cluster::ClusterModel`] |
+//! | `ss/<run>/ack/<actor>` | learner | that actor | [`crate::wire::Ack`] |
 //! | `ss/<run>/heartbeat/<role>/<id>` | every process | anyone | [`crate::wire::Heartbeat`] |
+//! | `ss/<run>/hello` | learner (queryable only) | actors and clusterer discovering the run id | [`crate::wire::Heartbeat`] |
 
 use crate::wire::{Role, RunId};
 
@@ -39,3 +41,19 @@ pub fn heartbeat(run: RunId, role: Role, id: u32) -> String {
 
 #[cfg(test)]
 mod tests;
+
+pub fn ack(run: RunId, actor: u32) -> String {
+    format!("ss/{run}/ack/{actor}")
+}
+
+pub fn hello(run: RunId) -> String {
+    format!("ss/{run}/hello")
+}
+
+/// Every run's hello queryable: a process started without a run id asks this.
+pub const ANY_HELLO: &str = "ss/*/hello";
+
+/// Everything of one run (for the fault-injection tests and debugging subscribers).
+pub fn everything(run: RunId) -> String {
+    format!("ss/{run}/**")
+}

@@ -9,10 +9,11 @@ use serde::{Deserialize, Serialize};
 
 use crate::Transition;
 use crate::cluster::ClusterModel;
+use crate::nets::NetSpec;
 
 pub const MAGIC: [u8; 4] = *b"SSZ1";
 /// Bumped whenever a message changes shape; peers with another schema are refused.
-pub const SCHEMA_VERSION: u16 = 1;
+pub const SCHEMA_VERSION: u16 = 2;
 const HEADER: usize = 4 + 2 + 16;
 /// No frame may exceed this: a 512-512 policy is ~2.5 MB, a transition batch far less.
 pub const MAX_FRAME: usize = 64 << 20;
@@ -38,20 +39,47 @@ pub enum Role {
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct TransitionBatch {
     pub actor_id: u32,
-    /// The policy version the actions came from (for policy-lag accounting).
+    /// Numbers this actor's batches 1, 2, …; the learner acknowledges by it (see [`Ack`]).
+    pub seq: u64,
+    /// The policy version the actions came from (for policy-lag accounting); 0 before the
+    /// actor has any weights (uniform warm-up actions).
     pub policy_version: u64,
     /// The actor's env steps so far, this batch included.
     pub env_steps: u64,
     pub transitions: Vec<Transition>,
+    /// Training episodes that ended inside this batch.
+    pub episodes: Vec<EpisodeReport>,
 }
 
-/// Policy weights as safetensors bytes (tensor names in [`crate::nets`]).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EpisodeReport {
+    pub episode_return: f64,
+    pub length: u64,
+}
+
+/// Policy weights as safetensors bytes (tensor names in [`crate::nets`]), with the spec and env
+/// they belong to so an actor of another env or shape refuses them.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct PolicyWeights {
     pub version: u64,
     pub updates: u64,
+    pub env: String,
+    pub spec: NetSpec,
+    /// Wall clock at publication (ns since the Unix epoch), for broadcast-latency metrics.
+    pub sent_unix_ns: u64,
     #[serde(with = "serde_bytes_compat")]
     pub safetensors: Vec<u8>,
+}
+
+/// The learner has inserted (and trained on) an actor's batches up to `seq`: the actor's
+/// samples-per-insert window moves on.
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Ack {
+    pub actor_id: u32,
+    pub seq: u64,
+    /// Env steps the learner has consumed from all actors.
+    pub learner_steps: u64,
+    pub policy_version: u64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
@@ -67,6 +95,7 @@ pub enum Body {
     Weights(PolicyWeights),
     ClusterModel(ClusterModel),
     Heartbeat(Heartbeat),
+    Ack(Ack),
 }
 
 impl Body {
@@ -76,6 +105,7 @@ impl Body {
             Body::Weights(_) => "weights",
             Body::ClusterModel(_) => "cluster_model",
             Body::Heartbeat(_) => "heartbeat",
+            Body::Ack(_) => "ack",
         }
     }
 }
@@ -115,6 +145,11 @@ pub fn encode(run: RunId, body: &Body) -> Result<Vec<u8>, WireError> {
         return Err(WireError::Oversized { len: out.len() });
     }
     Ok(out)
+}
+
+/// Nanoseconds since the Unix epoch (0 if the clock is before it).
+pub fn unix_ns() -> u64 {
+    std::time::SystemTime::now().duration_since(std::time::UNIX_EPOCH).map_or(0, |d| d.as_nanos() as u64)
 }
 
 /// Decodes a frame of run `want` (any run when `None`).

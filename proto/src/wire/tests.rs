@@ -1,4 +1,5 @@
 use super::*;
+use crate::nets::NetSpec;
 use rand::{Rng, SeedableRng};
 
 const RUN: RunId = RunId(0x0123_4567_89ab_cdef_0011_2233_4455_6677);
@@ -13,8 +14,30 @@ fn samples() -> Vec<Body> {
         truncated: true,
     };
     vec![
-        Body::Transitions(TransitionBatch { actor_id: 3, policy_version: 17, env_steps: 4096, transitions: vec![t.clone(), t] }),
-        Body::Weights(PolicyWeights { version: 9, updates: 1000, safetensors: (0..=255).collect() }),
+        Body::Transitions(TransitionBatch {
+            actor_id: 3,
+            seq: 11,
+            policy_version: 17,
+            env_steps: 4096,
+            transitions: vec![t.clone(), t],
+            episodes: vec![EpisodeReport { episode_return: -12.25, length: 200 }],
+        }),
+        Body::Weights(PolicyWeights {
+            version: 9,
+            updates: 1000,
+            env: "pendulum-v1".into(),
+            spec: NetSpec {
+                obs_dim: 3,
+                act_dim: 1,
+                hidden: vec![256, 256],
+                log_std: crate::nets::LogStdMode::TanhRescale,
+                action_low: vec![-2.0],
+                action_high: vec![2.0],
+            },
+            sent_unix_ns: 1_700_000_000_000_000_000,
+            safetensors: (0..=255).collect(),
+        }),
+        Body::Ack(Ack { actor_id: 3, seq: 11, learner_steps: 8192, policy_version: 17 }),
         Body::ClusterModel(ClusterModel {
             version: 2,
             env_steps: 5000,

@@ -1,0 +1,180 @@
+//! The clusterer service (`clusterer --connect ENDPOINT`): keeps the latest transitions of all
+//! actors (the on-policy window is their newest `on_policy_degree`, the off-policy part a draw
+//! over all it holds), rebuilds the cluster model every `cluster_every` global env steps with
+//! η = reward, publishes it, and serves the newest to late joiners.
+//!
+//! η is the reward here because Q would need the critic, which only the learner holds.
+
+use std::net::SocketAddr;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use proto::bus::{self, Latest, Link, Sender};
+use proto::keys;
+use proto::telemetry as tm;
+use proto::wire::{self, Body, Role, RunId};
+use rand::SeedableRng;
+use zenoh::Wait;
+
+use crate::build::{ClusterConfig, Pool, build, draw};
+
+#[derive(Clone, Debug)]
+pub struct ClustererOptions {
+    pub link: Link,
+    pub zenoh_config: Option<PathBuf>,
+    pub run: Option<RunId>,
+    pub cluster: ClusterConfig,
+    pub cluster_every: u64,
+    /// Transitions kept for drawing the buffer (the newest).
+    pub capacity: usize,
+    pub expert_dataset: Option<PathBuf>,
+    pub seed: u64,
+    pub metrics: Option<SocketAddr>,
+}
+
+/// The newest `capacity` transitions as `concat(obs, action)` rows with their rewards.
+struct Recent {
+    dim: usize,
+    capacity: usize,
+    rows: Vec<f32>,
+    rewards: Vec<f32>,
+    /// Index of the oldest item once full.
+    head: usize,
+}
+
+impl Recent {
+    fn new(dim: usize, capacity: usize) -> Self {
+        Self { dim, capacity, rows: Vec::new(), rewards: Vec::new(), head: 0 }
+    }
+
+    fn push(&mut self, obs: &[f32], action: &[f32], reward: f32) {
+        if self.rewards.len() < self.capacity {
+            self.rows.extend_from_slice(obs);
+            self.rows.extend_from_slice(action);
+            self.rewards.push(reward);
+        } else {
+            let at = self.head * self.dim;
+            self.rows[at..at + obs.len()].copy_from_slice(obs);
+            self.rows[at + obs.len()..at + self.dim].copy_from_slice(action);
+            self.rewards[self.head] = reward;
+            self.head = (self.head + 1) % self.capacity;
+        }
+    }
+}
+
+impl Pool for Recent {
+    fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    fn item(&self, i: usize, out: &mut Vec<f32>) -> f32 {
+        let j = (self.head + i) % self.rewards.len();
+        out.extend_from_slice(&self.rows[j * self.dim..(j + 1) * self.dim]);
+        self.rewards[j]
+    }
+}
+
+/// Expert rows for the buffer's expert part.
+struct Expert {
+    dim: usize,
+    rows: Vec<f32>,
+    rewards: Vec<f32>,
+}
+
+impl Pool for Expert {
+    fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    fn item(&self, i: usize, out: &mut Vec<f32>) -> f32 {
+        out.extend_from_slice(&self.rows[i * self.dim..(i + 1) * self.dim]);
+        self.rewards[i]
+    }
+}
+
+fn load_expert(path: &std::path::Path) -> anyhow::Result<(usize, usize, Expert)> {
+    let data = actor::dataset::Dataset::load(path)?;
+    let transitions = data.transitions();
+    let first = transitions.first().with_context(|| format!("{}: the dataset holds no transitions", path.display()))?;
+    let (o, a) = (first.obs.len(), first.action.len());
+    data.check_dims(path, o, a)?;
+    let mut e = Expert { dim: o + a, rows: Vec::with_capacity(transitions.len() * (o + a)), rewards: Vec::new() };
+    for t in &transitions {
+        e.rows.extend_from_slice(&t.obs);
+        e.rows.extend_from_slice(&t.action);
+        e.rewards.push(t.reward);
+    }
+    Ok((o, a, e))
+}
+
+pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
+    tm::serve(opts.metrics)?;
+    anyhow::ensure!(opts.cluster_every > 0 && opts.capacity > 0, "--cluster-every and --capacity must be at least 1");
+    let expert = opts.expert_dataset.as_deref().map(load_expert).transpose()?;
+    if let Some((_, _, e)) = &expert {
+        tracing::info!(transitions = e.len(), "expert dataset loaded");
+    }
+    let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
+    let run = bus::discover_run(&session, opts.run, Duration::from_secs(24 * 3600))?;
+    tracing::info!(run = %run, ratio = %opts.cluster.ratio, every = opts.cluster_every, "clusterer joined");
+    let key = keys::all_transitions(run);
+    let transitions = session
+        .declare_subscriber(&key)
+        .with(zenoh::handlers::FifoChannel::new(4096))
+        .wait()
+        .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
+    let publisher = Sender::new(&session, run, keys::cluster_model(run));
+    let latest = Latest::serve(&session, keys::cluster_model(run))?;
+    let _beat = bus::heartbeat(&session, run, Role::Clusterer, 0);
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(opts.seed);
+    let mut recent: Option<Recent> = None;
+    let (mut received, mut next_build, mut version) = (0u64, opts.cluster_every, 0u64);
+    loop {
+        let sample = match transitions.recv_timeout(Duration::from_millis(500)) {
+            Ok(Some(s)) => s,
+            Ok(None) => continue,
+            Err(e) => anyhow::bail!("transition subscriber closed: {e}"),
+        };
+        let Some(Body::Transitions(batch)) = bus::accept("transitions", &bus::payload(&sample), run) else { continue };
+        let Some(first) = batch.transitions.first() else { continue };
+        let (o, a) = (first.obs.len(), first.action.len());
+        let buf = recent.get_or_insert_with(|| Recent::new(o + a, opts.capacity));
+        if let Some((eo, ea, _)) = &expert {
+            if (*eo, *ea) != (o, a) {
+                anyhow::bail!("the expert dataset has obs/action dims {eo}/{ea} but the actors send {o}/{a}");
+            }
+        }
+        let ok = batch.transitions.iter().all(|t| {
+            t.obs.len() == o && t.action.len() == a && t.reward.is_finite() && t.obs.iter().chain(&t.action).all(|v| v.is_finite())
+        });
+        if !ok || buf.dim != o + a {
+            tm::rejected("transitions", "shape", &format!("batch {} of actor {}", batch.seq, batch.actor_id));
+            continue;
+        }
+        for t in &batch.transitions {
+            buf.push(&t.obs, &t.action, t.reward);
+        }
+        received += batch.transitions.len() as u64;
+        metrics::counter!(tm::CLUSTERER_INGESTED).increment(batch.transitions.len() as u64);
+        metrics::gauge!(tm::CLUSTERER_BUFFER).set(buf.len() as f64);
+        // The on-policy window must be full before the first model, or it would be the warm-up.
+        if received < next_build || buf.len() < opts.cluster.on_policy_degree.min(opts.capacity) {
+            continue;
+        }
+        next_build = received + opts.cluster_every;
+        let clock = Instant::now();
+        let members = draw(&opts.cluster, o + a, buf, expert.as_ref().map(|(_, _, e)| e as &dyn Pool), &mut rng)?;
+        version += 1;
+        let eta = members.rewards.clone();
+        let (model, stats) = build(&opts.cluster, &members, &eta, o, version, received, &mut rng)?;
+        let took = clock.elapsed().as_secs_f64();
+        metrics::histogram!(tm::CLUSTERER_REBUILD).record(took);
+        metrics::gauge!(tm::CLUSTERER_CLUSTERS).set(stats.n_clusters as f64);
+        metrics::gauge!(tm::CLUSTERER_EXPERT_TOP5).set(stats.expert_fraction_top5 as f64);
+        tracing::info!(version, env_steps = received, n_clusters = stats.n_clusters, rebuild_s = format!("{took:.3}"), expert_top5 = stats.expert_fraction_top5, "cluster model published");
+        let frame = wire::encode(run, &Body::ClusterModel(model))?;
+        latest.set(frame.clone());
+        publisher.put_raw(frame)?;
+    }
+}

@@ -1,0 +1,238 @@
+//! The distributed learner (`learner --listen ENDPOINT`): the training loop of [`crate::train`]
+//! fed by actors over Zenoh instead of a local env.
+//!
+//! Rate limiting is samples-per-insert, enforced on both sides: the learner runs the configured
+//! updates for every transition it inserts (so the update-to-data ratio is exactly the
+//! synchronous run's), waits when no transitions are there, and acknowledges each batch only
+//! after training on it; an actor keeps at most a small window of batches unacknowledged, so a
+//! learner that falls behind slows the actors down instead of letting the replay run away.
+
+use std::collections::HashMap;
+use std::net::SocketAddr;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use actor::collect::EpisodeEnd;
+use anyhow::Context;
+use proto::bus::{self, Latest, Link, Sender};
+use proto::keys;
+use proto::nets::NetSpec;
+use proto::telemetry as tm;
+use proto::wire::{self, Ack, Body, Heartbeat, PolicyWeights, Role, RunId, TransitionBatch};
+use zenoh::Wait;
+use zenoh::handlers::FifoChannelHandler;
+use zenoh::sample::Sample;
+
+use crate::config::TrainConfig;
+use crate::sac::Sac;
+use crate::train::{Incoming, Remote, Summary, Trainer};
+
+/// How the learner joins the network.
+#[derive(Clone, Debug)]
+pub struct ServeOptions {
+    pub link: Link,
+    pub zenoh_config: Option<PathBuf>,
+    /// Publish the policy every this many critic updates.
+    pub publish_every: u64,
+    pub metrics: Option<SocketAddr>,
+}
+
+/// The run id of `out`: read back when resuming, so actors of the run keep being accepted.
+fn run_id(out: &Path, resume: bool) -> anyhow::Result<RunId> {
+    let path = out.join("run_id");
+    if resume {
+        if let Ok(text) = std::fs::read_to_string(&path) {
+            let id = u128::from_str_radix(text.trim(), 16).with_context(|| format!("{} is not a run id", path.display()))?;
+            return Ok(RunId(id));
+        }
+    }
+    let id = RunId(rand::random::<u128>());
+    std::fs::create_dir_all(out)?;
+    std::fs::write(&path, format!("{id}\n")).with_context(|| format!("cannot write {}", path.display()))?;
+    Ok(id)
+}
+
+/// Trains from the actors until `cfg.steps` env steps have been inserted or `stop` is raised.
+pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions, stop: &AtomicBool) -> anyhow::Result<Summary> {
+    tm::serve(opts.metrics)?;
+    anyhow::ensure!(opts.publish_every > 0, "--publish-every must be at least 1");
+    if cfg.exploration != actor::select::Exploration::Sac {
+        tracing::info!(exploration = ?cfg.exploration, "selection happens in the actors; the learner only trains");
+    }
+    cfg.exploration = actor::select::Exploration::Sac;
+    let run = run_id(out, resume)?;
+    let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
+    tracing::info!(run = %run, link = ?opts.link, "learner session open");
+    let mut trainer = Trainer::new(cfg.clone(), out, resume)?;
+    let spec = trainer.sac().spec().clone();
+    let remote = Zenoh::new(&session, run, &cfg, spec, opts.publish_every)?;
+    // A resumed learner serves its checkpointed policy at once, so actors need not wait for
+    // the next publication.
+    let mut remote = remote;
+    if trainer.critic_updates() > 0 {
+        remote.publish(trainer.sac(), trainer.critic_updates())?;
+    }
+    trainer.set_remote(Box::new(remote));
+    let summary = trainer.run(stop)?;
+    let _ = session.close().wait();
+    Ok(summary)
+}
+
+struct Zenoh {
+    run: RunId,
+    env: String,
+    spec: NetSpec,
+    publish_every: u64,
+    transitions: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    weights: Sender,
+    latest: Latest,
+    _hello: Latest,
+    session: bus::Session,
+    acks: HashMap<u32, Sender>,
+    version: u64,
+    live: Arc<Mutex<HashMap<u32, Instant>>>,
+    _heartbeats: zenoh::pubsub::Subscriber<()>,
+    _beat: bus::HeartbeatGuard,
+    waiting_since: Option<Instant>,
+}
+
+impl Zenoh {
+    fn new(session: &bus::Session, run: RunId, cfg: &TrainConfig, spec: NetSpec, publish_every: u64) -> anyhow::Result<Self> {
+        let hello = Latest::serve(session, keys::hello(run))?;
+        hello.set(wire::encode(run, &Body::Heartbeat(Heartbeat { role: Role::Learner, id: 0, uptime_s: 0.0 }))?);
+        let key = keys::all_transitions(run);
+        // Sized for many actors' windows; actors never have more than a few batches in flight.
+        let transitions = session
+            .declare_subscriber(&key)
+            .with(zenoh::handlers::FifoChannel::new(4096))
+            .wait()
+            .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
+        let live: Arc<Mutex<HashMap<u32, Instant>>> = Arc::default();
+        let seen = Arc::clone(&live);
+        let hb_key = format!("ss/{run}/heartbeat/actor/*");
+        let heartbeats = session
+            .declare_subscriber(&hb_key)
+            .callback(move |sample| {
+                if let Some(Body::Heartbeat(h)) = bus::accept("heartbeat", &bus::payload(&sample), run) {
+                    if let Ok(mut m) = seen.lock() {
+                        m.insert(h.id, Instant::now());
+                    }
+                }
+            })
+            .wait()
+            .map_err(|e| anyhow::anyhow!("cannot subscribe to {hb_key}: {e}"))?;
+        Ok(Self {
+            run,
+            env: cfg.env.clone(),
+            spec,
+            publish_every,
+            transitions,
+            weights: Sender::new(session, run, keys::weights(run)),
+            latest: Latest::serve(session, keys::weights(run))?,
+            _hello: hello,
+            session: session.clone(),
+            acks: HashMap::new(),
+            version: 0,
+            live,
+            _heartbeats: heartbeats,
+            _beat: bus::heartbeat(session, run, Role::Learner, 0),
+            waiting_since: None,
+        })
+    }
+
+    fn version_for(&self, critic_updates: u64) -> u64 {
+        critic_updates / self.publish_every + 1
+    }
+
+    fn publish(&mut self, sac: &Sac, critic_updates: u64) -> anyhow::Result<()> {
+        let weights = sac.all_weights()?;
+        let policy: Vec<(&String, &candle_core::Tensor)> = weights.iter().filter(|(k, _)| k.starts_with("policy.")).collect();
+        let bytes = safetensors::serialize(policy, None).context("serialising the policy")?;
+        self.version = self.version_for(critic_updates);
+        let body = Body::Weights(PolicyWeights {
+            version: self.version,
+            updates: critic_updates,
+            env: self.env.clone(),
+            spec: self.spec.clone(),
+            sent_unix_ns: wire::unix_ns(),
+            safetensors: bytes,
+        });
+        let frame = wire::encode(self.run, &body)?;
+        self.latest.set(frame.clone());
+        self.weights.put_raw(frame)?;
+        ::metrics::counter!(tm::LEARNER_PUBLISHED).increment(1);
+        ::metrics::gauge!(tm::LEARNER_VERSION).set(self.version as f64);
+        Ok(())
+    }
+
+    /// Why a batch that decoded cannot be used, if it cannot.
+    fn check(&self, b: &TransitionBatch) -> Option<&'static str> {
+        let (o, a) = (self.spec.obs_dim, self.spec.act_dim);
+        for t in &b.transitions {
+            if t.obs.len() != o || t.next_obs.len() != o || t.action.len() != a {
+                return Some("shape");
+            }
+            let finite = t.reward.is_finite() && t.obs.iter().chain(&t.next_obs).chain(&t.action).all(|v| v.is_finite());
+            if !finite {
+                return Some("non_finite");
+            }
+        }
+        None
+    }
+}
+
+impl Remote for Zenoh {
+    fn receive(&mut self) -> anyhow::Result<Option<Incoming>> {
+        let since = *self.waiting_since.get_or_insert_with(Instant::now);
+        let sample = match self.transitions.recv_timeout(Duration::from_millis(100)) {
+            Ok(Some(s)) => s,
+            Ok(None) => return Ok(None),
+            Err(e) => anyhow::bail!("transition subscriber closed: {e}"),
+        };
+        ::metrics::histogram!(tm::LEARNER_WAIT).record(since.elapsed().as_secs_f64());
+        self.waiting_since = None;
+        let Some(Body::Transitions(batch)) = bus::accept("transitions", &bus::payload(&sample), self.run) else {
+            return Ok(None);
+        };
+        if let Some(reason) = self.check(&batch) {
+            tm::rejected("transitions", reason, &format!("batch {} of actor {}", batch.seq, batch.actor_id));
+            return Ok(None);
+        }
+        ::metrics::counter!(tm::LEARNER_INGESTED).increment(batch.transitions.len() as u64);
+        if batch.policy_version > 0 {
+            ::metrics::histogram!(tm::LEARNER_POLICY_LAG).record(self.version.saturating_sub(batch.policy_version) as f64);
+        }
+        if let Ok(mut live) = self.live.lock() {
+            live.insert(batch.actor_id, Instant::now());
+            live.retain(|_, t| t.elapsed() < Duration::from_secs(5));
+            ::metrics::gauge!(tm::LEARNER_ACTORS).set(live.len() as f64);
+        }
+        let episodes = batch.episodes.iter().map(|e| EpisodeEnd { episode_return: e.episode_return, length: e.length as u32 }).collect();
+        Ok(Some(Incoming { actor_id: batch.actor_id, seq: batch.seq, transitions: batch.transitions, episodes }))
+    }
+
+    fn updated(&mut self, sac: &Sac, critic_updates: u64, _step: u64) -> anyhow::Result<()> {
+        ::metrics::counter!(tm::LEARNER_UPDATES).absolute(critic_updates);
+        if self.version == 0 || critic_updates % self.publish_every == 0 {
+            self.publish(sac, critic_updates)?;
+        }
+        Ok(())
+    }
+
+    fn consumed(&mut self, batch: &Incoming, step: u64, _critic_updates: u64) -> anyhow::Result<()> {
+        ::metrics::counter!(tm::LEARNER_ENV_STEPS).absolute(step);
+        let (run, session) = (self.run, &self.session);
+        let sender = self.acks.entry(batch.actor_id).or_insert_with(|| Sender::new(session, run, keys::ack(run, batch.actor_id)));
+        let ack = Body::Ack(Ack { actor_id: batch.actor_id, seq: batch.seq, learner_steps: step, policy_version: self.version });
+        if let Err(e) = sender.send(&ack) {
+            tracing::warn!(actor = batch.actor_id, "cannot acknowledge: {e}");
+        }
+        Ok(())
+    }
+
+    fn evaluated(&mut self, mean: f64) {
+        ::metrics::gauge!(tm::LEARNER_EVAL).set(mean);
+    }
+}
