@@ -59,6 +59,8 @@ struct Shared {
     clusterer_seen: Option<Instant>,
     latencies_s: Vec<f64>,
     rejected_weights: u64,
+    /// When the first usable weights arrived.
+    first_weights: Option<Instant>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -84,16 +86,23 @@ fn load_policy(w: &PolicyWeights, env: &str, want: &NetSpec) -> Result<Policy, R
     Policy::load(s, &weights, true).map_err(|e| Refused::Load(e.to_string()))
 }
 
-fn install_weights(shared: &Mutex<Shared>, w: PolicyWeights, env: &str, want: &NetSpec) {
+/// `pushed`: the weights came with the learner's publication (so their age is the broadcast
+/// latency), not from a late joiner's query (where it is the time since the last publication).
+fn install_weights(shared: &Mutex<Shared>, w: PolicyWeights, env: &str, want: &NetSpec, pushed: bool) {
     let latency = wire::unix_ns().saturating_sub(w.sent_unix_ns) as f64 * 1e-9;
     match load_policy(&w, env, want) {
         Ok(policy) => {
-            metrics::histogram!(tm::ACTOR_WEIGHTS_LATENCY).record(latency);
             metrics::gauge!(tm::ACTOR_VERSION).set(w.version as f64);
             if let Ok(mut s) = shared.lock() {
-                if s.policy.as_ref().is_none_or(|(v, _)| *v != w.version) {
+                // Not `<`: a learner resumed from an older checkpoint publishes lower versions.
+                if s.policy.as_ref().is_some_and(|(v, _)| *v == w.version) {
+                    return;
+                }
+                if pushed {
+                    metrics::histogram!(tm::ACTOR_WEIGHTS_LATENCY).record(latency);
                     s.latencies_s.push(latency);
                 }
+                s.first_weights.get_or_insert_with(Instant::now);
                 s.policy = Some((w.version, policy));
             }
         }
@@ -137,6 +146,8 @@ struct Stats {
     weight_latency_max_ms: f64,
     rejected_weights: u64,
     policy_version: u64,
+    /// From the start of the actor to its first usable weights.
+    first_weights_after_s: Option<f64>,
     wall_s: f64,
 }
 
@@ -160,6 +171,7 @@ fn sample(policy: &Policy, obs: &[f32], obs_dim: usize, per_row: usize, rng: &mu
 }
 
 pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
+    let start = Instant::now();
     tm::serve(opts.metrics)?;
     anyhow::ensure!(opts.envs > 0 && opts.batch > 0 && opts.window > 0, "--envs, --batch and --window must be at least 1");
     anyhow::ensure!(
@@ -192,7 +204,7 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
     let (s1, env_name, spec1) = (Arc::clone(&shared), opts.env.clone(), spec.clone());
     let _weights = subscribe(keys::weights(run), "weights", Box::new(move |b| {
         if let Body::Weights(w) = b {
-            install_weights(&s1, w, &env_name, &spec1);
+            install_weights(&s1, w, &env_name, &spec1, true);
         }
     }))?;
     let (s2, spec2) = (Arc::clone(&shared), spec.clone());
@@ -218,7 +230,7 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
 
     // A late joiner asks for what was published before it subscribed.
     if let Some((_, Body::Weights(w))) = bus::fetch(&session, &keys::weights(run), Some(run), Duration::from_secs(1)) {
-        install_weights(&shared, w, &opts.env, &spec);
+        install_weights(&shared, w, &opts.env, &spec, false);
     }
     if opts.select.mode.uses_clusters() {
         if let Some((_, Body::ClusterModel(m))) = bus::fetch(&session, &keys::cluster_model(run), Some(run), Duration::from_millis(500)) {
@@ -227,7 +239,6 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
     }
 
     let mut rng = rand_pcg::Pcg64::seed_from_u64(opts.seed ^ (0x9e37_79b9 * (opts.id as u64 + 1)));
-    let start = Instant::now();
     let (mut steps, mut seq, mut acked, mut dropped, mut ack_timeouts, mut fallbacks) = (0u64, 0u64, 0u64, 0u64, 0u64, 0u64);
     let mut batch: Vec<proto::Transition> = Vec::with_capacity(opts.batch + opts.envs);
     let mut episodes = Vec::new();
@@ -363,6 +374,7 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             weight_latency_max_ms: lat.last().copied().unwrap_or(f64::NAN) * 1e3,
             rejected_weights: s.rejected_weights,
             policy_version: s.policy.as_ref().map_or(0, |(v, _)| *v),
+            first_weights_after_s: s.first_weights.map(|t| t.duration_since(start).as_secs_f64()),
             wall_s: start.elapsed().as_secs_f64(),
         };
         std::fs::write(path, serde_json::to_vec_pretty(&stats)?).with_context(|| format!("cannot write {}", path.display()))?;

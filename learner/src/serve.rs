@@ -66,6 +66,9 @@ pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions
     let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
     tracing::info!(run = %run, link = ?opts.link, "learner session open");
     let mut trainer = Trainer::new(cfg.clone(), out, resume)?;
+    if resume {
+        tracing::info!(step = trainer.step(), critic_updates = trainer.critic_updates(), replay = trainer.replay_len(), "resumed from the checkpoint");
+    }
     let spec = trainer.sac().spec().clone();
     let remote = Zenoh::new(&session, run, &cfg, spec, opts.publish_every)?;
     // A resumed learner serves its checkpointed policy at once, so actors need not wait for

@@ -240,6 +240,10 @@ impl Trainer {
         self.remote = Some(remote);
     }
 
+    pub fn replay_len(&self) -> usize {
+        self.replay.len()
+    }
+
     pub fn critic_updates(&self) -> u64 {
         self.critic_updates
     }

@@ -76,7 +76,7 @@ fn a_run_stopped_by_sigint_resumes_to_the_same_returns() {
     let steps = ["--steps", "2000", "--seed", "3", "--checkpoint-every", "250"];
     ok(train(&whole, &steps));
 
-    let mut child = Command::new(BIN)
+    let child = Command::new(BIN)
         .arg("train")
         .args(QUICK)
         .arg("--out")

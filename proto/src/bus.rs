@@ -82,7 +82,22 @@ pub fn open(link: &Link, config_file: Option<&Path>) -> Result<Session, BusError
             set(&mut cfg, "connect/retry", "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}".into())?;
         }
     }
-    zenoh::open(cfg).wait().map_err(|e| BusError::Open { link: link.clone(), msg: e.to_string() })
+    // A client's first connection must succeed for `open` to return; processes may start in
+    // any order, so keep trying (once connected, zenoh itself redials after a loss).
+    let mut told = false;
+    loop {
+        match zenoh::open(cfg.clone()).wait() {
+            Ok(session) => return Ok(session),
+            Err(e) if matches!(link, Link::Connect(_)) => {
+                if !told {
+                    tracing::info!(link = ?link, "waiting for the endpoint to come up: {e}");
+                    told = true;
+                }
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            Err(e) => return Err(BusError::Open { link: link.clone(), msg: e.to_string() }),
+        }
+    }
 }
 
 /// Publishes frames of one run on one key; blocks rather than drops when the link is congested,

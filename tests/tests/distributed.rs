@@ -1,0 +1,339 @@
+//! The distributed system as its users run it: a learner listening on loopback, a clusterer and
+//! actors connecting to it, each a real process, killed and cut off the hard way.
+//!
+//! The tests take turns (one lock): on a 2-core machine, parallel clusters would only measure
+//! each other.
+
+use std::path::Path;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+use system_tests::{Proc, bin, eval_rows, free_port, metric, scrape, scratch, strings, wait_until};
+
+static TURN: Mutex<()> = Mutex::new(());
+
+fn turn() -> std::sync::MutexGuard<'static, ()> {
+    TURN.lock().unwrap_or_else(|p| p.into_inner())
+}
+
+struct Net {
+    endpoint: String,
+    learner_metrics: String,
+}
+
+impl Net {
+    fn new() -> Self {
+        Net { endpoint: format!("tcp/127.0.0.1:{}", free_port()), learner_metrics: format!("127.0.0.1:{}", free_port()) }
+    }
+}
+
+/// Small networks and an early start keep the fault tests about the plumbing, not the maths.
+fn learner(dir: &Path, net: &Net, out: &Path, extra: &[&str]) -> Proc {
+    let mut args = strings(&[
+        "--listen",
+        &net.endpoint,
+        "--env",
+        "pendulum-v1",
+        "--out",
+        &out.display().to_string(),
+        "--metrics",
+        &net.learner_metrics,
+    ]);
+    args.extend(strings(extra));
+    Proc::start(dir, "learner", &bin("learner"), &args)
+}
+
+fn actor(dir: &Path, name: &str, net: &Net, id: u32, extra: &[&str]) -> Proc {
+    let mut args = strings(&["--env", "pendulum-v1", "--connect", &net.endpoint, "--id", &id.to_string()]);
+    args.extend(strings(extra));
+    Proc::start(dir, name, &bin("actor"), &args)
+}
+
+fn clusterer(dir: &Path, name: &str, net: &Net, extra: &[&str]) -> Proc {
+    let mut args = strings(&["--connect", &net.endpoint, "--ratio", "110"]);
+    args.extend(strings(extra));
+    Proc::start(dir, name, &bin("clusterer"), &args)
+}
+
+fn learner_metric(net: &Net, name: &str) -> f64 {
+    metric(&scrape(&net.learner_metrics), name)
+}
+
+fn fail(msg: &str, procs: &[&Proc]) -> ! {
+    let tails: Vec<String> = procs.iter().map(|p| p.tail()).collect();
+    panic!("{msg}\n{}", tails.join("\n"));
+}
+
+const FAST: &[&str] = &["--hidden", "64,64", "--learning-starts", "500", "--eval-every", "0", "--eval-episodes", "2"];
+
+#[test]
+fn learner_clusterer_and_two_actors_learn_pendulum() {
+    let _t = turn();
+    let dir = scratch("e2e");
+    let net = Net::new();
+    let out = dir.join("run");
+    let mut l = learner(&dir, &net, &out, &["--steps", "10000", "--learning-starts", "1000", "--eval-every", "2500", "--eval-episodes", "10"]);
+    let c = clusterer(&dir, "clusterer", &net, &["--cluster-every", "1000"]);
+    let a1 = actor(&dir, "actor1", &net, 1, &["--exploration", "softmax"]);
+    let a2 = actor(&dir, "actor2", &net, 2, &["--exploration", "softmax"]);
+    let status = l.wait_exit(Duration::from_secs(600));
+    if !status.is_some_and(|s| s.success()) {
+        fail(&format!("the learner did not finish cleanly: {status:?}"), &[&l, &c, &a1, &a2]);
+    }
+    let rows = eval_rows(&out);
+    let last = rows.last().copied();
+    if !last.is_some_and(|(step, r)| step == 10000 && r >= -250.0) {
+        fail(&format!("final evaluation {last:?} is not ≥ −250 at step 10000 (all rows {rows:?})"), &[&l, &c, &a1, &a2]);
+    }
+    for a in [&a1, &a2] {
+        if a.log_count("selective sampling with the clusterer's model") == 0 {
+            fail(&format!("{} never used a cluster model", a.name), &[a, &c]);
+        }
+    }
+}
+
+#[test]
+fn an_actor_killed_mid_run_does_not_stop_training_and_a_new_one_has_weights_within_a_second() {
+    let _t = turn();
+    let dir = scratch("kill-actor");
+    let net = Net::new();
+    let l = learner(&dir, &net, &dir.join("run"), &[&["--steps", "100000000"], FAST].concat());
+    let mut a1 = actor(&dir, "actor1", &net, 1, &[]);
+    let a2 = actor(&dir, "actor2", &net, 2, &[]);
+    if !wait_until(Duration::from_secs(60), || learner_metric(&net, "ss_learner_weights_published_total") >= 3.0) {
+        fail("the learner never published weights", &[&l, &a1, &a2]);
+    }
+    a1.kill9();
+    let before = learner_metric(&net, "ss_learner_updates_total");
+    if !wait_until(Duration::from_secs(20), || learner_metric(&net, "ss_learner_updates_total") > before + 500.0) {
+        fail("the learner stopped training after an actor was killed", &[&l, &a2]);
+    }
+    let stats = dir.join("actor3.json");
+    let mut a3 = actor(&dir, "actor3", &net, 3, &["--max-steps", "200", "--stats-out", &stats.display().to_string()]);
+    if a3.wait_exit(Duration::from_secs(60)).is_none() {
+        fail("the new actor did not finish its 200 steps", &[&l, &a3]);
+    }
+    let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).unwrap_or_default()).unwrap_or_default();
+    let first = s["first_weights_after_s"].as_f64();
+    if !first.is_some_and(|t| t < 1.0) {
+        fail(&format!("the new actor's first weights came after {first:?} s (want < 1 s): {s}"), &[&l, &a3]);
+    }
+    assert!(s["policy_version"].as_u64().unwrap_or(0) >= 3, "the new actor acted with an old policy: {s}");
+}
+
+#[test]
+fn a_killed_learner_resumes_from_its_checkpoint_and_the_actors_come_back_on_their_own() {
+    let _t = turn();
+    let dir = scratch("kill-learner");
+    let net = Net::new();
+    let out = dir.join("run");
+    let run_args = [&["--steps", "6000", "--checkpoint-every", "1000"], FAST].concat();
+    let mut l = learner(&dir, &net, &out, &run_args);
+    let a1 = actor(&dir, "actor1", &net, 1, &["--ack-timeout", "0.5"]);
+    let a2 = actor(&dir, "actor2", &net, 2, &["--ack-timeout", "0.5"]);
+    let state = out.join("checkpoint/state.json");
+    let saved_step = || -> u64 {
+        let text = std::fs::read_to_string(&state).unwrap_or_default();
+        serde_json::from_str::<serde_json::Value>(&text).ok().and_then(|v| v["step"].as_u64()).unwrap_or(0)
+    };
+    if !wait_until(Duration::from_secs(120), || saved_step() >= 2000) {
+        fail("no checkpoint at step ≥ 2000", &[&l, &a1, &a2]);
+    }
+    l.kill9();
+    let at_kill = saved_step();
+    std::thread::sleep(Duration::from_secs(1));
+    let out_s = out.display().to_string();
+    let resume = ["--resume", &out_s, "--listen", &net.endpoint, "--metrics", &net.learner_metrics];
+    let mut l2 = Proc::start(&dir, "learner-resumed", &bin("learner"), &strings(&resume));
+    let status = l2.wait_exit(Duration::from_secs(300));
+    if !status.is_some_and(|s| s.success()) {
+        fail(&format!("the resumed learner did not finish: {status:?}"), &[&l2, &a1, &a2]);
+    }
+    let log = l2.log_text();
+    let resumed = format!("step={at_kill}");
+    if !(log.contains("resumed from the checkpoint") && log.contains(&resumed)) {
+        fail(&format!("the learner did not resume at the checkpoint's step {at_kill}"), &[&l2]);
+    }
+    let last = eval_rows(&out).last().map(|r| r.0);
+    assert_eq!(last, Some(6000), "the resumed run did not reach its final evaluation");
+    // The same two actor processes fed the resumed learner: nobody restarted them.
+    let mut a1 = a1;
+    let mut a2 = a2;
+    assert!(a1.alive() && a2.alive(), "an actor died while the learner was down");
+}
+
+#[test]
+fn actors_fall_back_without_the_clusterer_and_use_it_again_when_it_returns() {
+    let _t = turn();
+    let dir = scratch("clusterer");
+    let net = Net::new();
+    let l = learner(&dir, &net, &dir.join("run"), &[&["--steps", "100000000"], FAST].concat());
+    let small = ["--cluster-every", "500", "--size", "1024", "--on-policy-degree", "512"];
+    let mut c = clusterer(&dir, "clusterer", &net, &small);
+    let a = actor(&dir, "actor", &net, 1, &["--exploration", "softmax", "--model-timeout", "2"]);
+    const USING: &str = "selective sampling with the clusterer's model";
+    const FALLBACK: &str = "no fresh cluster model; falling back";
+    if !wait_until(Duration::from_secs(90), || a.log_count(USING) >= 1) {
+        fail("the actor never used a cluster model", &[&l, &c, &a]);
+    }
+    let fallbacks = a.log_count(FALLBACK);
+    c.kill9();
+    if !wait_until(Duration::from_secs(20), || a.log_count(FALLBACK) > fallbacks) {
+        fail("the actor did not say it fell back after the clusterer stopped", &[&a]);
+    }
+    let c2 = clusterer(&dir, "clusterer-restarted", &net, &small);
+    if !wait_until(Duration::from_secs(90), || a.log_count(USING) >= 2) {
+        fail("the actor did not use the restarted clusterer's model", &[&l, &c2, &a]);
+    }
+}
+
+/// Frames an attacker or a confused process could send.
+fn bad_frames(run: proto::wire::RunId) -> Vec<(&'static str, Vec<u8>)> {
+    use proto::wire::{Body, Heartbeat, RunId, Role, encode};
+    let hb = Body::Heartbeat(Heartbeat { role: Role::Actor, id: 99, uptime_s: 1.0 });
+    let good = encode(run, &hb).expect("encodes");
+    let mut old = good.clone();
+    old[4] = 1;
+    vec![
+        ("garbage", b"definitely not a frame".to_vec()),
+        ("empty", Vec::new()),
+        ("truncated", good[..good.len() / 2].to_vec()),
+        ("old schema", old),
+        ("foreign run", encode(RunId(run.0 ^ 1), &hb).expect("encodes")),
+        ("wrong kind", good),
+        ("oversized", vec![0u8; proto::wire::MAX_FRAME + 1]),
+    ]
+}
+
+#[test]
+fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted() {
+    let _t = turn();
+    let dir = scratch("inject");
+    let net = Net::new();
+    let out = dir.join("run");
+    let l = learner(&dir, &net, &out, &[&["--steps", "100000000"], FAST].concat());
+    let cm = format!("127.0.0.1:{}", free_port());
+    let am = format!("127.0.0.1:{}", free_port());
+    let mut c = clusterer(&dir, "clusterer", &net, &["--cluster-every", "500", "--size", "1024", "--on-policy-degree", "512", "--metrics", &cm]);
+    let mut a = actor(&dir, "actor", &net, 1, &["--exploration", "softmax", "--metrics", &am]);
+    if !wait_until(Duration::from_secs(60), || learner_metric(&net, "ss_learner_weights_published_total") >= 1.0) {
+        fail("the learner never published weights", &[&l, &a]);
+    }
+    let id = std::fs::read_to_string(out.join("run_id")).expect("run_id written");
+    let run = proto::wire::RunId(u128::from_str_radix(id.trim(), 16).expect("hex run id"));
+    let session = proto::bus::open(&proto::bus::Link::Connect(vec![net.endpoint.clone()]), None).expect("injector session");
+    let keys = [
+        proto::keys::transitions(run, 77),
+        proto::keys::weights(run),
+        proto::keys::cluster_model(run),
+        proto::keys::ack(run, 1),
+        proto::keys::heartbeat(run, proto::wire::Role::Actor, 5),
+        proto::keys::heartbeat(run, proto::wire::Role::Clusterer, 0),
+    ];
+    let mut sent = 0;
+    for key in &keys {
+        let sender = proto::bus::Sender::new(&session, run, key.clone());
+        for (what, frame) in bad_frames(run) {
+            if what == "wrong kind" && key.contains("heartbeat") {
+                continue; // a heartbeat is the right kind there
+            }
+            sender.put_raw(frame).unwrap_or_else(|e| panic!("injecting {what} on {key}: {e}"));
+            sent += 1;
+        }
+    }
+    let updates = learner_metric(&net, "ss_learner_updates_total");
+    std::thread::sleep(Duration::from_secs(3));
+    let mut l = l;
+    for p in [&mut l, &mut c, &mut a] {
+        if !p.alive() {
+            let name = p.name.clone();
+            fail(&format!("{name} died from injected frames"), &[p]);
+        }
+    }
+    let rejected = [scrape(&net.learner_metrics), scrape(&cm), scrape(&am)].map(|t| metric(&t, "ss_messages_rejected_total"));
+    assert!(rejected.iter().all(|&r| r > 0.0), "every process should count rejected frames (learner, clusterer, actor): {rejected:?} of {sent} sent");
+    let learner_text = scrape(&net.learner_metrics);
+    for reason in ["truncated", "foreign", "schema", "foreign_run", "oversized", "unexpected_kind"] {
+        assert!(learner_text.contains(&format!("reason=\"{reason}\"")), "the learner has no rejected frame counted as {reason}");
+    }
+    if !wait_until(Duration::from_secs(20), || learner_metric(&net, "ss_learner_updates_total") > updates + 200.0) {
+        fail("training stopped after the injection", &[&l, &a]);
+    }
+}
+
+fn sh(cmd: &str) -> bool {
+    std::process::Command::new("sh").args(["-c", cmd]).status().is_ok_and(|s| s.success())
+}
+
+/// Tears the namespace down even when the test fails half way.
+struct Netns(String);
+
+impl Drop for Netns {
+    fn drop(&mut self) {
+        let _ = sh(&format!("ip netns del {0} 2>/dev/null; ip link del {0}-h 2>/dev/null", self.0));
+    }
+}
+
+#[test]
+fn an_actor_cut_off_by_a_partition_resumes_after_it_heals_with_bounded_counted_drops() {
+    let _t = turn();
+    assert!(
+        sh("[ \"$(id -u)\" = 0 ] && command -v ip >/dev/null"),
+        "this test needs root and iproute2 (`ip netns`) to build a network namespace; run the suite as root"
+    );
+    let ns = Netns(format!("ss{}", std::process::id() % 100000));
+    let (host, inner) = ("10.231.7.1", "10.231.7.2");
+    let n = &ns.0;
+    let setup = format!(
+        "ip netns add {n} && ip link add {n}-h type veth peer name {n}-n && ip link set {n}-n netns {n} && \
+         ip addr add {host}/24 dev {n}-h && ip link set {n}-h up && \
+         ip netns exec {n} ip addr add {inner}/24 dev {n}-n && ip netns exec {n} ip link set {n}-n up && \
+         ip netns exec {n} ip link set lo up"
+    );
+    assert!(sh(&setup), "cannot build the network namespace {n}");
+    let dir = scratch("partition");
+    let port = free_port();
+    let net = Net { endpoint: format!("tcp/127.0.0.1:{port}"), learner_metrics: format!("127.0.0.1:{}", free_port()) };
+    let far = format!("tcp/{host}:{port}");
+    let listen = [&["--listen", &far][..], FAST, &["--steps", "100000000"]].concat();
+    let mut l = learner(&dir, &net, &dir.join("run"), &listen);
+    let mut near = actor(&dir, "actor-near", &net, 1, &[]);
+    let mut cmd = std::process::Command::new("ip");
+    cmd.args(["netns", "exec", n]).arg(bin("actor"));
+    let far_metrics = format!("{inner}:{}", free_port());
+    let far_args = strings(&["--env", "pendulum-v1", "--connect", &far, "--id", "2", "--ack-timeout", "1", "--metrics", &far_metrics.replace(inner, "0.0.0.0")]);
+    let mut far_actor = Proc::start_with(&dir, "actor-far", cmd, &far_args);
+    let far = |name: &str| metric(&scrape(&far_metrics), name);
+    let live = || learner_metric(&net, "ss_learner_live_actors");
+    if !wait_until(Duration::from_secs(60), || live() >= 2.0 && far("ss_actor_batches_sent_total") > 5.0) {
+        fail("the far actor never reached the learner", &[&l, &far_actor]);
+    }
+    let cut = Instant::now();
+    assert!(sh(&format!("ip link set {n}-h down")), "cannot cut the link");
+    // Longer than zenoh's 10 s lease, so the session really breaks and must be re-established.
+    let updates = learner_metric(&net, "ss_learner_updates_total");
+    std::thread::sleep(Duration::from_secs(14));
+    assert!(learner_metric(&net, "ss_learner_updates_total") > updates + 200.0, "the learner stopped training while one actor was cut off");
+    assert!(sh(&format!("ip link set {n}-h up")), "cannot heal the link");
+    // Acks flow again once the far actor sends batches and its drop counter stands still.
+    let recovered = wait_until(Duration::from_secs(40), || {
+        let (sent, dropped) = (far("ss_actor_batches_sent_total"), far("ss_messages_dropped_total"));
+        std::thread::sleep(Duration::from_secs(3));
+        far("ss_actor_batches_sent_total") > sent + 3.0 && far("ss_messages_dropped_total") == dropped && live() >= 2.0
+    });
+    let partitioned_s = cut.elapsed().as_secs_f64();
+    if !recovered {
+        fail("the far actor did not resume after the partition healed", &[&l, &far_actor]);
+    }
+    for p in [&mut l, &mut near, &mut far_actor] {
+        if !p.alive() {
+            let name = p.name.clone();
+            fail(&format!("{name} died during the partition"), &[p]);
+        }
+    }
+    let dropped = far("ss_messages_dropped_total");
+    // At most one window (2 batches) per ack timeout (1 s) while cut off, plus the window in flight.
+    let bound = 2.0 * (partitioned_s / 1.0 + 2.0);
+    assert!(dropped > 0.0, "the far actor counted no drops during a {partitioned_s:.0} s partition");
+    assert!(dropped <= bound, "the far actor dropped {dropped} batches in {partitioned_s:.0} s (bound {bound:.0})");
+}
