@@ -109,6 +109,24 @@ install_hdf5() {
     || die "apt-get install libhdf5-dev failed"
 }
 
+# The system tests check /metrics with promtool (Debian's prometheus package), validate the
+# compose file (docker-compose; no Docker engine is needed for `config`) and build TLS
+# certificates with openssl; they cut networks with iproute2 (`ip netns`).
+install_test_tools() {
+  local missing=()
+  command -v promtool >/dev/null || missing+=(prometheus)
+  command -v docker-compose >/dev/null || docker compose version >/dev/null 2>&1 || missing+=(docker-compose)
+  command -v openssl >/dev/null || missing+=(openssl)
+  command -v ip >/dev/null || missing+=(iproute2)
+  [ ${#missing[@]} = 0 ] && return 0
+  command -v apt-get >/dev/null || die "the system tests need ${missing[*]} and apt-get is not available to install them"
+  [ "$(id -u)" = 0 ] || die "the system tests need ${missing[*]}: run 'sudo apt-get install ${missing[*]}'"
+  echo "setup-deps: installing ${missing[*]}"
+  DEBIAN_FRONTEND=noninteractive apt-get update -qq >/dev/null \
+    && DEBIAN_FRONTEND=noninteractive apt-get install -y -qq --no-install-recommends "${missing[@]}" >/dev/null \
+    || die "apt-get install ${missing[*]} failed"
+}
+
 install_hdf5
 native_ok 2>/dev/null || install_native
-if [ "${1:-}" = "--oracle" ]; then install_oracle; fi
+if [ "${1:-}" = "--oracle" ]; then install_oracle; install_test_tools; fi

@@ -259,6 +259,83 @@ fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted(
     if !wait_until(Duration::from_secs(20), || learner_metric(&net, "ss_learner_updates_total") > updates + 200.0) {
         fail("training stopped after the injection", &[&l, &a]);
     }
+    // With the rejection counters (and their labels) present, every /metrics passes promtool.
+    for (who, addr) in [("learner", &net.learner_metrics), ("clusterer", &cm), ("actor", &am)] {
+        let text = scrape(addr);
+        let body = text.split("\r\n\r\n").nth(1).unwrap_or_default().to_string();
+        assert!(body.contains("# TYPE"), "{who}: /metrics answered no metrics");
+        let mut child = std::process::Command::new("promtool")
+            .args(["check", "metrics"])
+            .stdin(std::process::Stdio::piped())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::piped())
+            .spawn()
+            .expect("promtool is installed by scripts/setup-deps.sh --oracle (Debian package prometheus)");
+        std::io::Write::write_all(child.stdin.as_mut().expect("stdin"), body.as_bytes()).expect("feeding promtool");
+        let out = child.wait_with_output().expect("promtool runs");
+        assert!(out.status.success(), "promtool rejects the {who}'s metrics: {}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+    }
+}
+
+#[test]
+fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
+    let _t = turn();
+    let dir = scratch("tls");
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let zdir = dir.join("zenoh");
+    std::fs::create_dir_all(&zdir).expect("zenoh folder");
+    for f in ["router.json5", "client.json5", "credentials.txt", "gen-certs.sh"] {
+        let text = std::fs::read_to_string(repo.join("deploy/zenoh").join(f)).expect("deploy/zenoh file");
+        std::fs::write(zdir.join(f), text.replace("/etc/zenoh", &zdir.display().to_string())).expect("copy");
+    }
+    assert!(sh(&format!("bash {}/gen-certs.sh localhost 127.0.0.1", zdir.display())), "gen-certs.sh failed (needs openssl)");
+    let bad = std::fs::read_to_string(zdir.join("client.json5")).expect("client config").replace("change-me", "wrong-password");
+    std::fs::write(zdir.join("bad.json5"), bad).expect("bad config");
+    let port = free_port();
+    let m = format!("127.0.0.1:{}", free_port());
+    let router = zdir.join("router.json5").display().to_string();
+    let args = strings(&["--listen", &format!("tls/127.0.0.1:{port}"), "--zenoh-config", &router, "--env", "pendulum-v1", "--out", &dir.join("run").display().to_string(), "--metrics", &m]);
+    let l = Proc::start(&dir, "learner", &bin("learner"), &[args, strings(&[&["--steps", "100000000"], FAST].concat())].concat());
+    let join = |name: &str, endpoint: String, config: Option<&str>, wait_s: u64| {
+        let stats = dir.join(format!("{name}.json"));
+        let mut a = strings(&["--env", "pendulum-v1", "--connect", &endpoint, "--max-steps", "300", "--stats-out", &stats.display().to_string()]);
+        if let Some(c) = config {
+            a.extend(strings(&["--zenoh-config", &zdir.join(c).display().to_string()]));
+        }
+        let mut p = Proc::start(&dir, name, &bin("actor"), &a);
+        let done = p.wait_exit(Duration::from_secs(wait_s)).is_some_and(|s| s.success()) && stats.is_file();
+        (done, p)
+    };
+    let (ok, good) = join("good", format!("tls/localhost:{port}"), Some("client.json5"), 30);
+    if !ok {
+        fail("an actor with the right certificate authority and password could not train", &[&l, &good]);
+    }
+    let (joined, wrong) = join("wrong-password", format!("tls/localhost:{port}"), Some("bad.json5"), 8);
+    assert!(!joined, "an actor with a wrong password was admitted\n{}", wrong.tail());
+    let (joined, plain) = join("plain-tcp", format!("tcp/127.0.0.1:{port}"), None, 8);
+    assert!(!joined, "an actor without TLS was admitted\n{}", plain.tail());
+}
+
+#[test]
+fn the_compose_file_validates() {
+    let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
+    let file = repo.join("deploy/docker-compose.yml");
+    // `docker compose` (v2) where the plugin exists, else Debian's docker-compose (v1).
+    let v2 = std::process::Command::new("docker").args(["compose", "version"]).output().is_ok_and(|o| o.status.success());
+    let mut cmd = if v2 {
+        let mut c = std::process::Command::new("docker");
+        c.arg("compose");
+        c
+    } else {
+        std::process::Command::new("docker-compose")
+    };
+    let out = cmd
+        .arg("-f")
+        .arg(&file)
+        .args(["config", "-q"])
+        .output()
+        .expect("docker compose or docker-compose is installed by scripts/setup-deps.sh --oracle");
+    assert!(out.status.success(), "{} does not validate: {}", file.display(), String::from_utf8_lossy(&out.stderr));
 }
 
 fn sh(cmd: &str) -> bool {
