@@ -38,8 +38,10 @@ struct ServeArgs {
     /// Transitions per batch sent to the learner.
     #[arg(long, default_value_t = 32)]
     batch: usize,
-    /// Batches sent but not yet trained on before the actor waits.
-    #[arg(long, default_value_t = 2)]
+    /// Batches sent but not yet trained on before the actor waits. 1 keeps the policy lag at
+    /// about one version with 4 actors; env steps are so much faster than updates that the
+    /// actor's wait costs the learner nothing (it trains on the other actors' batches).
+    #[arg(long, default_value_t = 1)]
     window: u64,
     /// Seconds without an acknowledgement before unacknowledged batches count as lost.
     #[arg(long, default_value_t = 2.0)]

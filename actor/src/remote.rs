@@ -144,6 +144,7 @@ struct Stats {
     weight_latency_p50_ms: f64,
     weight_latency_p99_ms: f64,
     weight_latency_max_ms: f64,
+    weight_latencies_ms: Vec<f64>,
     rejected_weights: u64,
     policy_version: u64,
     /// From the start of the actor to its first usable weights.
@@ -170,8 +171,13 @@ fn sample(policy: &Policy, obs: &[f32], obs_dim: usize, per_row: usize, rng: &mu
     Ok(policy.sample(&input, &noise)?.action.flatten_all()?.to_vec1::<f32>()?)
 }
 
+/// Runs until `max_steps` or SIGINT/SIGTERM (then writes `stats_out` and closes the session).
 pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
     let start = Instant::now();
+    let stop = Arc::new(std::sync::atomic::AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handlers")?;
+    }
     tm::serve(opts.metrics)?;
     anyhow::ensure!(opts.envs > 0 && opts.batch > 0 && opts.window > 0, "--envs, --batch and --window must be at least 1");
     anyhow::ensure!(
@@ -249,7 +255,7 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
     let mut report_steps = 0;
     let mut obs = Vec::with_capacity(opts.envs * obs_dim);
     loop {
-        if opts.max_steps.is_some_and(|m| steps >= m) {
+        if opts.max_steps.is_some_and(|m| steps >= m) || stop.load(std::sync::atomic::Ordering::Relaxed) {
             break;
         }
         // The newest policy and model, as the callbacks left them.
@@ -320,7 +326,7 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             metrics::counter!(tm::ACTOR_BATCHES).increment(1);
             // The samples-per-insert window: wait for the learner to train on what it has.
             let waited = Instant::now();
-            while seq - acked >= opts.window {
+            while seq - acked >= opts.window && !stop.load(std::sync::atomic::Ordering::Relaxed) {
                 match acks.recv_timeout(Duration::from_millis(50)) {
                     Ok(Some(sample)) => {
                         if let Some(Body::Ack(a)) = bus::accept("ack", &bus::payload(&sample), run) {
@@ -372,6 +378,7 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             weight_latency_p50_ms: quantile(&lat, 0.5) * 1e3,
             weight_latency_p99_ms: quantile(&lat, 0.99) * 1e3,
             weight_latency_max_ms: lat.last().copied().unwrap_or(f64::NAN) * 1e3,
+            weight_latencies_ms: lat.iter().map(|s| s * 1e3).collect(),
             rejected_weights: s.rejected_weights,
             policy_version: s.policy.as_ref().map_or(0, |(v, _)| *v),
             first_weights_after_s: s.first_weights.map(|t| t.duration_since(start).as_secs_f64()),

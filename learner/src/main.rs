@@ -110,8 +110,8 @@ struct NetArgs {
     /// A zenoh JSON5 config (TLS, credentials); --listen/--connect are applied on top.
     #[arg(long)]
     zenoh_config: Option<PathBuf>,
-    /// Publish the policy every this many critic updates. 128 is about what two actors have in
-    /// flight (2 × window 2 × batch 32), so batches arrive at most ~1 version behind.
+    /// Publish the policy every this many critic updates. 128 is what four actors have in
+    /// flight (4 × window 1 × batch 32), so their batches arrive about one version behind.
     #[arg(long, default_value_t = 128)]
     publish_every: u64,
     /// Serve Prometheus metrics on this address, e.g. 0.0.0.0:9100.

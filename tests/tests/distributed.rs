@@ -378,7 +378,7 @@ fn an_actor_cut_off_by_a_partition_resumes_after_it_heals_with_bounded_counted_d
     let mut cmd = std::process::Command::new("ip");
     cmd.args(["netns", "exec", n]).arg(bin("actor"));
     let far_metrics = format!("{inner}:{}", free_port());
-    let far_args = strings(&["--env", "pendulum-v1", "--connect", &far, "--id", "2", "--ack-timeout", "1", "--metrics", &far_metrics.replace(inner, "0.0.0.0")]);
+    let far_args = strings(&["--env", "pendulum-v1", "--connect", &far, "--id", "2", "--ack-timeout", "1", "--window", "2", "--metrics", &far_metrics.replace(inner, "0.0.0.0")]);
     let mut far_actor = Proc::start_with(&dir, "actor-far", cmd, &far_args);
     let far = |name: &str| metric(&scrape(&far_metrics), name);
     let live = || learner_metric(&net, "ss_learner_live_actors");
