@@ -225,12 +225,7 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             s.clusterer_seen = Some(Instant::now());
         }
     }))?;
-    let ack_key = keys::ack(run, opts.id);
-    let acks = session
-        .declare_subscriber(&ack_key)
-        .with(zenoh::handlers::FifoChannel::new(1024))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("cannot subscribe to {ack_key}: {e}"))?;
+    let acks = bus::queue(&session, &keys::ack(run, opts.id), 1024)?;
     let sender = Sender::new(&session, run, keys::transitions(run, opts.id));
     let _beat = bus::heartbeat(&session, run, Role::Actor, opts.id);
 

@@ -15,7 +15,6 @@ use proto::keys;
 use proto::telemetry as tm;
 use proto::wire::{self, Body, Role, RunId};
 use rand::SeedableRng;
-use zenoh::Wait;
 
 use crate::build::{ClusterConfig, Pool, build, draw};
 
@@ -118,12 +117,7 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
     let run = bus::discover_run(&session, opts.run, Duration::from_secs(24 * 3600))?;
     tracing::info!(run = %run, ratio = %opts.cluster.ratio, every = opts.cluster_every, "clusterer joined");
-    let key = keys::all_transitions(run);
-    let transitions = session
-        .declare_subscriber(&key)
-        .with(zenoh::handlers::FifoChannel::new(4096))
-        .wait()
-        .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
+    let transitions = bus::queue(&session, &keys::all_transitions(run), 4096)?;
     let publisher = Sender::new(&session, run, keys::cluster_model(run));
     let latest = Latest::serve(&session, keys::cluster_model(run))?;
     let _beat = bus::heartbeat(&session, run, Role::Clusterer, 0);

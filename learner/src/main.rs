@@ -380,11 +380,7 @@ fn record(run: &std::path::Path, episodes: u32, seed: u64, out: &std::path::Path
 }
 
 fn main() -> anyhow::Result<()> {
-    tracing_subscriber::fmt()
-        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
-        .with_writer(std::io::stderr)
-        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
-        .init();
+    proto::telemetry::init_logs();
     let cli = Cli::parse();
     let Some(command) = cli.command else {
         anyhow::ensure!(

@@ -22,8 +22,6 @@ use proto::nets::NetSpec;
 use proto::telemetry as tm;
 use proto::wire::{self, Ack, Body, Heartbeat, PolicyWeights, Role, RunId, TransitionBatch};
 use zenoh::Wait;
-use zenoh::handlers::FifoChannelHandler;
-use zenoh::sample::Sample;
 
 use crate::config::TrainConfig;
 use crate::sac::Sac;
@@ -88,7 +86,7 @@ struct Zenoh {
     env: String,
     spec: NetSpec,
     publish_every: u64,
-    transitions: zenoh::pubsub::Subscriber<FifoChannelHandler<Sample>>,
+    transitions: bus::Queue,
     weights: Sender,
     latest: Latest,
     _hello: Latest,
@@ -105,13 +103,8 @@ impl Zenoh {
     fn new(session: &bus::Session, run: RunId, cfg: &TrainConfig, spec: NetSpec, publish_every: u64) -> anyhow::Result<Self> {
         let hello = Latest::serve(session, keys::hello(run))?;
         hello.set(wire::encode(run, &Body::Heartbeat(Heartbeat { role: Role::Learner, id: 0, uptime_s: 0.0 }))?);
-        let key = keys::all_transitions(run);
         // Sized for many actors' windows; actors never have more than a few batches in flight.
-        let transitions = session
-            .declare_subscriber(&key)
-            .with(zenoh::handlers::FifoChannel::new(4096))
-            .wait()
-            .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))?;
+        let transitions = bus::queue(session, &keys::all_transitions(run), 4096)?;
         let live: Arc<Mutex<HashMap<u32, Instant>>> = Arc::default();
         let seen = Arc::clone(&live);
         let hb_key = format!("ss/{run}/heartbeat/actor/*");

@@ -134,6 +134,18 @@ impl Sender {
     }
 }
 
+/// A subscriber that queues up to `capacity` samples and then blocks zenoh's delivery, so a
+/// slow reader back-pressures the senders instead of losing frames.
+pub type Queue = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
+
+pub fn queue(session: &Session, key: &str, capacity: usize) -> Result<Queue, BusError> {
+    session
+        .declare_subscriber(key)
+        .with(zenoh::handlers::FifoChannel::new(capacity))
+        .wait()
+        .map_err(|e| BusError::Declare { what: "subscriber", key: key.into(), msg: e.to_string() })
+}
+
 /// Decodes a frame that arrived on `key`, expecting a body of `kind`. Anything else — foreign,
 /// old, truncated, oversized, another run, another kind — is counted in
 /// `ss_messages_rejected_total{key, reason}`, logged (sparsely) and dropped.

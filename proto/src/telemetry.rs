@@ -115,3 +115,12 @@ pub fn rejected(key: &'static str, reason: &'static str, detail: &str) {
 pub fn rejected_count() -> u64 {
     REJECTED_SEEN.load(Ordering::Relaxed)
 }
+
+/// Structured logs on stderr, filtered by `RUST_LOG` (default `info`), coloured on a terminal.
+pub fn init_logs() {
+    tracing_subscriber::fmt()
+        .with_env_filter(tracing_subscriber::EnvFilter::try_from_default_env().unwrap_or_else(|_| "info".into()))
+        .with_writer(std::io::stderr)
+        .with_ansi(std::io::IsTerminal::is_terminal(&std::io::stderr()))
+        .init();
+}
