@@ -104,6 +104,10 @@ pub struct TrainConfig {
     /// SACfD: put every expert transition into the replay buffer before training.
     #[serde(default)]
     pub sacfd: bool,
+    /// RLPD-style symmetric sampling: this fraction of every minibatch comes from the expert
+    /// data, the rest from the replay (RLPD uses 0.5); 0 disables it.
+    #[serde(default)]
+    pub expert_mix: f64,
 }
 
 /// η(x) for a clustering-buffer member.
@@ -234,6 +238,7 @@ impl TrainConfig {
             eta: Eta::Reward,
             expert_dataset: None,
             sacfd: false,
+            expert_mix: 0.0,
         };
         match preset {
             Preset::Cleanrl => cleanrl,
@@ -332,6 +337,12 @@ impl TrainConfig {
         }
         if self.sacfd && self.expert_dataset.is_none() {
             bail!("sacfd needs --expert-dataset");
+        }
+        if !(0.0..1.0).contains(&self.expert_mix) {
+            bail!("expert_mix must be in [0, 1), got {}", self.expert_mix);
+        }
+        if self.expert_mix > 0.0 && self.expert_dataset.is_none() {
+            bail!("expert_mix needs --expert-dataset");
         }
         Ok(())
     }

@@ -270,6 +270,10 @@ struct HyperFlags {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     sacfd: Option<bool>,
+    /// RLPD-style: this fraction of every minibatch from the expert data (e.g. 0.5).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    expert_mix: Option<f64>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum, Serialize)]

@@ -134,6 +134,19 @@ impl ReplayBuffer {
     }
 }
 
+impl Batch {
+    /// The rows of `self` followed by those of `other`.
+    pub fn concat(mut self, other: Batch) -> Batch {
+        self.len += other.len;
+        self.obs.extend(other.obs);
+        self.action.extend(other.action);
+        self.reward.extend(other.reward);
+        self.next_obs.extend(other.next_obs);
+        self.done.extend(other.done);
+        self
+    }
+}
+
 /// Expert transitions as the clusterer's expert source.
 pub struct ExpertPool {
     pub transitions: Vec<Transition>,

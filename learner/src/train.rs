@@ -119,6 +119,8 @@ pub struct Trainer {
     tb: EventWriter,
     selective: Option<Selective>,
     remote: Option<Box<dyn Remote>>,
+    /// The expert data as a buffer of its own, for `expert_mix` minibatches.
+    expert_replay: Option<ReplayBuffer>,
 }
 
 /// The state selective sampling adds to a run.
@@ -158,6 +160,7 @@ impl Trainer {
         let keep = state.as_ref().map(|s| s.step);
         std::fs::write(out.join("config.toml"), cfg.to_toml()?)?;
         std::fs::write(out.join("net_spec.json"), serde_json::to_vec_pretty(&spec)?)?;
+        let mut expert_replay = None;
         let expert = match &cfg.expert_dataset {
             None => None,
             Some(path) => {
@@ -170,6 +173,13 @@ impl Trainer {
                     for t in &transitions {
                         replay.push(t)?;
                     }
+                }
+                if cfg.expert_mix > 0.0 {
+                    let mut buf = ReplayBuffer::new(spec.obs_dim, spec.act_dim, transitions.len());
+                    for t in &transitions {
+                        buf.push(t)?;
+                    }
+                    expert_replay = Some(buf);
                 }
                 Some(crate::replay::ExpertPool { transitions })
             }
@@ -193,6 +203,7 @@ impl Trainer {
         let mut t = Self {
             selective,
             remote: None,
+            expert_replay,
             eval_env: env::make(&cfg.env)?,
             explore_rng: stream(cfg.seed, STREAM_EXPLORE),
             sample_rng: stream(cfg.seed, STREAM_SAMPLE),
@@ -379,7 +390,14 @@ impl Trainer {
     /// One round of updates, following the schedule in the config.
     fn update_round(&mut self) -> anyhow::Result<()> {
         for _ in 0..self.cfg.critic_updates {
-            let batch = self.replay.sample(self.cfg.batch_size, &mut self.sample_rng);
+            let batch = match &self.expert_replay {
+                None => self.replay.sample(self.cfg.batch_size, &mut self.sample_rng),
+                Some(expert) => {
+                    let n = ((self.cfg.batch_size as f64) * self.cfg.expert_mix).round() as usize;
+                    let online = self.replay.sample(self.cfg.batch_size - n, &mut self.sample_rng);
+                    online.concat(expert.sample(n, &mut self.sample_rng))
+                }
+            };
             match self.sac.update_critic(&batch, &mut self.update_rng) {
                 Ok(s) => self.last_critic = s,
                 Err(e) => self.note_rejected(e)?,

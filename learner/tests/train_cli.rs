@@ -337,3 +337,33 @@ cluster_every = 200
     assert!(String::from_utf8_lossy(&again.stderr).contains("4 runs, 0 to do"));
     assert_eq!(String::from_utf8_lossy(&again.stdout), md);
 }
+
+#[test]
+fn expert_mix_puts_expert_rows_into_every_minibatch_and_is_checked() {
+    let data = Path::new(env!("CARGO_MANIFEST_DIR")).join("../datasets/reacher-v2-expert");
+    let run = |out: &Path, extra: &[&str]| {
+        Command::new(BIN)
+            .args(["train", "--env", "reacher-v2", "--hidden", "32,32", "--batch-size", "32", "--learning-starts", "300"])
+            .args(["--eval-every", "0", "--eval-episodes", "2", "--log-every", "100", "--steps", "600", "--seed", "3"])
+            .arg("--expert-dataset")
+            .arg(&data)
+            .arg("--out")
+            .arg(out)
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    let q = |dir: &Path| std::fs::read_to_string(dir.join("train.csv")).unwrap().lines().map(|l| l.split(',').nth(3).unwrap_or("").to_string()).collect::<Vec<_>>();
+    let d = tempdir("expert-mix");
+    ok(run(&d.join("plain"), &[]));
+    ok(run(&d.join("mixed"), &["--expert-mix", "0.5"]));
+    ok(run(&d.join("mixed-again"), &["--expert-mix", "0.5"]));
+    assert_ne!(q(&d.join("plain")), q(&d.join("mixed")), "half the minibatch from the experts must change the critic");
+    assert_eq!(q(&d.join("mixed")), q(&d.join("mixed-again")), "mixing is seeded like the rest of the run");
+    let config = std::fs::read_to_string(d.join("mixed/config.toml")).unwrap();
+    assert!(config.contains("expert_mix = 0.5"), "{config}");
+    let bad = run(&d.join("bad"), &["--expert-mix", "1.5"]);
+    assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("expert_mix must be in [0, 1)"));
+    let none = Command::new(BIN).arg("train").args(QUICK).args(["--steps", "400", "--expert-mix", "0.5", "--out"]).arg(d.join("none")).output().unwrap();
+    assert!(!none.status.success() && String::from_utf8_lossy(&none.stderr).contains("expert_mix needs --expert-dataset"));
+}

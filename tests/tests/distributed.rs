@@ -75,7 +75,8 @@ fn learner_clusterer_and_two_actors_learn_pendulum() {
     let mut l = learner(&dir, &net, &out, &["--steps", "10000", "--learning-starts", "1000", "--eval-every", "2500", "--eval-episodes", "10"]);
     let c = clusterer(&dir, "clusterer", &net, &["--cluster-every", "1000"]);
     let a1 = actor(&dir, "actor1", &net, 1, &["--exploration", "softmax"]);
-    let a2 = actor(&dir, "actor2", &net, 2, &["--exploration", "softmax"]);
+    // Two envs in lockstep in one actor process.
+    let a2 = actor(&dir, "actor2", &net, 2, &["--exploration", "softmax", "--envs", "2"]);
     let status = l.wait_exit(Duration::from_secs(600));
     if !status.is_some_and(|s| s.success()) {
         fail(&format!("the learner did not finish cleanly: {status:?}"), &[&l, &c, &a1, &a2]);
