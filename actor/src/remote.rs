@@ -193,7 +193,9 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
     let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
     let run = bus::discover_run(&session, opts.run, Duration::from_secs(24 * 3600))?;
-    tracing::info!(run = %run, actor = opts.id, env = %opts.env, envs = opts.envs, "actor joined");
+    // Every log line of this actor carries its id and run.
+    let _span = tracing::info_span!("actor", id = opts.id, run = %run).entered();
+    tracing::info!(env = %opts.env, envs = opts.envs, "actor joined");
 
     let shared: Arc<Mutex<Shared>> = Arc::default();
     let subscribe = |key: String, kind: &'static str, f: Box<dyn Fn(Body) + Send + Sync>| {

@@ -116,7 +116,8 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     }
     let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
     let run = bus::discover_run(&session, opts.run, Duration::from_secs(24 * 3600))?;
-    tracing::info!(run = %run, ratio = %opts.cluster.ratio, every = opts.cluster_every, "clusterer joined");
+    let _span = tracing::info_span!("clusterer", run = %run).entered();
+    tracing::info!(ratio = %opts.cluster.ratio, every = opts.cluster_every, "clusterer joined");
     let transitions = bus::queue(&session, &keys::all_transitions(run), 4096)?;
     let publisher = Sender::new(&session, run, keys::cluster_model(run));
     let latest = Latest::serve(&session, keys::cluster_model(run))?;
@@ -157,6 +158,7 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
             continue;
         }
         next_build = received + opts.cluster_every;
+        let _rebuild = tracing::debug_span!("rebuild", version = version + 1, env_steps = received).entered();
         let clock = Instant::now();
         let members = draw(&opts.cluster, o + a, buf, expert.as_ref().map(|(_, _, e)| e as &dyn Pool), &mut rng)?;
         version += 1;

@@ -62,7 +62,8 @@ pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions
     cfg.exploration = actor::select::Exploration::Sac;
     let run = run_id(out, resume)?;
     let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
-    tracing::info!(run = %run, link = ?opts.link, "learner session open");
+    let _span = tracing::info_span!("learner", run = %run).entered();
+    tracing::info!(link = ?opts.link, "learner session open");
     let mut trainer = Trainer::new(cfg.clone(), out, resume)?;
     if resume {
         tracing::info!(step = trainer.step(), critic_updates = trainer.critic_updates(), replay = trainer.replay_len(), "resumed from the checkpoint");
