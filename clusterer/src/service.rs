@@ -174,3 +174,6 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
         publisher.put_raw(frame)?;
     }
 }
+
+#[cfg(test)]
+mod tests;
