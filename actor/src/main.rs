@@ -43,8 +43,9 @@ struct ServeArgs {
     /// actor's wait costs the learner nothing (it trains on the other actors' batches).
     #[arg(long, default_value_t = 1)]
     window: u64,
-    /// Seconds without an acknowledgement before unacknowledged batches count as lost.
-    #[arg(long, default_value_t = 2.0)]
+    /// Seconds without an acknowledgement before unacknowledged batches count as lost. Longer
+    /// than a learner's evaluation pause, about Zenoh's 10 s lease.
+    #[arg(long, default_value_t = 10.0)]
     ack_timeout: f64,
     /// Seconds without a word from the clusterer before its model counts as stale.
     #[arg(long, default_value_t = 10.0)]

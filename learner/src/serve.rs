@@ -164,6 +164,17 @@ impl Zenoh {
         Ok(())
     }
 
+    /// Notes that `actor` was heard from and updates the live-actor gauge (heard within 5 s).
+    fn count_live(&self, actor: Option<u32>) {
+        if let Ok(mut live) = self.live.lock() {
+            if let Some(id) = actor {
+                live.insert(id, Instant::now());
+            }
+            live.retain(|_, t| t.elapsed() < Duration::from_secs(5));
+            ::metrics::gauge!(tm::LEARNER_ACTORS).set(live.len() as f64);
+        }
+    }
+
     /// Why a batch that decoded cannot be used, if it cannot.
     fn check(&self, b: &TransitionBatch) -> Option<&'static str> {
         let (o, a) = (self.spec.obs_dim, self.spec.act_dim);
@@ -185,7 +196,10 @@ impl Remote for Zenoh {
         let since = *self.waiting_since.get_or_insert_with(Instant::now);
         let sample = match self.transitions.recv_timeout(Duration::from_millis(100)) {
             Ok(Some(s)) => s,
-            Ok(None) => return Ok(None),
+            Ok(None) => {
+                self.count_live(None);
+                return Ok(None);
+            }
             Err(e) => anyhow::bail!("transition subscriber closed: {e}"),
         };
         ::metrics::histogram!(tm::LEARNER_WAIT).record(since.elapsed().as_secs_f64());
@@ -201,11 +215,7 @@ impl Remote for Zenoh {
         if batch.policy_version > 0 {
             ::metrics::histogram!(tm::LEARNER_POLICY_LAG).record(self.version.saturating_sub(batch.policy_version) as f64);
         }
-        if let Ok(mut live) = self.live.lock() {
-            live.insert(batch.actor_id, Instant::now());
-            live.retain(|_, t| t.elapsed() < Duration::from_secs(5));
-            ::metrics::gauge!(tm::LEARNER_ACTORS).set(live.len() as f64);
-        }
+        self.count_live(Some(batch.actor_id));
         let episodes = batch.episodes.iter().map(|e| EpisodeEnd { episode_return: e.episode_return, length: e.length as u32 }).collect();
         Ok(Some(Incoming { actor_id: batch.actor_id, seq: batch.seq, transitions: batch.transitions, episodes }))
     }
