@@ -67,8 +67,12 @@ fn selection_runs(env_dir: &Path) -> anyhow::Result<Vec<Run>> {
     Ok(runs)
 }
 
-/// The return of `run` at the last evaluation at or before `budget`.
+/// The return of `run` at the last evaluation at or before `budget`; none while the run has
+/// not got that far (a run still going must not count with an early value).
 fn at_budget(run: &Run, budget: f64) -> Option<f64> {
+    if run.rows.last().is_none_or(|r| r.0 < budget) {
+        return None;
+    }
     run.rows.iter().rev().find(|r| r.0 <= budget).map(|r| r.2)
 }
 
@@ -128,12 +132,14 @@ pub fn aggregate(
             let mut line = format!("| {label} | {} |", runs.len());
             for &b in budgets {
                 let v: Vec<f64> = runs.iter().filter_map(|r| at_budget(r, b)).collect();
-                if v.len() == runs.len() {
-                    let (m, s) = mean_std(&v);
-                    write!(line, " {m:.0} ± {s:.0} |")?;
-                    writeln!(csv_out, "{env},{label},{},{b},{m},{s}", v.len())?;
-                } else {
+                if v.is_empty() {
                     line.push_str(" – |");
+                } else {
+                    let (m, s) = mean_std(&v);
+                    // Runs that have not reached the budget yet are left out, and said so.
+                    let partial = if v.len() < runs.len() { format!(" ({}/{} seeds)", v.len(), runs.len()) } else { String::new() };
+                    write!(line, " {m:.0} ± {s:.0}{partial} |")?;
+                    writeln!(csv_out, "{env},{label},{},{b},{m},{s}", v.len())?;
                 }
             }
             if let Some(&t) = threshold {
@@ -170,4 +176,19 @@ pub fn aggregate(
     std::fs::write(out.join("summary.md"), &md)?;
     std::fs::write(out.join("summary.csv"), csv_out)?;
     Ok(md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_run_counts_at_a_budget_only_once_it_got_there() {
+        let done = Run { rows: vec![(50_000.0, 1.0, 100.0), (100_000.0, 2.0, 200.0)] };
+        let going = Run { rows: vec![(25_000.0, 1.0, 300.0)] };
+        assert_eq!(at_budget(&done, 100_000.0), Some(200.0));
+        assert_eq!(at_budget(&done, 75_000.0), Some(100.0));
+        assert_eq!(at_budget(&going, 25_000.0), Some(300.0));
+        assert_eq!(at_budget(&going, 100_000.0), None);
+    }
 }
