@@ -71,8 +71,7 @@ struct ServeArgs {
 }
 
 fn parse_run_id(s: &str) -> anyhow::Result<proto::wire::RunId> {
-    let id = u128::from_str_radix(s.trim(), 16).map_err(|e| anyhow::anyhow!("--run-id '{s}' is not 32 hex digits: {e}"))?;
-    Ok(proto::wire::RunId(id))
+    s.parse().map_err(|e| anyhow::anyhow!("--run-id: {e}"))
 }
 
 fn serve(a: ServeArgs) -> anyhow::Result<()> {

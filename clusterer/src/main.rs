@@ -67,9 +67,7 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
     let ratio = a.ratio.parse().map_err(|e| anyhow::anyhow!("--ratio: {e}"))?;
     let count = a.cluster_count.parse().map_err(|e| anyhow::anyhow!("--cluster-count: {e}"))?;
     let run = match &a.run_id {
-        Some(s) => Some(proto::wire::RunId(
-            u128::from_str_radix(s.trim(), 16).map_err(|e| anyhow::anyhow!("--run-id '{s}' is not 32 hex digits: {e}"))?,
-        )),
+        Some(s) => Some(s.parse::<proto::wire::RunId>().map_err(|e| anyhow::anyhow!("--run-id: {e}"))?),
         None => None,
     };
     let opts = clusterer::service::ClustererOptions {

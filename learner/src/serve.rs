@@ -42,8 +42,7 @@ fn run_id(out: &Path, resume: bool) -> anyhow::Result<RunId> {
     let path = out.join("run_id");
     if resume {
         if let Ok(text) = std::fs::read_to_string(&path) {
-            let id = u128::from_str_radix(text.trim(), 16).with_context(|| format!("{} is not a run id", path.display()))?;
-            return Ok(RunId(id));
+            return text.parse().map_err(|e| anyhow::anyhow!("{}: {e}", path.display()));
         }
     }
     let id = RunId(rand::random::<u128>());

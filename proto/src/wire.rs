@@ -28,6 +28,15 @@ impl std::fmt::Display for RunId {
     }
 }
 
+impl std::str::FromStr for RunId {
+    type Err = String;
+
+    /// 32 hex digits, as [`RunId`]'s `Display` writes them (surrounding whitespace allowed).
+    fn from_str(s: &str) -> Result<Self, String> {
+        u128::from_str_radix(s.trim(), 16).map(RunId).map_err(|e| format!("'{}' is not a run id (32 hex digits): {e}", s.trim()))
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub enum Role {
     Learner,

@@ -221,7 +221,7 @@ fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted(
         fail("the learner never published weights", &[&l, &a]);
     }
     let id = std::fs::read_to_string(out.join("run_id")).expect("run_id written");
-    let run = proto::wire::RunId(u128::from_str_radix(id.trim(), 16).expect("hex run id"));
+    let run: proto::wire::RunId = id.parse().expect("run_id holds a run id");
     let session = proto::bus::open(&proto::bus::Link::Connect(vec![net.endpoint.clone()]), None).expect("injector session");
     let keys = [
         proto::keys::transitions(run, 77),

@@ -103,3 +103,10 @@ fn random_bytes_and_huge_length_claims_never_panic() {
     let big = vec![0u8; MAX_FRAME + 1];
     assert_eq!(decode(&big, None), Err(WireError::Oversized { len: MAX_FRAME + 1 }));
 }
+
+#[test]
+fn run_ids_print_and_parse_back() {
+    assert_eq!(RUN.to_string().parse::<RunId>(), Ok(RUN));
+    assert_eq!(format!(" {RUN}\n").parse::<RunId>(), Ok(RUN));
+    assert!("not-hex".parse::<RunId>().is_err());
+}
