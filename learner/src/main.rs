@@ -30,7 +30,8 @@ enum Command {
     },
     /// Roll a trained policy out deterministically into a Minari dataset (expert data).
     Record {
-        /// A run folder (holds checkpoint/, net_spec.json, config.toml).
+        /// A run folder (holds checkpoint/, net_spec.json, config.toml), or a dataset's policy/
+        /// folder (weights.safetensors beside them).
         #[arg(long)]
         run: PathBuf,
         #[arg(long, default_value_t = 20)]
@@ -364,7 +365,11 @@ fn record(run: &std::path::Path, episodes: u32, seed: u64, out: &std::path::Path
         &std::fs::read_to_string(&spec_path).with_context(|| format!("cannot read {}", spec_path.display()))?,
     )
     .with_context(|| format!("{} is malformed", spec_path.display()))?;
-    let wpath = run.join("checkpoint/weights.safetensors");
+    // A dataset's policy/ keeps only the weights, beside the spec, so that it can be recorded again.
+    let wpath = [run.join("checkpoint/weights.safetensors"), run.join("weights.safetensors")]
+        .into_iter()
+        .find(|p| p.is_file())
+        .with_context(|| format!("{}: no checkpoint/weights.safetensors or weights.safetensors", run.display()))?;
     let weights: proto::nets::Weights = candle_core::safetensors::load(&wpath, &candle_core::Device::Cpu)
         .with_context(|| format!("cannot load {}", wpath.display()))?
         .into_iter()
