@@ -8,6 +8,8 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 scripts/setup-deps.sh --oracle
+# Formatting first: it takes a second, and rustfmt.toml is the house style.
+cargo fmt --all -- --check || { echo "cargo fmt --all would reformat the files above" >&2; exit 1; }
 log=$(mktemp)
 set +e
 cargo test --workspace --release --locked "$@" 2>&1 | tee "$log"

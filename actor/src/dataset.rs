@@ -252,7 +252,11 @@ fn columns(shape: &[usize], file: &Path, field: &str) -> Result<usize, DatasetEr
     match shape {
         [_, d] => Ok(*d),
         [_] => Ok(1),
-        _ => Err(DatasetError::Field { file: file.to_path_buf(), field: field.into(), what: format!("has shape {shape:?}, expected 2-D") }),
+        _ => Err(DatasetError::Field {
+            file: file.to_path_buf(),
+            field: field.into(),
+            what: format!("has shape {shape:?}, expected 2-D"),
+        }),
     }
 }
 
@@ -269,14 +273,24 @@ fn read_minari(h5: &hdf5::File, file: &Path, names: &[String]) -> Result<Dataset
         let (rewards, _) = read_f64(&g, file, "rewards", &prefix)?;
         let terminations = read_flags(&g, file, "terminations", &prefix)?;
         let truncations = read_flags(&g, file, "truncations", &prefix)?;
-        let (od, ad) = (columns(&oshape, file, &format!("{prefix}observations"))?, columns(&ashape, file, &format!("{prefix}actions"))?);
+        let (od, ad) =
+            (columns(&oshape, file, &format!("{prefix}observations"))?, columns(&ashape, file, &format!("{prefix}actions"))?);
         let t = rewards.len();
-        let field_err = |field: &str, what: String| DatasetError::Field { file: file.to_path_buf(), field: format!("{prefix}{field}"), what };
+        let field_err =
+            |field: &str, what: String| DatasetError::Field { file: file.to_path_buf(), field: format!("{prefix}{field}"), what };
         if oshape[0] != t + 1 {
             return Err(field_err("observations", format!("has {} rows for {t} steps (needs {})", oshape[0], t + 1)));
         }
         if ashape[0] != t || terminations.len() != t || truncations.len() != t {
-            return Err(field_err("actions", format!("{} actions / {} terminations / {} truncations for {t} rewards", ashape[0], terminations.len(), truncations.len())));
+            return Err(field_err(
+                "actions",
+                format!(
+                    "{} actions / {} terminations / {} truncations for {t} rewards",
+                    ashape[0],
+                    terminations.len(),
+                    truncations.len()
+                ),
+            ));
         }
         for (dim, seen, field) in [(od, &mut obs_dim, "observations"), (ad, &mut act_dim, "actions")] {
             match seen {
@@ -316,9 +330,15 @@ fn read_d4rl(h5: &hdf5::File, file: &Path) -> Result<Dataset, DatasetError> {
     let next = read_f64(g, file, "next_observations", "").ok();
     let (od, ad) = (columns(&oshape, file, "observations")?, columns(&ashape, file, "actions")?);
     let n = rewards.len();
-    for (field, len) in [("observations", oshape[0]), ("actions", ashape[0]), ("terminals", terminals.len()), ("timeouts", timeouts.len())] {
+    for (field, len) in
+        [("observations", oshape[0]), ("actions", ashape[0]), ("terminals", terminals.len()), ("timeouts", timeouts.len())]
+    {
         if len != n {
-            return Err(DatasetError::Field { file: file.to_path_buf(), field: field.into(), what: format!("has {len} rows, rewards has {n}") });
+            return Err(DatasetError::Field {
+                file: file.to_path_buf(),
+                field: field.into(),
+                what: format!("has {len} rows, rewards has {n}"),
+            });
         }
     }
     let mut episodes = Vec::new();

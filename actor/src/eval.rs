@@ -14,8 +14,7 @@ pub fn evaluate(env: &mut dyn Env, policy: &Policy, episodes: u32, seed: u64) ->
         let mut total = 0.0;
         loop {
             let input = Tensor::from_slice(&obs, (1, obs.len()), &Device::Cpu)?;
-            let action: Vec<f64> =
-                policy.mode(&input)?.flatten_all()?.to_vec1::<f32>()?.into_iter().map(f64::from).collect();
+            let action: Vec<f64> = policy.mode(&input)?.flatten_all()?.to_vec1::<f32>()?.into_iter().map(f64::from).collect();
             let step = env.step(&action)?;
             total += step.reward;
             if step.done() {
@@ -31,12 +30,7 @@ pub fn evaluate(env: &mut dyn Env, policy: &Policy, episodes: u32, seed: u64) ->
 
 /// Rolls `policy` out deterministically for `episodes` episodes (episode `i` from
 /// `reset(Some(seed + i))`) and keeps everything as a dataset.
-pub fn record(
-    env: &mut dyn Env,
-    policy: &Policy,
-    episodes: u32,
-    seed: u64,
-) -> anyhow::Result<crate::dataset::Dataset> {
+pub fn record(env: &mut dyn Env, policy: &Policy, episodes: u32, seed: u64) -> anyhow::Result<crate::dataset::Dataset> {
     let (obs_dim, act_dim) = (env.spec().observation.dim(), env.spec().action.dim());
     let mut out = Vec::with_capacity(episodes as usize);
     for i in 0..episodes {

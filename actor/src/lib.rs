@@ -7,6 +7,6 @@ pub mod collect;
 pub mod dataset;
 pub mod env;
 pub mod eval;
-pub mod select;
 pub mod remote;
 pub mod replay;
+pub mod select;

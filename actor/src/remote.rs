@@ -78,10 +78,15 @@ fn load_policy(w: &PolicyWeights, env: &str, want: &NetSpec) -> Result<Policy, R
         return Err(Refused::Env { got: w.env.clone(), want: env.into() });
     }
     let s = &w.spec;
-    if s.obs_dim != want.obs_dim || s.act_dim != want.act_dim || s.action_low != want.action_low || s.action_high != want.action_high {
+    if s.obs_dim != want.obs_dim
+        || s.act_dim != want.act_dim
+        || s.action_low != want.action_low
+        || s.action_high != want.action_high
+    {
         return Err(Refused::Dims { obs: s.obs_dim, act: s.act_dim, want_obs: want.obs_dim, want_act: want.act_dim });
     }
-    let tensors = candle_core::safetensors::load_buffer(&w.safetensors, &Device::Cpu).map_err(|e| Refused::Load(e.to_string()))?;
+    let tensors =
+        candle_core::safetensors::load_buffer(&w.safetensors, &Device::Cpu).map_err(|e| Refused::Load(e.to_string()))?;
     let weights: Weights = tensors.into_iter().collect();
     Policy::load(s, &weights, true).map_err(|e| Refused::Load(e.to_string()))
 }
@@ -210,23 +215,35 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))
     };
     let (s1, env_name, spec1) = (Arc::clone(&shared), opts.env.clone(), spec.clone());
-    let _weights = subscribe(keys::weights(run), "weights", Box::new(move |b| {
-        if let Body::Weights(w) = b {
-            install_weights(&s1, w, &env_name, &spec1, true);
-        }
-    }))?;
+    let _weights = subscribe(
+        keys::weights(run),
+        "weights",
+        Box::new(move |b| {
+            if let Body::Weights(w) = b {
+                install_weights(&s1, w, &env_name, &spec1, true);
+            }
+        }),
+    )?;
     let (s2, spec2) = (Arc::clone(&shared), spec.clone());
-    let _models = subscribe(keys::cluster_model(run), "cluster_model", Box::new(move |b| {
-        if let Body::ClusterModel(m) = b {
-            install_model(&s2, m, &spec2);
-        }
-    }))?;
+    let _models = subscribe(
+        keys::cluster_model(run),
+        "cluster_model",
+        Box::new(move |b| {
+            if let Body::ClusterModel(m) = b {
+                install_model(&s2, m, &spec2);
+            }
+        }),
+    )?;
     let s3 = Arc::clone(&shared);
-    let _clusterer = subscribe(format!("ss/{run}/heartbeat/clusterer/*"), "heartbeat", Box::new(move |_| {
-        if let Ok(mut s) = s3.lock() {
-            s.clusterer_seen = Some(Instant::now());
-        }
-    }))?;
+    let _clusterer = subscribe(
+        format!("ss/{run}/heartbeat/clusterer/*"),
+        "heartbeat",
+        Box::new(move |_| {
+            if let Ok(mut s) = s3.lock() {
+                s.clusterer_seen = Some(Instant::now());
+            }
+        }),
+    )?;
     let acks = bus::queue(&session, &keys::ack(run, opts.id), 1024)?;
     let sender = Sender::new(&session, run, keys::transitions(run, opts.id));
     let _beat = bus::heartbeat(&session, run, Role::Actor, opts.id);
@@ -236,7 +253,9 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
         install_weights(&shared, w, &opts.env, &spec, false);
     }
     if opts.select.mode.uses_clusters() {
-        if let Some((_, Body::ClusterModel(m))) = bus::fetch(&session, &keys::cluster_model(run), Some(run), Duration::from_millis(500)) {
+        if let Some((_, Body::ClusterModel(m))) =
+            bus::fetch(&session, &keys::cluster_model(run), Some(run), Duration::from_millis(500))
+        {
             install_model(&shared, m, &spec);
         }
     }
@@ -287,7 +306,10 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             (Some((_, p)), uses, _) => {
                 if uses {
                     if using_model != Some(false) {
-                        tracing::warn!(timeout_s = opts.model_timeout.as_secs_f64(), "no fresh cluster model; falling back to plain policy sampling");
+                        tracing::warn!(
+                            timeout_s = opts.model_timeout.as_secs_f64(),
+                            "no fresh cluster model; falling back to plain policy sampling"
+                        );
                         using_model = Some(false);
                     }
                     fallbacks += opts.envs as u64;
@@ -340,7 +362,12 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
                     metrics::counter!(tm::ACTOR_ACK_TIMEOUTS).increment(1);
                     metrics::counter!(tm::DROPPED, "key" => "transitions").increment(lost);
                     if ack_timeouts.is_power_of_two() {
-                        tracing::warn!(lost, total_dropped = dropped, "no acknowledgement from the learner in {:.1} s; counting the batches as lost", opts.ack_timeout.as_secs_f64());
+                        tracing::warn!(
+                            lost,
+                            total_dropped = dropped,
+                            "no acknowledgement from the learner in {:.1} s; counting the batches as lost",
+                            opts.ack_timeout.as_secs_f64()
+                        );
                     }
                     acked = seq;
                 }

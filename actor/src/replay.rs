@@ -41,8 +41,7 @@ pub fn replay(env_name: &str, state: &PhysicsState, actions: &Path, out: &mut im
         let action: Vec<f64> = serde_json::from_str(&line)
             .with_context(|| format!("{} line {}: expected a JSON array of numbers", actions.display(), i + 1))?;
         let step = env.step(&action).with_context(|| format!("{} line {}", actions.display(), i + 1))?;
-        let record =
-            StepRecord { obs: step.obs, reward: step.reward, terminated: step.terminated, truncated: step.truncated };
+        let record = StepRecord { obs: step.obs, reward: step.reward, terminated: step.terminated, truncated: step.truncated };
         serde_json::to_writer(&mut *out, &record)?;
         out.write_all(b"\n")?;
         steps += 1;

@@ -52,8 +52,7 @@ fn parity(env: &str) {
         .expect("run the oracle");
     assert!(status.success(), "oracle failed for {env}");
 
-    let mut cases: Vec<PathBuf> =
-        std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect();
+    let mut cases: Vec<PathBuf> = std::fs::read_dir(&dir).unwrap().map(|e| e.unwrap().path()).filter(|p| p.is_dir()).collect();
     cases.sort();
     let (mut steps, mut worst_obs, mut worst_reward, mut ends) = (0, 0.0f64, 0.0f64, 0);
     for case in &cases {

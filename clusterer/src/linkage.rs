@@ -29,10 +29,17 @@ impl Linkage {
 #[serde(rename_all = "kebab-case", tag = "rule")]
 pub enum ClusterCount {
     /// At the largest gap between successive merge heights, with `N_c` in `[min, max]`.
-    LargestGap { min: usize, max: usize },
+    LargestGap {
+        min: usize,
+        max: usize,
+    },
     /// Every merge below this height is kept.
-    Threshold { height: f64 },
-    Fixed { n: usize },
+    Threshold {
+        height: f64,
+    },
+    Fixed {
+        n: usize,
+    },
 }
 
 impl Default for ClusterCount {

@@ -119,8 +119,14 @@ fn main() -> anyhow::Result<()> {
     match command {
         Command::BenchRebuild { points, linkage, repeats } => {
             let text = std::fs::read_to_string(&points).with_context(|| format!("cannot read {}", points.display()))?;
-            let p: Points = serde_json::from_str(&text).with_context(|| format!("{} is not {{dim, points}}", points.display()))?;
-            anyhow::ensure!(p.dim > 0 && p.points.len() % p.dim == 0, "{}: points do not divide into rows of {}", points.display(), p.dim);
+            let p: Points =
+                serde_json::from_str(&text).with_context(|| format!("{} is not {{dim, points}}", points.display()))?;
+            anyhow::ensure!(
+                p.dim > 0 && p.points.len() % p.dim == 0,
+                "{}: points do not divide into rows of {}",
+                points.display(),
+                p.dim
+            );
             let (mut best_tree, mut best_km, mut best_pdist, mut k) = (f64::INFINITY, f64::INFINITY, f64::INFINITY, 0);
             for r in 0..repeats.max(1) {
                 let t = Instant::now();
@@ -136,7 +142,10 @@ fn main() -> anyhow::Result<()> {
                 std::hint::black_box(km);
             }
             let n = p.points.len() / p.dim;
-            println!("{}", serde_json::json!({"n": n, "dim": p.dim, "n_clusters": k, "tree_s": best_tree, "pdist_s": best_pdist, "kmeans_s": best_km, "total_s": best_tree + best_km}));
+            println!(
+                "{}",
+                serde_json::json!({"n": n, "dim": p.dim, "n_clusters": k, "tree_s": best_tree, "pdist_s": best_pdist, "kmeans_s": best_km, "total_s": best_tree + best_km})
+            );
         }
     }
     Ok(())

@@ -141,7 +141,10 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
             }
         }
         let ok = batch.transitions.iter().all(|t| {
-            t.obs.len() == o && t.action.len() == a && t.reward.is_finite() && t.obs.iter().chain(&t.action).all(|v| v.is_finite())
+            t.obs.len() == o
+                && t.action.len() == a
+                && t.reward.is_finite()
+                && t.obs.iter().chain(&t.action).all(|v| v.is_finite())
         });
         if !ok || buf.dim != o + a {
             tm::rejected("transitions", "shape", &format!("batch {} of actor {}", batch.seq, batch.actor_id));
@@ -168,7 +171,14 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
         metrics::histogram!(tm::CLUSTERER_REBUILD).record(took);
         metrics::gauge!(tm::CLUSTERER_CLUSTERS).set(stats.n_clusters as f64);
         metrics::gauge!(tm::CLUSTERER_EXPERT_TOP5).set(stats.expert_fraction_top5 as f64);
-        tracing::info!(version, env_steps = received, n_clusters = stats.n_clusters, rebuild_s = format!("{took:.3}"), expert_top5 = stats.expert_fraction_top5, "cluster model published");
+        tracing::info!(
+            version,
+            env_steps = received,
+            n_clusters = stats.n_clusters,
+            rebuild_s = format!("{took:.3}"),
+            expert_top5 = stats.expert_fraction_top5,
+            "cluster model published"
+        );
         let frame = wire::encode(run, &Body::ClusterModel(model))?;
         latest.set(frame.clone());
         publisher.put_raw(frame)?;

@@ -137,7 +137,8 @@ pub fn aggregate(
                 } else {
                     let (m, s) = mean_std(&v);
                     // Runs that have not reached the budget yet are left out, and said so.
-                    let partial = if v.len() < runs.len() { format!(" ({}/{} seeds)", v.len(), runs.len()) } else { String::new() };
+                    let partial =
+                        if v.len() < runs.len() { format!(" ({}/{} seeds)", v.len(), runs.len()) } else { String::new() };
                     write!(line, " {m:.0} ± {s:.0}{partial} |")?;
                     writeln!(csv_out, "{env},{label},{},{b},{m},{s}", v.len())?;
                 }

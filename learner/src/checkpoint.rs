@@ -149,12 +149,8 @@ pub fn load(run: &Path, sac: &mut Sac, replay: &mut ReplayBuffer) -> anyhow::Res
     let wpath = d.join("weights.safetensors");
     let w = load_map(&wpath)?;
     for params in [&mut sac.policy_params, &mut sac.q_params, &mut sac.target_params] {
-        params.values = params
-            .names
-            .iter()
-            .zip(&params.shapes)
-            .map(|(n, s)| take(&w, n, &wpath, s))
-            .collect::<anyhow::Result<Vec<_>>>()?;
+        params.values =
+            params.names.iter().zip(&params.shapes).map(|(n, s)| take(&w, n, &wpath, s)).collect::<anyhow::Result<Vec<_>>>()?;
     }
     let opath = d.join("optimizer.safetensors");
     let o = load_map(&opath)?;

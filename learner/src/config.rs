@@ -3,8 +3,8 @@
 
 use std::path::Path;
 
-use anyhow::{Context, bail};
 use actor::select::Exploration;
+use anyhow::{Context, bail};
 use clusterer::linkage::{ClusterCount, Linkage};
 use clusterer::ratio::Ratio;
 use proto::nets::LogStdMode;

@@ -25,9 +25,7 @@ enum Command {
     Train(TrainArgs),
     /// Run a grid of envs × configs × seeds from a TOML file, two at a time, resumable, then
     /// aggregate it (summary.md, summary.csv, one PNG per env in the grid's out folder).
-    Grid {
-        file: PathBuf,
-    },
+    Grid { file: PathBuf },
     /// Roll a trained policy out deterministically into a Minari dataset (expert data).
     Record {
         /// A run folder (holds checkpoint/, net_spec.json, config.toml), or a dataset's policy/
@@ -384,7 +382,12 @@ fn record(run: &std::path::Path, episodes: u32, seed: u64, out: &std::path::Path
     let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / returns.len().max(1) as f64).sqrt();
     let summary = serde_json::json!({"dataset_id": id, "env": cfg.env, "episodes": returns.len(), "steps": data.total_steps(), "return_mean": mean, "return_std": std, "returns": returns, "source_run": run.display().to_string()});
     std::fs::write(out.join("returns.json"), serde_json::to_vec_pretty(&summary)?)?;
-    println!("recorded {} episodes ({} steps) into {}: return {mean:.1} ± {std:.1}", returns.len(), data.total_steps(), out.display());
+    println!(
+        "recorded {} episodes ({} steps) into {}: return {mean:.1} ± {std:.1}",
+        returns.len(),
+        data.total_steps(),
+        out.display()
+    );
     Ok(())
 }
 
@@ -407,7 +410,9 @@ fn main() -> anyhow::Result<()> {
         Command::Record { run, episodes, seed, out, dataset_id } => record(&run, episodes, seed, &out, &dataset_id),
         Command::Aggregate { out, budgets, thresholds, configs } => {
             let split = |s: &String, what: &str| -> anyhow::Result<(String, String)> {
-                s.split_once('=').map(|(a, b)| (a.to_string(), b.to_string())).with_context(|| format!("{what} '{s}' is not NAME=VALUE"))
+                s.split_once('=')
+                    .map(|(a, b)| (a.to_string(), b.to_string()))
+                    .with_context(|| format!("{what} '{s}' is not NAME=VALUE"))
             };
             let configs = configs
                 .iter()

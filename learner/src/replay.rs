@@ -184,7 +184,14 @@ mod tests {
     use super::*;
 
     fn t(x: f32) -> Transition {
-        Transition { obs: vec![x; 2], action: vec![-x], reward: x, next_obs: vec![x + 1.0; 2], terminated: x > 2.0, truncated: false }
+        Transition {
+            obs: vec![x; 2],
+            action: vec![-x],
+            reward: x,
+            next_obs: vec![x + 1.0; 2],
+            terminated: x > 2.0,
+            truncated: false,
+        }
     }
 
     #[test]

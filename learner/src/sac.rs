@@ -244,8 +244,7 @@ impl Sac {
                 let yk = (mean[k] + std[k] * eps[k]).tanh();
                 y[k] = yk;
                 action[k] = yk * self.scale[j] + self.bias[j];
-                lp += -0.5 * eps[k] * eps[k] - log_std[k] - half_log_2pi
-                    - (self.scale[j] * (1.0 - yk * yk) + 1e-6).ln();
+                lp += -0.5 * eps[k] * eps[k] - log_std[k] - half_log_2pi - (self.scale[j] * (1.0 - yk * yk) + 1e-6).ln();
             }
             log_prob[r] = lp;
         }
@@ -482,15 +481,15 @@ mod tests {
         let tw = sac.target_params.weights(&dev).unwrap();
         let policy = Policy::load(spec, &pw, false).unwrap();
         let (q1, q2) = (QNet::load(spec, "q1", &qw, false).unwrap(), QNet::load(spec, "q2", &qw, false).unwrap());
-        let (q1t, q2t) =
-            (QNet::load(spec, "q1_target", &tw, false).unwrap(), QNet::load(spec, "q2_target", &tw, false).unwrap());
+        let (q1t, q2t) = (QNet::load(spec, "q1_target", &tw, false).unwrap(), QNet::load(spec, "q2_target", &tw, false).unwrap());
         let (obs, next_obs) = (t(&bt.obs, 3), t(&bt.next_obs, 3));
         let alpha = sac.alpha();
         // critic
         let next = policy.sample(&next_obs, &t(eps_next, 2)).unwrap();
-        let soft = (q1t.forward(&next_obs, &next.action).unwrap().minimum(&q2t.forward(&next_obs, &next.action).unwrap()).unwrap()
-            - (next.log_prob * alpha).unwrap())
-        .unwrap();
+        let soft =
+            (q1t.forward(&next_obs, &next.action).unwrap().minimum(&q2t.forward(&next_obs, &next.action).unwrap()).unwrap()
+                - (next.log_prob * alpha).unwrap())
+            .unwrap();
         let nd = (1.0 - t(&bt.done, 1)).unwrap();
         let target = (t(&bt.reward, 1) + (nd * soft).unwrap().affine(sac.hyper.gamma, 0.0).unwrap()).unwrap().detach();
         let act = t(&bt.action, 2);

@@ -65,7 +65,12 @@ pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions
     tracing::info!(link = ?opts.link, "learner session open");
     let mut trainer = Trainer::new(cfg.clone(), out, resume)?;
     if resume {
-        tracing::info!(step = trainer.step(), critic_updates = trainer.critic_updates(), replay = trainer.replay_len(), "resumed from the checkpoint");
+        tracing::info!(
+            step = trainer.step(),
+            critic_updates = trainer.critic_updates(),
+            replay = trainer.replay_len(),
+            "resumed from the checkpoint"
+        );
     }
     let spec = trainer.sac().spec().clone();
     let remote = Zenoh::new(&session, run, &cfg, spec, opts.publish_every)?;
@@ -215,7 +220,8 @@ impl Remote for Zenoh {
             ::metrics::histogram!(tm::LEARNER_POLICY_LAG).record(self.version.saturating_sub(batch.policy_version) as f64);
         }
         self.count_live(Some(batch.actor_id));
-        let episodes = batch.episodes.iter().map(|e| EpisodeEnd { episode_return: e.episode_return, length: e.length as u32 }).collect();
+        let episodes =
+            batch.episodes.iter().map(|e| EpisodeEnd { episode_return: e.episode_return, length: e.length as u32 }).collect();
         Ok(Some(Incoming { actor_id: batch.actor_id, seq: batch.seq, transitions: batch.transitions, episodes }))
     }
 

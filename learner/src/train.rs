@@ -68,7 +68,9 @@ pub trait Remote {
 pub enum Outcome {
     Finished,
     /// A signal asked the run to stop; a checkpoint was written at `step`.
-    Interrupted { step: u64 },
+    Interrupted {
+        step: u64,
+    },
 }
 
 pub struct Summary {
@@ -139,7 +141,6 @@ struct Selective {
     fallbacks: u64,
 }
 
-
 impl Trainer {
     /// A new run in `out`, or — with `resume` — the run saved there.
     pub fn new(cfg: TrainConfig, out: &Path, resume: bool) -> anyhow::Result<Self> {
@@ -190,7 +191,10 @@ impl Trainer {
                 expert,
                 model: state.as_ref().and_then(|s| s.cluster_model.clone()),
                 version: state.as_ref().map_or(0, |s| s.cluster_version),
-                cluster_rng: state.as_ref().and_then(|s| s.cluster_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_CLUSTER)),
+                cluster_rng: state
+                    .as_ref()
+                    .and_then(|s| s.cluster_rng.clone())
+                    .unwrap_or_else(|| stream(cfg.seed, STREAM_CLUSTER)),
                 select_rng: state.as_ref().and_then(|s| s.select_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_SELECT)),
                 log: CsvLog::open(&out.join("selection.csv"), &SELECTION_HEADER, keep)?,
                 last_build: None,
@@ -333,9 +337,13 @@ impl Trainer {
             }
         };
         sel.version += 1;
-        let (model, stats) =
-            clusterer::build::build(&ccfg, &members, &eta, o, sel.version, self.step, &mut sel.cluster_rng)?;
-        tracing::debug!(step = self.step, n_clusters = stats.n_clusters, rebuild_s = stats.linkage_s + stats.kmeans_s, "cluster model rebuilt");
+        let (model, stats) = clusterer::build::build(&ccfg, &members, &eta, o, sel.version, self.step, &mut sel.cluster_rng)?;
+        tracing::debug!(
+            step = self.step,
+            n_clusters = stats.n_clusters,
+            rebuild_s = stats.linkage_s + stats.kmeans_s,
+            "cluster model rebuilt"
+        );
         self.tb.scalars(
             self.step,
             &[
@@ -366,7 +374,10 @@ impl Trainer {
             sel.fallbacks.to_string(),
             sel.version.to_string(),
         ])?;
-        self.tb.scalars(step, &[("select/select_us", select_us), ("select/group_entropy", entropy), ("select/fallbacks", sel.fallbacks as f64)])?;
+        self.tb.scalars(
+            step,
+            &[("select/select_us", select_us), ("select/group_entropy", entropy), ("select/fallbacks", sel.fallbacks as f64)],
+        )?;
         (sel.selections, sel.select_s, sel.entropy_sum) = (0, 0.0, 0.0);
         Ok(())
     }
@@ -421,12 +432,8 @@ impl Trainer {
 
     fn evaluate(&mut self, wall_s: f64) -> anyhow::Result<(f64, f64)> {
         let policy = self.sac.policy()?;
-        let returns = actor::eval::evaluate(
-            self.eval_env.as_mut(),
-            &policy,
-            self.cfg.eval_episodes,
-            self.cfg.seed + EVAL_SEED_OFFSET,
-        )?;
+        let returns =
+            actor::eval::evaluate(self.eval_env.as_mut(), &policy, self.cfg.eval_episodes, self.cfg.seed + EVAL_SEED_OFFSET)?;
         let (mean, std) = mean_std(&returns);
         let min = returns.iter().copied().fold(f64::INFINITY, f64::min);
         let max = returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -450,10 +457,8 @@ impl Trainer {
             end.episode_return.to_string(),
             end.length.to_string(),
         ])?;
-        self.tb.scalars(
-            self.step,
-            &[("charts/episodic_return", end.episode_return), ("charts/episodic_length", end.length as f64)],
-        )
+        self.tb
+            .scalars(self.step, &[("charts/episodic_return", end.episode_return), ("charts/episodic_length", end.length as f64)])
     }
 
     fn log_train(&mut self, wall_s: f64, steps_per_s: f64) -> anyhow::Result<()> {
@@ -489,8 +494,7 @@ impl Trainer {
     fn local_step(&mut self) -> anyhow::Result<Incoming> {
         // A model is built as learning starts, then every `cluster_every` steps.
         let due = self.step == self.cfg.learning_starts || self.step % self.cfg.cluster_every == 0;
-        if self.cfg.exploration.uses_clusters() && self.step >= self.cfg.learning_starts && due && !self.replay.is_empty()
-        {
+        if self.cfg.exploration.uses_clusters() && self.step >= self.cfg.learning_starts && due && !self.replay.is_empty() {
             self.rebuild_clusters()?;
         }
         let action = if self.step < self.cfg.learning_starts {

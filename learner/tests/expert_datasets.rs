@@ -47,7 +47,11 @@ fn check(dir: &Path, readme: &str) {
         .lines()
         .find(|l| l.starts_with(&format!("| {env_name} |")))
         .unwrap_or_else(|| panic!("datasets/README.md has no row for {env_name}"));
-    assert!(row.contains(&as_in_readme(mean, std)), "datasets/README.md row for {env_name} must say {}: {row}", as_in_readme(mean, std));
+    assert!(
+        row.contains(&as_in_readme(mean, std)),
+        "datasets/README.md row for {env_name} must say {}: {row}",
+        as_in_readme(mean, std)
+    );
 
     // Record the first episode again from the committed policy and the same reset seed.
     let first = &data.episodes[0];

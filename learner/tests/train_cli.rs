@@ -353,7 +353,13 @@ fn expert_mix_puts_expert_rows_into_every_minibatch_and_is_checked() {
             .output()
             .unwrap()
     };
-    let q = |dir: &Path| std::fs::read_to_string(dir.join("train.csv")).unwrap().lines().map(|l| l.split(',').nth(3).unwrap_or("").to_string()).collect::<Vec<_>>();
+    let q = |dir: &Path| {
+        std::fs::read_to_string(dir.join("train.csv"))
+            .unwrap()
+            .lines()
+            .map(|l| l.split(',').nth(3).unwrap_or("").to_string())
+            .collect::<Vec<_>>()
+    };
     let d = tempdir("expert-mix");
     ok(run(&d.join("plain"), &[]));
     ok(run(&d.join("mixed"), &["--expert-mix", "0.5"]));
@@ -364,6 +370,12 @@ fn expert_mix_puts_expert_rows_into_every_minibatch_and_is_checked() {
     assert!(config.contains("expert_mix = 0.5"), "{config}");
     let bad = run(&d.join("bad"), &["--expert-mix", "1.5"]);
     assert!(!bad.status.success() && String::from_utf8_lossy(&bad.stderr).contains("expert_mix must be in [0, 1)"));
-    let none = Command::new(BIN).arg("train").args(QUICK).args(["--steps", "400", "--expert-mix", "0.5", "--out"]).arg(d.join("none")).output().unwrap();
+    let none = Command::new(BIN)
+        .arg("train")
+        .args(QUICK)
+        .args(["--steps", "400", "--expert-mix", "0.5", "--out"])
+        .arg(d.join("none"))
+        .output()
+        .unwrap();
     assert!(!none.status.success() && String::from_utf8_lossy(&none.stderr).contains("expert_mix needs --expert-dataset"));
 }

@@ -139,11 +139,11 @@ impl Sender {
 pub type Queue = zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>;
 
 pub fn queue(session: &Session, key: &str, capacity: usize) -> Result<Queue, BusError> {
-    session
-        .declare_subscriber(key)
-        .with(zenoh::handlers::FifoChannel::new(capacity))
-        .wait()
-        .map_err(|e| BusError::Declare { what: "subscriber", key: key.into(), msg: e.to_string() })
+    session.declare_subscriber(key).with(zenoh::handlers::FifoChannel::new(capacity)).wait().map_err(|e| BusError::Declare {
+        what: "subscriber",
+        key: key.into(),
+        msg: e.to_string(),
+    })
 }
 
 /// Decodes a frame that arrived on `key`, expecting a body of `kind`. Anything else — foreign,

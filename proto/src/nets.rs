@@ -192,10 +192,8 @@ impl Policy {
             })
         };
         let device = trunk.layers.first().map(|l| l.weight.device().clone()).unwrap_or(Device::Cpu);
-        let scale: Vec<f32> =
-            spec.action_low.iter().zip(&spec.action_high).map(|(l, h)| ((h - l) / 2.0) as f32).collect();
-        let bias: Vec<f32> =
-            spec.action_low.iter().zip(&spec.action_high).map(|(l, h)| ((h + l) / 2.0) as f32).collect();
+        let scale: Vec<f32> = spec.action_low.iter().zip(&spec.action_high).map(|(l, h)| ((h - l) / 2.0) as f32).collect();
+        let bias: Vec<f32> = spec.action_low.iter().zip(&spec.action_high).map(|(l, h)| ((h + l) / 2.0) as f32).collect();
         Ok(Self {
             trunk,
             mean: head("mean")?,

@@ -69,8 +69,7 @@ impl BoxSpace {
     }
 
     pub fn contains(&self, x: &[f64]) -> bool {
-        x.len() == self.dim()
-            && x.iter().zip(&self.low).zip(&self.high).all(|((&v, &l), &h)| l <= v && v <= h)
+        x.len() == self.dim() && x.iter().zip(&self.low).zip(&self.high).all(|((&v, &l), &h)| l <= v && v <= h)
     }
 }
 

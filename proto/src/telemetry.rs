@@ -59,7 +59,11 @@ fn describe() {
     describe_gauge!(LEARNER_EVAL, "Mean return of the latest evaluation");
     describe_counter!(ACTOR_ENV_STEPS, "Env steps taken by this actor");
     describe_counter!(ACTOR_BATCHES, "Transition batches sent");
-    describe_histogram!(ACTOR_WEIGHTS_LATENCY, Unit::Seconds, "Time from the learner publishing weights to this actor holding them");
+    describe_histogram!(
+        ACTOR_WEIGHTS_LATENCY,
+        Unit::Seconds,
+        "Time from the learner publishing weights to this actor holding them"
+    );
     describe_gauge!(ACTOR_VERSION, "Policy version the actor acts with");
     describe_gauge!(ACTOR_UNACKED, "Batches sent but not yet acknowledged by the learner");
     describe_histogram!(ACTOR_THROTTLED, Unit::Seconds, "Each wait of the actor for the learner to catch up (sum: total)");

@@ -13,7 +13,11 @@ pub fn bin(name: &str) -> PathBuf {
     // target/<profile>/deps/<test> → target/<profile>/<name>
     let dir = exe.parent().and_then(Path::parent).expect("the test binary lives in target/<profile>/deps");
     let path = dir.join(name);
-    assert!(path.is_file(), "{} is missing: run the suite with `cargo test --workspace` so every binary is built", path.display());
+    assert!(
+        path.is_file(),
+        "{} is missing: run the suite with `cargo test --workspace` so every binary is built",
+        path.display()
+    );
     path
 }
 

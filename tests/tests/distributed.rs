@@ -72,7 +72,12 @@ fn learner_clusterer_and_two_actors_learn_pendulum() {
     let dir = scratch("e2e");
     let net = Net::new();
     let out = dir.join("run");
-    let mut l = learner(&dir, &net, &out, &["--steps", "10000", "--learning-starts", "1000", "--eval-every", "2500", "--eval-episodes", "10"]);
+    let mut l = learner(
+        &dir,
+        &net,
+        &out,
+        &["--steps", "10000", "--learning-starts", "1000", "--eval-every", "2500", "--eval-episodes", "10"],
+    );
     let c = clusterer(&dir, "clusterer", &net, &["--cluster-every", "1000"]);
     let a1 = actor(&dir, "actor1", &net, 1, &["--exploration", "softmax"]);
     // Two envs in lockstep in one actor process.
@@ -190,7 +195,7 @@ fn actors_fall_back_without_the_clusterer_and_use_it_again_when_it_returns() {
 
 /// Frames an attacker or a confused process could send.
 fn bad_frames(run: proto::wire::RunId) -> Vec<(&'static str, Vec<u8>)> {
-    use proto::wire::{Body, Heartbeat, RunId, Role, encode};
+    use proto::wire::{Body, Heartbeat, Role, RunId, encode};
     let hb = Body::Heartbeat(Heartbeat { role: Role::Actor, id: 99, uptime_s: 1.0 });
     let good = encode(run, &hb).expect("encodes");
     let mut old = good.clone();
@@ -215,7 +220,12 @@ fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted(
     let l = learner(&dir, &net, &out, &[&["--steps", "100000000"], FAST].concat());
     let cm = format!("127.0.0.1:{}", free_port());
     let am = format!("127.0.0.1:{}", free_port());
-    let mut c = clusterer(&dir, "clusterer", &net, &["--cluster-every", "500", "--size", "1024", "--on-policy-degree", "512", "--metrics", &cm]);
+    let mut c = clusterer(
+        &dir,
+        "clusterer",
+        &net,
+        &["--cluster-every", "500", "--size", "1024", "--on-policy-degree", "512", "--metrics", &cm],
+    );
     let mut a = actor(&dir, "actor", &net, 1, &["--exploration", "softmax", "--metrics", &am]);
     if !wait_until(Duration::from_secs(60), || learner_metric(&net, "ss_learner_weights_published_total") >= 1.0) {
         fail("the learner never published weights", &[&l, &a]);
@@ -252,7 +262,10 @@ fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted(
         }
     }
     let rejected = [scrape(&net.learner_metrics), scrape(&cm), scrape(&am)].map(|t| metric(&t, "ss_messages_rejected_total"));
-    assert!(rejected.iter().all(|&r| r > 0.0), "every process should count rejected frames (learner, clusterer, actor): {rejected:?} of {sent} sent");
+    assert!(
+        rejected.iter().all(|&r| r > 0.0),
+        "every process should count rejected frames (learner, clusterer, actor): {rejected:?} of {sent} sent"
+    );
     let learner_text = scrape(&net.learner_metrics);
     for reason in ["truncated", "foreign", "schema", "foreign_run", "oversized", "unexpected_kind"] {
         assert!(learner_text.contains(&format!("reason=\"{reason}\"")), "the learner has no rejected frame counted as {reason}");
@@ -274,7 +287,12 @@ fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted(
             .expect("promtool is installed by scripts/setup-deps.sh --oracle (Debian package prometheus)");
         std::io::Write::write_all(child.stdin.as_mut().expect("stdin"), body.as_bytes()).expect("feeding promtool");
         let out = child.wait_with_output().expect("promtool runs");
-        assert!(out.status.success(), "promtool rejects the {who}'s metrics: {}{}", String::from_utf8_lossy(&out.stdout), String::from_utf8_lossy(&out.stderr));
+        assert!(
+            out.status.success(),
+            "promtool rejects the {who}'s metrics: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
     }
 }
 
@@ -295,11 +313,31 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     let port = free_port();
     let m = format!("127.0.0.1:{}", free_port());
     let router = zdir.join("router.json5").display().to_string();
-    let args = strings(&["--listen", &format!("tls/127.0.0.1:{port}"), "--zenoh-config", &router, "--env", "pendulum-v1", "--out", &dir.join("run").display().to_string(), "--metrics", &m]);
+    let args = strings(&[
+        "--listen",
+        &format!("tls/127.0.0.1:{port}"),
+        "--zenoh-config",
+        &router,
+        "--env",
+        "pendulum-v1",
+        "--out",
+        &dir.join("run").display().to_string(),
+        "--metrics",
+        &m,
+    ]);
     let l = Proc::start(&dir, "learner", &bin("learner"), &[args, strings(&[&["--steps", "100000000"], FAST].concat())].concat());
     let join = |name: &str, endpoint: String, config: Option<&str>, wait_s: u64| {
         let stats = dir.join(format!("{name}.json"));
-        let mut a = strings(&["--env", "pendulum-v1", "--connect", &endpoint, "--max-steps", "300", "--stats-out", &stats.display().to_string()]);
+        let mut a = strings(&[
+            "--env",
+            "pendulum-v1",
+            "--connect",
+            &endpoint,
+            "--max-steps",
+            "300",
+            "--stats-out",
+            &stats.display().to_string(),
+        ]);
         if let Some(c) = config {
             a.extend(strings(&["--zenoh-config", &zdir.join(c).display().to_string()]));
         }
@@ -379,7 +417,20 @@ fn an_actor_cut_off_by_a_partition_resumes_after_it_heals_with_bounded_counted_d
     let mut cmd = std::process::Command::new("ip");
     cmd.args(["netns", "exec", n]).arg(bin("actor"));
     let far_metrics = format!("{inner}:{}", free_port());
-    let far_args = strings(&["--env", "pendulum-v1", "--connect", &far, "--id", "2", "--ack-timeout", "1", "--window", "2", "--metrics", &far_metrics.replace(inner, "0.0.0.0")]);
+    let far_args = strings(&[
+        "--env",
+        "pendulum-v1",
+        "--connect",
+        &far,
+        "--id",
+        "2",
+        "--ack-timeout",
+        "1",
+        "--window",
+        "2",
+        "--metrics",
+        &far_metrics.replace(inner, "0.0.0.0"),
+    ]);
     let mut far_actor = Proc::start_with(&dir, "actor-far", cmd, &far_args);
     let far = |name: &str| metric(&scrape(&far_metrics), name);
     let live = || learner_metric(&net, "ss_learner_live_actors");
@@ -391,7 +442,10 @@ fn an_actor_cut_off_by_a_partition_resumes_after_it_heals_with_bounded_counted_d
     // Longer than zenoh's 10 s lease, so the session really breaks and must be re-established.
     let updates = learner_metric(&net, "ss_learner_updates_total");
     std::thread::sleep(Duration::from_secs(14));
-    assert!(learner_metric(&net, "ss_learner_updates_total") > updates + 200.0, "the learner stopped training while one actor was cut off");
+    assert!(
+        learner_metric(&net, "ss_learner_updates_total") > updates + 200.0,
+        "the learner stopped training while one actor was cut off"
+    );
     assert!(sh(&format!("ip link set {n}-h up")), "cannot heal the link");
     // Acks flow again once the far actor sends batches and its drop counter stands still.
     let recovered = wait_until(Duration::from_secs(40), || {

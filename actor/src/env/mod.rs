@@ -21,8 +21,7 @@ use serde::{Deserialize, Serialize};
 pub use pendulum::Pendulum;
 
 /// The names accepted on the command line.
-pub const ENV_NAMES: [&str; 6] =
-    ["hopper-v3", "halfcheetah-v3", "walker2d-v3", "ant-v3", "reacher-v2", "pendulum-v1"];
+pub const ENV_NAMES: [&str; 6] = ["hopper-v3", "halfcheetah-v3", "walker2d-v3", "ant-v3", "reacher-v2", "pendulum-v1"];
 
 /// The RNG behind reset noise. Pcg64 is small, fast, and its state serialises for checkpoints.
 pub type EnvRng = rand_pcg::Pcg64;
@@ -39,9 +38,7 @@ pub enum EnvError {
     StateLength { env: &'static str, field: &'static str, got: usize, expected: usize },
     #[error("{env}: state field '{field}'[{index}] is {value}; state values must be finite")]
     StateNotFinite { env: &'static str, field: &'static str, index: usize, value: f64 },
-    #[error(
-        "MuJoCo library reports version {got}, this build needs {expected}: run `scripts/setup-deps.sh`"
-    )]
+    #[error("MuJoCo library reports version {got}, this build needs {expected}: run `scripts/setup-deps.sh`")]
     MujocoVersion { got: u32, expected: u32 },
     #[error("{env}: MuJoCo could not load the model: {message}")]
     Model { env: &'static str, message: String },
@@ -158,12 +155,7 @@ pub(crate) fn check_action(env: &'static str, action: &[f64], expected: usize) -
     }
 }
 
-pub(crate) fn check_state_field(
-    env: &'static str,
-    field: &'static str,
-    values: &[f64],
-    expected: usize,
-) -> Result<(), EnvError> {
+pub(crate) fn check_state_field(env: &'static str, field: &'static str, values: &[f64], expected: usize) -> Result<(), EnvError> {
     if values.len() != expected {
         return Err(EnvError::StateLength { env, field, got: values.len(), expected });
     }

@@ -45,10 +45,8 @@ impl Sim {
         // SAFETY: the first model load of the process runs this before any simulation exists,
         // and `Once` holds every other loading thread until it has finished.
         LOG_HOOK.call_once(|| unsafe { mujoco_rs::logging::set_log_handler(route_mujoco_log) });
-        let model = MjModel::from_xml_string(xml)
-            .map_err(|e| EnvError::Model { env, message: e.to_string() })?;
-        let data = MjData::try_new(Box::new(model))
-            .map_err(|e| EnvError::Model { env, message: e.to_string() })?;
+        let model = MjModel::from_xml_string(xml).map_err(|e| EnvError::Model { env, message: e.to_string() })?;
+        let data = MjData::try_new(Box::new(model)).map_err(|e| EnvError::Model { env, message: e.to_string() })?;
         let init_qpos = data.qpos().to_vec();
         let init_qvel = data.qvel().to_vec();
         Ok(Self { data, init_qpos, init_qvel, post_constraint })
@@ -152,12 +150,7 @@ pub(crate) trait Task: Sized + Send + 'static {
     fn reset_state(&self, sim: &Sim, rng: &mut EnvRng) -> PhysicsState;
 
     /// Steps the physics with `action` and returns `(reward, terminated)`, filling `info`.
-    fn step(
-        &mut self,
-        sim: &mut Sim,
-        action: &[f64],
-        info: &mut Vec<(&'static str, f64)>,
-    ) -> (f64, bool);
+    fn step(&mut self, sim: &mut Sim, action: &[f64], info: &mut Vec<(&'static str, f64)>) -> (f64, bool);
 
     fn observe(&self, sim: &Sim, obs: &mut [f64]);
 }
@@ -178,15 +171,8 @@ impl<T: Task> MujocoEnv<T> {
         let sim = Sim::load(T::ID, T::XML, T::POST_CONSTRAINT)?;
         let task = T::new(&sim)?;
         let spec = super::spec(T::ID, T::OBS_DIM, sim.action_space(), T::MAX_EPISODE_STEPS);
-        let mut env = Self {
-            sim,
-            task,
-            spec,
-            rng: super::new_rng(),
-            obs: vec![0.0; T::OBS_DIM],
-            info: Vec::with_capacity(16),
-            elapsed: 0,
-        };
+        let mut env =
+            Self { sim, task, spec, rng: super::new_rng(), obs: vec![0.0; T::OBS_DIM], info: Vec::with_capacity(16), elapsed: 0 };
         env.task.observe(&env.sim, &mut env.obs);
         Ok(env)
     }
@@ -215,13 +201,7 @@ impl<T: Task> Env for MujocoEnv<T> {
         let (reward, terminated) = self.task.step(&mut self.sim, action, &mut self.info);
         self.task.observe(&self.sim, &mut self.obs);
         self.elapsed += 1;
-        Ok(Step {
-            obs: &self.obs,
-            reward,
-            terminated,
-            truncated: self.elapsed >= self.spec.max_episode_steps,
-            info: &self.info,
-        })
+        Ok(Step { obs: &self.obs, reward, terminated, truncated: self.elapsed >= self.spec.max_episode_steps, info: &self.info })
     }
 
     fn state(&self) -> PhysicsState {

@@ -37,26 +37,15 @@ impl Pendulum {
         let observation =
             BoxSpace::new(vec![-1.0, -1.0, -MAX_SPEED], vec![1.0, 1.0, MAX_SPEED]).expect("constant bounds are ordered");
         let spec = EnvSpec { id: ID.to_string(), observation, action, max_episode_steps: 200 };
-        let mut env = Self {
-            spec,
-            rng: super::new_rng(),
-            theta: 0.0,
-            theta_dot: 0.0,
-            obs: [0.0; 3],
-            info: [("torque", 0.0)],
-            elapsed: 0,
-        };
+        let mut env =
+            Self { spec, rng: super::new_rng(), theta: 0.0, theta_dot: 0.0, obs: [0.0; 3], info: [("torque", 0.0)], elapsed: 0 };
         env.observe();
         env
     }
 
     /// gymnasium returns float32 observations; round the same way so values match exactly.
     fn observe(&mut self) {
-        self.obs = [
-            self.theta.cos() as f32 as f64,
-            self.theta.sin() as f32 as f64,
-            self.theta_dot as f32 as f64,
-        ];
+        self.obs = [self.theta.cos() as f32 as f64, self.theta.sin() as f32 as f64, self.theta_dot as f32 as f64];
     }
 }
 

@@ -63,7 +63,10 @@ fn rejects_missing_misshapen_and_nan_weights() {
     assert!(matches!(QNet::load(&spec, "q1", &w, true), Err(NetError::NotFinite(_))));
     let q = QNet::load(&spec, "q1", &weights(&spec, "q1"), true).unwrap();
     let out = q
-        .forward(&Tensor::zeros((4, 3), DType::F32, &Device::Cpu).unwrap(), &Tensor::zeros((4, 2), DType::F32, &Device::Cpu).unwrap())
+        .forward(
+            &Tensor::zeros((4, 3), DType::F32, &Device::Cpu).unwrap(),
+            &Tensor::zeros((4, 2), DType::F32, &Device::Cpu).unwrap(),
+        )
         .unwrap();
     assert_eq!(out.dims(), &[4, 1]);
 }

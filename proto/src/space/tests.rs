@@ -2,18 +2,9 @@ use super::*;
 
 #[test]
 fn rejects_inverted_and_nan_bounds() {
-    assert_eq!(
-        BoxSpace::new(vec![0.0, 1.0], vec![1.0, 0.0]),
-        Err(SpaceError::BadBound { index: 1, low: 1.0, high: 0.0 })
-    );
-    assert!(matches!(
-        BoxSpace::new(vec![f64::NAN], vec![1.0]),
-        Err(SpaceError::BadBound { index: 0, .. })
-    ));
-    assert_eq!(
-        BoxSpace::new(vec![0.0], vec![]),
-        Err(SpaceError::LengthMismatch { low: 1, high: 0 })
-    );
+    assert_eq!(BoxSpace::new(vec![0.0, 1.0], vec![1.0, 0.0]), Err(SpaceError::BadBound { index: 1, low: 1.0, high: 0.0 }));
+    assert!(matches!(BoxSpace::new(vec![f64::NAN], vec![1.0]), Err(SpaceError::BadBound { index: 0, .. })));
+    assert_eq!(BoxSpace::new(vec![0.0], vec![]), Err(SpaceError::LengthMismatch { low: 1, high: 0 }));
 }
 
 #[test]
