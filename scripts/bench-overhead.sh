@@ -3,7 +3,8 @@
 # of them with updates) with plain SAC sampling and with each selection mode, timed by the CPU
 # seconds the process used (user + sys), which other jobs on the machine do not inflate the way
 # they inflate wall time. Usage: scripts/bench-overhead.sh [ENV] [STEPS]
-# Writes results/bench-overhead.csv and prints a markdown table.
+# Appends to results/bench-overhead.csv (with the time and the load average, since other jobs
+# still add some cache contention) and prints a markdown table.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -23,7 +24,7 @@ declare -A modes=(
 )
 mkdir -p results
 out=results/bench-overhead.csv
-echo "env,steps,mode,cpu_s,cpu_ms_per_step,overhead_vs_sac" > "$out"
+[ -f "$out" ] || echo "date,load1,env,steps,mode,cpu_s,cpu_ms_per_step,overhead_vs_sac" > "$out"
 printf '| mode | CPU s (%s steps) | ms / step | vs SAC |\n|---|---|---|---|\n' "$steps"
 base=""
 for mode in sac ss-112-softmax ss-112-argmax-group argmax-q; do
@@ -33,7 +34,7 @@ for mode in sac ss-112-softmax ss-112-argmax-group argmax-q; do
   cpu=$(awk '{ print $1 + $2 }' "$tmp/$mode.time")
   base=${base:-$cpu}
   row=$(awk -v c="$cpu" -v b="$base" -v n="$steps" 'BEGIN { printf "%.1f,%.3f,%+.1f%%", c, 1000 * c / n, 100 * (c - b) / b }')
-  echo "$env,$steps,$mode,$row" >> "$out"
+  echo "$(date -u +%FT%TZ),$(cut -d' ' -f1 /proc/loadavg),$env,$steps,$mode,$row" >> "$out"
   IFS=, read -r c ms pct <<< "$row"
   echo "| $mode | $c | $ms | $pct |"
 done

@@ -163,8 +163,13 @@ impl Dataset {
                 g.new_attr::<i64>().create("seed").and_then(|a| a.write_scalar(&(seed as i64))).map_err(h5err)?;
             }
             let t = e.len();
+            // Compressed (one chunk per episode) because ant's observations are mostly contact-force
+            // columns that stay zero; readers (h5py, Minari) decompress transparently.
             g.new_dataset::<f64>()
                 .shape((t + 1, self.obs_dim))
+                .chunk((t + 1, self.obs_dim))
+                .shuffle()
+                .deflate(4)
                 .create("observations")
                 .and_then(|d| d.write_raw(e.observations.as_slice()))
                 .map_err(h5err)?;
