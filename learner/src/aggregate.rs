@@ -76,14 +76,21 @@ fn at_budget(run: &Run, budget: f64) -> Option<f64> {
     run.rows.iter().rev().find(|r| r.0 <= budget).map(|r| r.2)
 }
 
-/// Mean curve over seeds at the steps every seed evaluated.
+/// Mean curve over seeds: at each evaluated step, over the seeds that have got that far, so a run
+/// still going counts as far as it got (as at the budgets). A step that some seed went past without
+/// evaluating there (the extra evaluation a stop adds) is left out rather than drawn from a subset.
 fn mean_curve(runs: &[Run]) -> Vec<(f64, f64, f64)> {
-    let Some(first) = runs.first() else { return Vec::new() };
-    first
-        .rows
-        .iter()
-        .filter_map(|&(step, _, _)| {
-            let v: Option<Vec<f64>> = runs.iter().map(|r| r.rows.iter().find(|x| x.0 == step).map(|x| x.2)).collect();
+    let mut steps: Vec<f64> = runs.iter().flat_map(|r| r.rows.iter().map(|x| x.0)).collect();
+    steps.sort_by(f64::total_cmp);
+    steps.dedup();
+    steps
+        .into_iter()
+        .filter_map(|step| {
+            let v: Option<Vec<f64>> = runs
+                .iter()
+                .filter(|r| r.rows.last().is_some_and(|l| l.0 >= step))
+                .map(|r| r.rows.iter().find(|x| x.0 == step).map(|x| x.2))
+                .collect();
             v.map(|v| {
                 let (m, s) = mean_std(&v);
                 (step, m, s)
@@ -191,5 +198,13 @@ mod tests {
         assert_eq!(at_budget(&done, 75_000.0), Some(100.0));
         assert_eq!(at_budget(&going, 25_000.0), Some(300.0));
         assert_eq!(at_budget(&going, 100_000.0), None);
+    }
+
+    #[test]
+    fn the_curve_follows_a_run_still_going_and_skips_one_off_evaluations() {
+        let done = Run { rows: vec![(5_000.0, 1.0, 10.0), (10_000.0, 2.0, 20.0), (15_000.0, 3.0, 30.0)] };
+        let going = Run { rows: vec![(5_000.0, 1.0, 30.0), (7_300.0, 1.5, 99.0), (10_000.0, 2.0, 40.0)] };
+        let curve = mean_curve(&[done, going]);
+        assert_eq!(curve, vec![(5_000.0, 20.0, 10.0), (10_000.0, 30.0, 10.0), (15_000.0, 30.0, 0.0)]);
     }
 }

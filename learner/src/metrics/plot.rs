@@ -75,7 +75,13 @@ pub fn curves_png(path: &Path, title: &str, y_label: &str, curves: &[Curve]) -> 
         }
     }
     if text {
-        chart.configure_series_labels().background_style(WHITE.mix(0.8)).border_style(BLACK).draw()?;
+        // Upper left: the end of a learning curve, where the final returns are, stays visible.
+        chart
+            .configure_series_labels()
+            .position(SeriesLabelPosition::UpperLeft)
+            .background_style(WHITE.mix(0.8))
+            .border_style(BLACK)
+            .draw()?;
     }
     root.present().with_context(|| format!("cannot write {}", path.display()))?;
     Ok(())
