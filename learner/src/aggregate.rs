@@ -99,6 +99,30 @@ fn mean_curve(runs: &[Run]) -> Vec<(f64, f64, f64)> {
         .collect()
 }
 
+/// The time average of a seed's return curve (linear between evaluations) over `[lo, hi]`, from
+/// its first evaluation if that comes later; None until the run has reached `hi`. One evaluation
+/// of a noisy task says little, so the tables also give this over the last 20 % and the whole run.
+fn time_average(run: &Run, lo: f64, hi: f64) -> Option<f64> {
+    let first = run.rows.first()?.0;
+    if run.rows.last()?.0 < hi {
+        return None;
+    }
+    let lo = lo.max(first);
+    if hi <= lo {
+        return at_budget(run, hi);
+    }
+    let mut area = 0.0;
+    for w in run.rows.windows(2) {
+        let ((x0, _, y0), (x1, _, y1)) = (w[0], w[1]);
+        let (a, b) = (x0.max(lo), x1.min(hi));
+        if b > a && x1 > x0 {
+            let at = |x: f64| y0 + (y1 - y0) * (x - x0) / (x1 - x0);
+            area += (b - a) * (at(a) + at(b)) / 2.0;
+        }
+    }
+    Some(area / (hi - lo))
+}
+
 /// Steps and wall seconds at the first evaluation ≥ `threshold`, per seed (None: never).
 fn to_threshold(run: &Run, threshold: f64) -> Option<(f64, f64)> {
     run.rows.iter().find(|r| r.2 >= threshold).map(|r| (r.0, r.1))
@@ -119,7 +143,7 @@ pub fn aggregate(
         }
     }
     let mut md = String::new();
-    let mut csv_out = String::from("env,config,seeds,budget,return_mean,return_std\n");
+    let mut csv_out = String::from("env,config,seeds,statistic,budget,return_mean,return_std\n");
     for (env, cfgs) in &by_env {
         writeln!(md, "### {env}\n")?;
         let mut head = String::from("| config | seeds |");
@@ -127,6 +151,14 @@ pub fn aggregate(
         for b in budgets {
             write!(head, " return @ {}k |", b / 1000.0)?;
             rule.push_str("---|");
+        }
+        // The averages run up to the largest budget some seed has reached.
+        let last = cfgs.iter().flat_map(|(_, runs)| runs.iter().filter_map(|r| r.rows.last().map(|l| l.0))).fold(0.0, f64::max);
+        let horizon =
+            budgets.iter().copied().filter(|&b| b <= last).fold(None, |m: Option<f64>, b| Some(m.map_or(b, |m| m.max(b))));
+        if let Some(h) = horizon {
+            write!(head, " mean, last 20 % of {}k | mean, 0–{}k |", h / 1000.0, h / 1000.0)?;
+            rule.push_str("---|---|");
         }
         let threshold = thresholds.get(env);
         if let Some(t) = threshold {
@@ -147,7 +179,21 @@ pub fn aggregate(
                     let partial =
                         if v.len() < runs.len() { format!(" ({}/{} seeds)", v.len(), runs.len()) } else { String::new() };
                     write!(line, " {m:.0} ± {s:.0}{partial} |")?;
-                    writeln!(csv_out, "{env},{label},{},{b},{m},{s}", v.len())?;
+                    writeln!(csv_out, "{env},{label},{},at,{b},{m},{s}", v.len())?;
+                }
+            }
+            if let Some(h) = horizon {
+                for (statistic, lo) in [("last20", 0.8 * h), ("whole", 0.0)] {
+                    let v: Vec<f64> = runs.iter().filter_map(|r| time_average(r, lo, h)).collect();
+                    if v.is_empty() {
+                        line.push_str(" – |");
+                        continue;
+                    }
+                    let (m, s) = mean_std(&v);
+                    let partial =
+                        if v.len() < runs.len() { format!(" ({}/{} seeds)", v.len(), runs.len()) } else { String::new() };
+                    write!(line, " {m:.0} ± {s:.0}{partial} |")?;
+                    writeln!(csv_out, "{env},{label},{},{statistic},{h},{m},{s}", v.len())?;
                 }
             }
             if let Some(&t) = threshold {
@@ -198,6 +244,17 @@ mod tests {
         assert_eq!(at_budget(&done, 75_000.0), Some(100.0));
         assert_eq!(at_budget(&going, 25_000.0), Some(300.0));
         assert_eq!(at_budget(&going, 100_000.0), None);
+    }
+
+    #[test]
+    fn time_averages_integrate_the_curve_between_evaluations() {
+        let run = Run { rows: vec![(5_000.0, 0.0, 0.0), (10_000.0, 0.0, 100.0), (20_000.0, 0.0, 100.0)] };
+        // 5k–10k rises 0 → 100 (mean 50), 10k–20k stays at 100: (5 · 50 + 10 · 100) / 15.
+        assert!((time_average(&run, 0.0, 20_000.0).unwrap() - 1250.0 / 15.0).abs() < 1e-9);
+        assert_eq!(time_average(&run, 16_000.0, 20_000.0), Some(100.0));
+        // 7.5k–10k: from 50 to 100, mean 75.
+        assert!((time_average(&run, 7_500.0, 10_000.0).unwrap() - 75.0).abs() < 1e-9);
+        assert_eq!(time_average(&run, 0.0, 25_000.0), None, "not there yet");
     }
 
     #[test]
