@@ -299,6 +299,9 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
                 for (i, o) in obs.chunks_exact(obs_dim).enumerate() {
                     let cands = &candidates[i * m_c * act_dim..(i + 1) * m_c * act_dim];
                     let choice = choose(&opts.select, o, cands, act_dim, Some(m), None, &mut rng);
+                    if choice.one_cluster {
+                        metrics::counter!(tm::ACTOR_ONE_CLUSTER).increment(1);
+                    }
                     out.extend_from_slice(&cands[choice.index * act_dim..(choice.index + 1) * act_dim]);
                 }
                 out

@@ -53,6 +53,8 @@ pub struct Choice {
     pub index: usize,
     /// The probability of each group (empty for arg-max-Q).
     pub group_probs: Vec<f32>,
+    /// Every candidate fell into one cluster: the model could not tell them apart.
+    pub one_cluster: bool,
 }
 
 impl Choice {
@@ -63,19 +65,39 @@ impl Choice {
     }
 }
 
-/// softmax(z / τ) of the z-scored `values`; uniform when they are all equal.
-pub fn group_probabilities(values: &[f32], temperature: f32) -> Vec<f32> {
-    let n = values.len() as f32;
-    let mean = values.iter().sum::<f32>() / n;
-    let std = (values.iter().map(|v| (v - mean).powi(2)).sum::<f32>() / n).sqrt();
-    if !(std > 1e-12) {
-        return vec![1.0 / n; values.len()];
+/// Values closer than this (relative to their size) count as equal. Group values are means of
+/// cluster values, so groups that all drew from one cluster differ only by rounding; z-scoring
+/// that rounding would turn it into a full-strength preference.
+const TIE: f64 = 1e-6;
+
+fn all_equal(values: &[f64]) -> bool {
+    let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+    let size = values.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+    !(hi - lo > TIE * size)
+}
+
+/// softmax(z / τ) of the z-scored `values`; uniform when they are all equal (up to rounding).
+pub fn group_probabilities(values: &[f64], temperature: f32) -> Vec<f32> {
+    let n = values.len() as f64;
+    if all_equal(values) {
+        return vec![1.0 / n as f32; values.len()];
     }
-    let logits: Vec<f32> = values.iter().map(|v| (v - mean) / std / temperature).collect();
-    let max = logits.iter().copied().fold(f32::NEG_INFINITY, f32::max);
-    let e: Vec<f32> = logits.iter().map(|l| (l - max).exp()).collect();
-    let s: f32 = e.iter().sum();
-    e.into_iter().map(|x| x / s).collect()
+    let mean = values.iter().sum::<f64>() / n;
+    let std = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let logits: Vec<f64> = values.iter().map(|v| (v - mean) / std / temperature as f64).collect();
+    let max = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let e: Vec<f64> = logits.iter().map(|l| (l - max).exp()).collect();
+    let s: f64 = e.iter().sum();
+    e.into_iter().map(|x| (x / s) as f32).collect()
+}
+
+/// Probability 1 on the best value, shared evenly among values tied with it.
+fn argmax_probabilities(values: &[f64]) -> Vec<f32> {
+    let best = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let size = values.iter().fold(1.0f64, |m, v| m.max(v.abs()));
+    let tied: Vec<bool> = values.iter().map(|&v| !(best - v > TIE * size)).collect();
+    let n = tied.iter().filter(|&&t| t).count() as f32;
+    tied.into_iter().map(|t| if t { 1.0 / n } else { 0.0 }).collect()
 }
 
 fn draw(probs: &[f32], rng: &mut impl Rng) -> usize {
@@ -104,43 +126,41 @@ pub fn choose(
     match (cfg.mode, model, q_values) {
         (Exploration::ArgmaxQ, _, Some(q)) => {
             let index = q.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
-            Choice { index, group_probs: Vec::new() }
+            Choice { index, group_probs: Vec::new(), one_cluster: false }
         }
         (Exploration::Softmax | Exploration::ArgmaxGroup, Some(model), _) => {
             let mut x = Vec::with_capacity(obs.len() + act_dim);
-            let values: Vec<f32> = candidates
+            let clusters: Vec<usize> = candidates
                 .chunks_exact(act_dim)
                 .map(|a| {
                     x.clear();
                     x.extend_from_slice(obs);
                     x.extend_from_slice(a);
-                    model.value(&x)
+                    model.classify(&x)
                 })
                 .collect();
+            let one_cluster = clusters.iter().all(|&c| c == clusters[0]);
             let km = kmeans(candidates, act_dim, cfg.groups, 20, rng);
             let k = km.centroids.len() / act_dim;
-            let (mut sum, mut count) = (vec![0.0f32; k], vec![0usize; k]);
+            let (mut sum, mut count) = (vec![0.0f64; k], vec![0usize; k]);
             for (i, &g) in km.labels.iter().enumerate() {
-                sum[g] += values[i];
+                sum[g] += model.values[clusters[i]] as f64;
                 count[g] += 1;
             }
             // Groups left empty by K-means cannot be drawn.
             let live: Vec<usize> = (0..k).filter(|&g| count[g] > 0).collect();
-            let group_values: Vec<f32> = live.iter().map(|&g| sum[g] / count[g] as f32).collect();
+            let group_values: Vec<f64> = live.iter().map(|&g| sum[g] / count[g] as f64).collect();
             let probs = match cfg.mode {
                 Exploration::Softmax => group_probabilities(&group_values, cfg.temperature),
-                _ => {
-                    let best = group_values.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
-                    (0..live.len()).map(|i| if i == best { 1.0 } else { 0.0 }).collect()
-                }
+                _ => argmax_probabilities(&group_values),
             };
             let group = live[draw(&probs, rng)];
             let members: Vec<usize> = (0..m).filter(|&i| km.labels[i] == group).collect();
-            Choice { index: members[rng.random_range(0..members.len())], group_probs: probs }
+            Choice { index: members[rng.random_range(0..members.len())], group_probs: probs, one_cluster }
         }
         // Plain SAC, or a guided mode without what guides it: the first candidate is an
         // ordinary policy sample.
-        _ => Choice { index: 0, group_probs: Vec::new() },
+        _ => Choice { index: 0, group_probs: Vec::new(), one_cluster: false },
     }
 }
 
@@ -152,16 +172,16 @@ mod tests {
 
     #[test]
     fn probabilities_follow_the_formula() {
-        let v = [1.0f32, 2.0, 4.0];
-        let mean = 7.0 / 3.0;
-        let std = ((1.0f32 - mean).powi(2) + (2.0f32 - mean).powi(2) + (4.0f32 - mean).powi(2)) / 3.0;
-        let std = std.sqrt();
+        let v = [1.0f64, 2.0, 4.0];
+        let mean: f64 = 7.0 / 3.0;
+        let std = ((1.0 - mean).powi(2) + (2.0 - mean).powi(2) + (4.0 - mean).powi(2)) / 3.0;
+        let std = f64::sqrt(std);
         for tau in [0.5f32, 1.0, 3.0] {
-            let e: Vec<f32> = v.iter().map(|x| ((x - mean) / std / tau).exp()).collect();
-            let s: f32 = e.iter().sum();
+            let e: Vec<f64> = v.iter().map(|x| ((x - mean) / std / tau as f64).exp()).collect();
+            let s: f64 = e.iter().sum();
             let p = group_probabilities(&v, tau);
             for (a, b) in p.iter().zip(&e) {
-                assert!((a - b / s).abs() < 1e-6, "tau {tau}: {p:?}");
+                assert!((*a as f64 - b / s).abs() < 1e-6, "tau {tau}: {p:?}");
             }
         }
         // Scale-free: multiplying the values changes nothing.
@@ -169,6 +189,35 @@ mod tests {
         let p2 = group_probabilities(&v.map(|x| x * 1000.0), 1.0);
         assert!(p1.iter().zip(&p2).all(|(a, b)| (a - b).abs() < 1e-6));
         assert_eq!(group_probabilities(&[5.0, 5.0], 1.0), vec![0.5, 0.5]);
+    }
+
+    /// All candidates in one cluster: whatever the group sizes, the groups are equally good, and
+    /// rounding in their means must not pick one (it did while the means were summed in f32).
+    #[test]
+    fn one_cluster_gives_every_group_the_same_chance() {
+        let model = ClusterModel {
+            version: 1,
+            env_steps: 0,
+            obs_dim: 1,
+            act_dim: 1,
+            scaler: None,
+            centroids: vec![0.0, 0.0, 50.0, 50.0],
+            values: vec![0.1, 7.0],
+            expert_fraction_top5: 0.0,
+        };
+        // Groups of 7, 10 and 13 candidates near -1, 0 and 1, all nearest the first centroid.
+        let cands: Vec<f32> = (0..30).map(|i| if i < 7 { -1.0 } else if i < 17 { 0.0 } else { 1.0 } + 0.001 * i as f32).collect();
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
+        for mode in [Exploration::Softmax, Exploration::ArgmaxGroup] {
+            let cfg = SelectConfig { mode, ..SelectConfig::default() };
+            let c = choose(&cfg, &[0.0], &cands, 1, Some(&model), None, &mut rng);
+            assert!(c.one_cluster);
+            assert_eq!(c.group_probs, vec![1.0 / 3.0; 3], "{mode:?}");
+        }
+        // Rounding-sized differences are ties; real ones are not.
+        assert_eq!(group_probabilities(&[0.1, 0.1 + 1e-9, 0.1 - 1e-9], 1.0), vec![1.0 / 3.0; 3]);
+        assert!(group_probabilities(&[0.1, 0.1001, 0.1], 1.0)[1] > 0.5);
+        assert_eq!(argmax_probabilities(&[3.0, 3.0 + 1e-8, 1.0]), vec![0.5, 0.5, 0.0]);
     }
 
     /// Three candidate groups near actions -1, 0, 1; the model values them 0, 1, 2.
@@ -193,6 +242,7 @@ mod tests {
         let cfg = SelectConfig { mode: Exploration::Softmax, ..SelectConfig::default() };
         let mut rng = rand_pcg::Pcg64::seed_from_u64(0);
         let want = group_probabilities(&[0.0, 1.0, 2.0], 1.0);
+        assert!(!choose(&cfg, &[0.0], &cands, 1, Some(&model), None, &mut rng).one_cluster);
         let mut hits = [0usize; 3];
         let n = 20_000;
         for _ in 0..n {

@@ -28,7 +28,7 @@ use crate::sac::{ActorStats, CriticStats, Sac, UpdateError};
 
 pub const EVAL_HEADER: [&str; 6] = ["step", "wall_s", "return_mean", "return_std", "return_min", "return_max"];
 pub const EPISODE_HEADER: [&str; 4] = ["step", "wall_s", "return", "length"];
-pub const SELECTION_HEADER: [&str; 9] = [
+pub const SELECTION_HEADER: [&str; 10] = [
     "step",
     "wall_s",
     "n_clusters",
@@ -38,6 +38,7 @@ pub const SELECTION_HEADER: [&str; 9] = [
     "expert_fraction_top5",
     "fallbacks",
     "model_version",
+    "one_cluster_frac",
 ];
 pub const TRAIN_HEADER: [&str; 9] =
     ["step", "wall_s", "q_loss", "q_mean", "policy_loss", "entropy", "alpha", "rejected_updates", "steps_per_s"];
@@ -139,6 +140,7 @@ struct Selective {
     select_s: f64,
     entropy_sum: f64,
     fallbacks: u64,
+    one_cluster: u64,
 }
 
 impl Trainer {
@@ -202,6 +204,7 @@ impl Trainer {
                 select_s: 0.0,
                 entropy_sum: 0.0,
                 fallbacks: 0,
+                one_cluster: 0,
             }),
         };
         let mut t = Self {
@@ -313,6 +316,7 @@ impl Trainer {
         let choice = choose(&cfg, &obs, &candidates, a, sel.model.as_ref(), q.as_deref(), &mut sel.select_rng);
         sel.selections += 1;
         sel.entropy_sum += choice.entropy() as f64;
+        sel.one_cluster += u64::from(choice.one_cluster);
         sel.select_s += clock.elapsed().as_secs_f64();
         candidates[choice.index * a..(choice.index + 1) * a].to_vec()
     }
@@ -361,7 +365,7 @@ impl Trainer {
         let step = self.step;
         let Some(sel) = self.selective.as_mut() else { return Ok(()) };
         let n = sel.selections.max(1) as f64;
-        let (select_us, entropy) = (sel.select_s / n * 1e6, sel.entropy_sum / n);
+        let (select_us, entropy, one_cluster) = (sel.select_s / n * 1e6, sel.entropy_sum / n, sel.one_cluster as f64 / n);
         let b = sel.last_build.clone().unwrap_or_default();
         sel.log.row(&[
             step.to_string(),
@@ -373,12 +377,18 @@ impl Trainer {
             b.expert_fraction_top5.to_string(),
             sel.fallbacks.to_string(),
             sel.version.to_string(),
+            format!("{one_cluster:.4}"),
         ])?;
         self.tb.scalars(
             step,
-            &[("select/select_us", select_us), ("select/group_entropy", entropy), ("select/fallbacks", sel.fallbacks as f64)],
+            &[
+                ("select/select_us", select_us),
+                ("select/group_entropy", entropy),
+                ("select/fallbacks", sel.fallbacks as f64),
+                ("select/one_cluster_frac", one_cluster),
+            ],
         )?;
-        (sel.selections, sel.select_s, sel.entropy_sum) = (0, 0.0, 0.0);
+        (sel.selections, sel.select_s, sel.entropy_sum, sel.one_cluster) = (0, 0.0, 0.0, 0);
         Ok(())
     }
 

@@ -29,6 +29,7 @@ pub const ACTOR_UNACKED: &str = "ss_actor_unacked_batches";
 pub const ACTOR_THROTTLED: &str = "ss_actor_throttle_seconds";
 pub const ACTOR_ACK_TIMEOUTS: &str = "ss_actor_ack_timeouts_total";
 pub const ACTOR_FALLBACKS: &str = "ss_actor_selection_fallbacks_total";
+pub const ACTOR_ONE_CLUSTER: &str = "ss_actor_one_cluster_choices_total";
 pub const ACTOR_MODEL_VERSION: &str = "ss_actor_cluster_model_version";
 pub const ACTOR_RETURN: &str = "ss_actor_episode_return";
 
@@ -69,6 +70,10 @@ fn describe() {
     describe_histogram!(ACTOR_THROTTLED, Unit::Seconds, "Each wait of the actor for the learner to catch up (sum: total)");
     describe_counter!(ACTOR_ACK_TIMEOUTS, "Times the actor gave up waiting for an acknowledgement");
     describe_counter!(ACTOR_FALLBACKS, "Steps that fell back to plain policy sampling for want of a fresh cluster model");
+    describe_counter!(
+        ACTOR_ONE_CLUSTER,
+        "Selections whose candidates all fell into one cluster (the model could not tell them apart)"
+    );
     describe_gauge!(ACTOR_MODEL_VERSION, "Version of the cluster model in use (0: none)");
     describe_gauge!(ACTOR_RETURN, "Return of the latest finished training episode");
     describe_counter!(CLUSTERER_INGESTED, "Transitions received by the clusterer");
