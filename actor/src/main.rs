@@ -59,6 +59,9 @@ struct ServeArgs {
     groups: usize,
     #[arg(long, default_value_t = 1.0)]
     temperature: f32,
+    /// When all candidates fall into one cluster: uniform (a uniform group) or policy (its own sample).
+    #[arg(long, value_enum, default_value = "uniform")]
+    uninformed: actor::select::Uninformed,
     /// Serve Prometheus metrics on this address, e.g. 0.0.0.0:9101.
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,
@@ -100,6 +103,7 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
             candidates: a.candidates,
             groups: a.groups,
             temperature: a.temperature,
+            uninformed: a.uninformed,
         },
         metrics: a.metrics,
         max_steps: a.max_steps,

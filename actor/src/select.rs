@@ -30,6 +30,19 @@ impl Exploration {
     }
 }
 
+/// What a guided mode does when every candidate falls into one cluster, so that the model
+/// values them all the same (on hopper that is most steps: `one_cluster_frac` in selection.csv).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Uninformed {
+    /// Eq. 10 as written: equal group values, so a uniform group, then a uniform candidate in it.
+    #[default]
+    Uniform,
+    /// The plain policy sample: where the model cannot tell candidates apart, the action keeps
+    /// SAC's own distribution (a uniform group over-samples small groups, the tails of π).
+    Policy,
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct SelectConfig {
     pub mode: Exploration,
@@ -38,11 +51,12 @@ pub struct SelectConfig {
     /// K-means groups over the candidates (authors' code: 3).
     pub groups: usize,
     pub temperature: f32,
+    pub uninformed: Uninformed,
 }
 
 impl Default for SelectConfig {
     fn default() -> Self {
-        Self { mode: Exploration::Sac, candidates: 30, groups: 3, temperature: 1.0 }
+        Self { mode: Exploration::Sac, candidates: 30, groups: 3, temperature: 1.0, uninformed: Uninformed::Uniform }
     }
 }
 
@@ -140,6 +154,9 @@ pub fn choose(
                 })
                 .collect();
             let one_cluster = clusters.iter().all(|&c| c == clusters[0]);
+            if one_cluster && cfg.uninformed == Uninformed::Policy {
+                return Choice { index: 0, group_probs: Vec::new(), one_cluster };
+            }
             let km = kmeans(candidates, act_dim, cfg.groups, 20, rng);
             let k = km.centroids.len() / act_dim;
             let (mut sum, mut count) = (vec![0.0f64; k], vec![0usize; k]);
@@ -213,6 +230,10 @@ mod tests {
             let c = choose(&cfg, &[0.0], &cands, 1, Some(&model), None, &mut rng);
             assert!(c.one_cluster);
             assert_eq!(c.group_probs, vec![1.0 / 3.0; 3], "{mode:?}");
+            // Asked to, it leaves such a step to the policy: the first candidate is its own sample.
+            let cfg = SelectConfig { uninformed: Uninformed::Policy, ..cfg };
+            let c = choose(&cfg, &[0.0], &cands, 1, Some(&model), None, &mut rng);
+            assert!(c.one_cluster && c.index == 0 && c.group_probs.is_empty(), "{mode:?}: {c:?}");
         }
         // Rounding-sized differences are ties; real ones are not.
         assert_eq!(group_probabilities(&[0.1, 0.1 + 1e-9, 0.1 - 1e-9], 1.0), vec![1.0 / 3.0; 3]);
@@ -243,6 +264,12 @@ mod tests {
         let mut rng = rand_pcg::Pcg64::seed_from_u64(0);
         let want = group_probabilities(&[0.0, 1.0, 2.0], 1.0);
         assert!(!choose(&cfg, &[0.0], &cands, 1, Some(&model), None, &mut rng).one_cluster);
+        let policy = SelectConfig { uninformed: Uninformed::Policy, ..cfg };
+        assert_eq!(
+            choose(&policy, &[0.0], &cands, 1, Some(&model), None, &mut rng).group_probs,
+            want,
+            "informed steps are unchanged"
+        );
         let mut hits = [0usize; 3];
         let n = 20_000;
         for _ in 0..n {

@@ -74,6 +74,9 @@ pub struct TrainConfig {
     /// Softmax temperature τ over standardised group values.
     #[serde(default = "defaults::temperature")]
     pub temperature: f32,
+    /// When every candidate falls into one cluster: a uniform group (the formula) or the policy's own sample.
+    #[serde(default)]
+    pub uninformed: actor::select::Uninformed,
     /// Env steps between cluster rebuilds.
     #[serde(default = "defaults::cluster_every")]
     pub cluster_every: u64,
@@ -192,6 +195,7 @@ impl TrainConfig {
             candidates: self.candidates,
             groups: self.groups,
             temperature: self.temperature,
+            uninformed: self.uninformed,
         }
     }
 }
@@ -228,6 +232,7 @@ impl TrainConfig {
             candidates: defaults::candidates(),
             groups: defaults::groups(),
             temperature: defaults::temperature(),
+            uninformed: actor::select::Uninformed::Uniform,
             cluster_every: defaults::cluster_every(),
             cluster_size: defaults::cluster_size(),
             ratio: defaults::ratio(),

@@ -230,6 +230,11 @@ struct HyperFlags {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     temperature: Option<f32>,
+    /// When all candidates fall into one cluster: uniform (a uniform group, as Eq. 10) or policy
+    /// (the plain policy sample).
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    uninformed: Option<actor::select::Uninformed>,
     /// Env steps between cluster rebuilds.
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
