@@ -212,7 +212,10 @@ pub fn aggregate(
         writeln!(md)?;
         let curves: Vec<Curve> = curves.iter().map(|(l, p)| Curve { label: l, points: p.clone() }).collect();
         let title = format!("{env}: eval return, mean ± std over seeds");
-        plot::learning_curves(&out.join(format!("{env}.png")), &title, &curves)?;
+        // A grid stopped before its first evaluation has nothing to draw yet; its table says so.
+        if curves.iter().any(|c| !c.points.is_empty()) {
+            plot::learning_curves(&out.join(format!("{env}.png")), &title, &curves)?;
+        }
         // The paper's Fig. 4: the expert share of the five best clusters, where it was logged.
         let mut expert = Vec::new();
         for (label, dir) in configs {

@@ -20,6 +20,7 @@
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
+use std::sync::atomic::Ordering;
 use std::time::Duration;
 
 use anyhow::{Context, bail};
@@ -71,6 +72,15 @@ fn finished(dir: &Path, steps: u64) -> bool {
         .unwrap_or(false)
 }
 
+/// Asks a run to stop the way a user would, so that it writes its checkpoint first.
+fn terminate(child: &Child) {
+    let Ok(pid) = libc::pid_t::try_from(child.id()) else { return };
+    // SAFETY: kill(2) only sends a signal; the pid is our own child, not yet reaped.
+    unsafe {
+        libc::kill(pid, libc::SIGTERM);
+    }
+}
+
 fn start(bin: &Path, job: &Job) -> anyhow::Result<Child> {
     std::fs::create_dir_all(&job.dir)?;
     let log = std::fs::OpenOptions::new().create(true).append(true).open(job.dir.join("log.txt"))?;
@@ -116,8 +126,20 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
     eprintln!("grid: {total} runs, {} to do, {} at a time", queue.len(), grid.parallel);
     let mut running: Vec<(Job, Child)> = Vec::new();
     let mut failed = Vec::new();
+    // A stop (SIGINT, SIGTERM) goes on to the runs, which checkpoint; nothing new starts, and the
+    // same command later resumes them. Without this, `kill` on the grid would orphan its runs.
+    let stop = crate::train::stop_on_signals()?;
+    let mut forwarded = false;
     while !queue.is_empty() || !running.is_empty() {
-        while running.len() < grid.parallel.max(1) {
+        if stop.load(Ordering::Relaxed) && !forwarded {
+            for (job, child) in &running {
+                eprintln!("grid: stopping {}", job.dir.display());
+                terminate(child);
+            }
+            queue.clear();
+            forwarded = true;
+        }
+        while !forwarded && running.len() < grid.parallel.max(1) {
             let Some(job) = queue.pop() else { break };
             eprintln!("grid: start {}", job.dir.display());
             let child = start(&bin, &job)?;
@@ -130,6 +152,8 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
                 let (job, _) = running.swap_remove(i);
                 if status.success() && finished(&job.dir, grid.steps) {
                     eprintln!("grid: done {}", job.dir.display());
+                } else if forwarded && status.success() {
+                    eprintln!("grid: stopped {} (resumes from its checkpoint)", job.dir.display());
                 } else {
                     eprintln!("grid: FAILED {} ({status}); see its log.txt", job.dir.display());
                     failed.push(job.dir);
@@ -142,6 +166,9 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
     let configs: Vec<(String, PathBuf)> = grid.configs.keys().map(|l| (l.clone(), grid.out.join(l))).collect();
     let budgets = if grid.budgets.is_empty() { vec![grid.steps as f64] } else { grid.budgets.clone() };
     let md = crate::aggregate::aggregate(&grid.out, &configs, &budgets, &grid.thresholds)?;
+    if forwarded {
+        bail!("stopped by a signal; run `learner grid {}` again to resume\n{md}", file.display());
+    }
     if !failed.is_empty() {
         bail!("{} of {total} runs failed: {:?}\n{md}", failed.len(), failed);
     }

@@ -158,6 +158,7 @@ impl Trainer {
         if resume {
             let s = checkpoint::load(out, &mut sac, &mut replay)?;
             collector.restore(&s.collector).context("restoring the training env")?;
+            tracing::info!(step = s.step, replay = replay.len(), "resuming from the checkpoint");
             state = Some(s);
         }
         let keep = state.as_ref().map(|s| s.step);
