@@ -212,16 +212,7 @@ mod tests {
     /// rounding in their means must not pick one (it did while the means were summed in f32).
     #[test]
     fn one_cluster_gives_every_group_the_same_chance() {
-        let model = ClusterModel {
-            version: 1,
-            env_steps: 0,
-            obs_dim: 1,
-            act_dim: 1,
-            scaler: None,
-            centroids: vec![0.0, 0.0, 50.0, 50.0],
-            values: vec![0.1, 7.0],
-            expert_fraction_top5: 0.0,
-        };
+        let model = model_1d(vec![0.0, 0.0, 50.0, 50.0], vec![0.1, 7.0]);
         // Groups of 7, 10 and 13 candidates near -1, 0 and 1, all nearest the first centroid.
         let cands: Vec<f32> = (0..30).map(|i| if i < 7 { -1.0 } else if i < 17 { 0.0 } else { 1.0 } + 0.001 * i as f32).collect();
         let mut rng = rand_pcg::Pcg64::seed_from_u64(2);
@@ -241,18 +232,23 @@ mod tests {
         assert_eq!(argmax_probabilities(&[3.0, 3.0 + 1e-8, 1.0]), vec![0.5, 0.5, 0.0]);
     }
 
-    /// Three candidate groups near actions -1, 0, 1; the model values them 0, 1, 2.
-    fn setup() -> (ClusterModel, Vec<f32>) {
-        let model = ClusterModel {
+    /// A model over (1-d obs, 1-d action) points: `centroids` as (obs, action) pairs.
+    fn model_1d(centroids: Vec<f32>, values: Vec<f32>) -> ClusterModel {
+        ClusterModel {
             version: 1,
             env_steps: 0,
             obs_dim: 1,
             act_dim: 1,
             scaler: None,
-            centroids: vec![0.0, -1.0, 0.0, 0.0, 0.0, 1.0],
-            values: vec![0.0, 1.0, 2.0],
+            centroids,
+            values,
             expert_fraction_top5: 0.0,
-        };
+        }
+    }
+
+    /// Three candidate groups near actions -1, 0, 1; the model values them 0, 1, 2.
+    fn setup() -> (ClusterModel, Vec<f32>) {
+        let model = model_1d(vec![0.0, -1.0, 0.0, 0.0, 0.0, 1.0], vec![0.0, 1.0, 2.0]);
         let candidates: Vec<f32> = (0..30).map(|i| [-1.0, 0.0, 1.0][i % 3] + 0.01 * (i / 3) as f32).collect();
         (model, candidates)
     }
