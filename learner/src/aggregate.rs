@@ -128,6 +128,13 @@ fn to_threshold(run: &Run, threshold: f64) -> Option<(f64, f64)> {
     run.rows.iter().find(|r| r.2 >= threshold).map(|r| (r.0, r.1))
 }
 
+/// A table cell: mean ± std over `n` seeds; seeds that have not got there yet are left out, and
+/// said so.
+fn cell(mean: f64, std: f64, n: usize, of: usize) -> String {
+    let partial = if n < of { format!(" ({n}/{of} seeds)") } else { String::new() };
+    format!("{mean:.0} ± {std:.0}{partial}")
+}
+
 /// Writes `OUT/summary.md`, `OUT/summary.csv` and one `OUT/ENV.png` per environment; returns the markdown.
 pub fn aggregate(
     out: &Path,
@@ -154,8 +161,7 @@ pub fn aggregate(
         }
         // The averages run up to the largest budget some seed has reached.
         let last = cfgs.iter().flat_map(|(_, runs)| runs.iter().filter_map(|r| r.rows.last().map(|l| l.0))).fold(0.0, f64::max);
-        let horizon =
-            budgets.iter().copied().filter(|&b| b <= last).fold(None, |m: Option<f64>, b| Some(m.map_or(b, |m| m.max(b))));
+        let horizon = budgets.iter().copied().filter(|&b| b <= last).reduce(f64::max);
         if let Some(h) = horizon {
             write!(head, " mean, last 20 % of {}k | mean, 0–{}k |", h / 1000.0, h / 1000.0)?;
             rule.push_str("---|---|");
@@ -175,10 +181,7 @@ pub fn aggregate(
                     line.push_str(" – |");
                 } else {
                     let (m, s) = mean_std(&v);
-                    // Runs that have not reached the budget yet are left out, and said so.
-                    let partial =
-                        if v.len() < runs.len() { format!(" ({}/{} seeds)", v.len(), runs.len()) } else { String::new() };
-                    write!(line, " {m:.0} ± {s:.0}{partial} |")?;
+                    write!(line, " {} |", cell(m, s, v.len(), runs.len()))?;
                     writeln!(csv_out, "{env},{label},{},at,{b},{m},{s}", v.len())?;
                 }
             }
@@ -190,9 +193,7 @@ pub fn aggregate(
                         continue;
                     }
                     let (m, s) = mean_std(&v);
-                    let partial =
-                        if v.len() < runs.len() { format!(" ({}/{} seeds)", v.len(), runs.len()) } else { String::new() };
-                    write!(line, " {m:.0} ± {s:.0}{partial} |")?;
+                    write!(line, " {} |", cell(m, s, v.len(), runs.len()))?;
                     writeln!(csv_out, "{env},{label},{},{statistic},{h},{m},{s}", v.len())?;
                 }
             }
