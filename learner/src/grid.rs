@@ -163,7 +163,9 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
             }
         }
     }
-    let configs: Vec<(String, PathBuf)> = grid.configs.keys().map(|l| (l.clone(), grid.out.join(l))).collect();
+    // A grid stopped early may not have reached every configuration yet.
+    let configs: Vec<(String, PathBuf)> =
+        grid.configs.keys().map(|l| (l.clone(), grid.out.join(l))).filter(|(_, d)| d.is_dir()).collect();
     let budgets = if grid.budgets.is_empty() { vec![grid.steps as f64] } else { grid.budgets.clone() };
     let md = crate::aggregate::aggregate(&grid.out, &configs, &budgets, &grid.thresholds)?;
     if forwarded {
