@@ -84,16 +84,17 @@ impl Choice {
 /// that rounding would turn it into a full-strength preference.
 const TIE: f64 = 1e-6;
 
-fn all_equal(values: &[f64]) -> bool {
-    let (lo, hi) = values.iter().fold((f64::INFINITY, f64::NEG_INFINITY), |(l, h), &v| (l.min(v), h.max(v)));
+/// Which values tie with the largest, up to rounding.
+fn tied_with_best(values: &[f64]) -> Vec<bool> {
+    let best = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let size = values.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-    !(hi - lo > TIE * size)
+    values.iter().map(|&v| !(best - v > TIE * size)).collect()
 }
 
 /// softmax(z / τ) of the z-scored `values`; uniform when they are all equal (up to rounding).
 pub fn group_probabilities(values: &[f64], temperature: f32) -> Vec<f32> {
     let n = values.len() as f64;
-    if all_equal(values) {
+    if tied_with_best(values).into_iter().all(|t| t) {
         return vec![1.0 / n as f32; values.len()];
     }
     let mean = values.iter().sum::<f64>() / n;
@@ -107,9 +108,7 @@ pub fn group_probabilities(values: &[f64], temperature: f32) -> Vec<f32> {
 
 /// Probability 1 on the best value, shared evenly among values tied with it.
 fn argmax_probabilities(values: &[f64]) -> Vec<f32> {
-    let best = values.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let size = values.iter().fold(1.0f64, |m, v| m.max(v.abs()));
-    let tied: Vec<bool> = values.iter().map(|&v| !(best - v > TIE * size)).collect();
+    let tied = tied_with_best(values);
     let n = tied.iter().filter(|&&t| t).count() as f32;
     tied.into_iter().map(|t| if t { 1.0 / n } else { 0.0 }).collect()
 }
