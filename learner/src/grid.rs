@@ -64,6 +64,21 @@ fn substitute(table: &toml::Table, env: &str) -> toml::Table {
         .collect()
 }
 
+/// What `learner train --config` would make of `config`, without training: unknown keys, bad
+/// values and a missing expert dataset are all refused here.
+fn check(config: &toml::Table) -> anyhow::Result<()> {
+    let preset = match config.get("preset") {
+        Some(v) => crate::config::Preset::deserialize(v.clone()).map_err(|e| anyhow::anyhow!("preset: {e}"))?,
+        None => crate::config::Preset::Cleanrl,
+    };
+    let env = config.get("env").and_then(|v| v.as_str()).unwrap_or_default();
+    let cfg = crate::config::TrainConfig::resolve(preset, env, None, config.clone())?;
+    if let Some(path) = &cfg.expert_dataset {
+        anyhow::ensure!(path.exists(), "expert_dataset {} does not exist", path.display());
+    }
+    Ok(())
+}
+
 /// Whether `dir/eval.csv` already has its final row.
 fn finished(dir: &Path, steps: u64) -> bool {
     std::fs::read_to_string(dir.join("eval.csv"))
@@ -120,6 +135,10 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
             }
         }
     }
+    // A typo in the last configuration should not surface hours into the grid.
+    for job in &jobs {
+        check(&job.config).with_context(|| format!("{}: the run {} would fail", file.display(), job.dir.display()))?;
+    }
     let total = jobs.len();
     let mut queue: Vec<Job> = jobs.into_iter().filter(|j| !finished(&j.dir, grid.steps)).collect();
     queue.reverse();
@@ -152,7 +171,8 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
                 let (job, _) = running.swap_remove(i);
                 if status.success() && finished(&job.dir, grid.steps) {
                     eprintln!("grid: done {}", job.dir.display());
-                } else if forwarded && status.success() {
+                } else if (forwarded || stop.load(Ordering::Relaxed)) && status.success() {
+                    // Ctrl-C reaches the whole process group: a run may stop before the grid does.
                     eprintln!("grid: stopped {} (resumes from its checkpoint)", job.dir.display());
                 } else {
                     eprintln!("grid: FAILED {} ({status}); see its log.txt", job.dir.display());

@@ -11,6 +11,7 @@ pub mod checkpoint;
 pub mod config;
 pub mod fastnet;
 pub mod grid;
+pub mod lock;
 pub mod metrics;
 pub mod progress;
 pub mod replay;

@@ -124,6 +124,7 @@ pub struct Trainer {
     remote: Option<Box<dyn Remote>>,
     /// The expert data as a buffer of its own, for `expert_mix` minibatches.
     expert_replay: Option<ReplayBuffer>,
+    _lock: crate::lock::RunLock,
 }
 
 /// The state selective sampling adds to a run.
@@ -147,6 +148,8 @@ impl Trainer {
     /// A new run in `out`, or — with `resume` — the run saved there.
     pub fn new(cfg: TrainConfig, out: &Path, resume: bool) -> anyhow::Result<Self> {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
+        // Before anything in `out` is read or truncated.
+        let lock = crate::lock::RunLock::acquire(out)?;
         crate::fastnet::init_threads(cfg.threads);
         let train_env = env::make(&cfg.env)?;
         let spec = NetSpec::for_env(train_env.spec(), cfg.hidden.clone(), cfg.log_std);
@@ -212,6 +215,7 @@ impl Trainer {
             selective,
             remote: None,
             expert_replay,
+            _lock: lock,
             eval_env: env::make(&cfg.env)?,
             explore_rng: stream(cfg.seed, STREAM_EXPLORE),
             sample_rng: stream(cfg.seed, STREAM_SAMPLE),

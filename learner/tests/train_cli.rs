@@ -97,6 +97,11 @@ fn a_run_stopped_by_sigint_resumes_to_the_same_returns() {
         assert!(Instant::now() < deadline, "run made no progress");
         std::thread::sleep(Duration::from_millis(5));
     }
+    // A second learner on the same folder would truncate the CSVs under this one: refused, and
+    // the returns compared at the end show the first run was not disturbed.
+    let twin = Command::new(BIN).args(["train", "--resume"]).arg(&parts).output().unwrap();
+    let err = String::from_utf8_lossy(&twin.stderr);
+    assert!(!twin.status.success() && err.contains("in use by another learner"), "{err}");
     let status = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
     assert!(status.success());
     let out = child.wait_with_output().unwrap();
@@ -336,6 +341,25 @@ cluster_every = 200
     let again = ok(Command::new(BIN).arg("grid").arg(&file).output().unwrap());
     assert!(String::from_utf8_lossy(&again.stderr).contains("4 runs, 0 to do"));
     assert_eq!(String::from_utf8_lossy(&again.stdout), md);
+}
+
+#[test]
+fn a_grid_refuses_a_bad_configuration_before_it_starts_any_run() {
+    let d = tempdir("grid-bad");
+    let out = d.join("out");
+    let head = format!("out = \"{}\"\nsteps = 600\nenvs = [\"pendulum-v1\"]\nseeds = [1]\n[configs.a-fine]\n", out.display());
+    for (config, names) in [
+        ("[configs.z-typo]\nexploration = \"softmax\"\ntemprature = 0.5\n", "temprature"),
+        ("[configs.z-data]\nsacfd = true\nexpert_dataset = \"no/such/{env}-expert\"\n", "no/such/pendulum-v1-expert"),
+    ] {
+        let file = d.join("grid.toml");
+        std::fs::write(&file, format!("{head}{config}")).unwrap();
+        let run = Command::new(BIN).arg("grid").arg(&file).output().unwrap();
+        let err = String::from_utf8_lossy(&run.stderr);
+        assert!(!run.status.success(), "{err}");
+        assert!(err.contains(names) && err.contains("z-"), "the error names the field and the run: {err}");
+        assert!(!out.join("a-fine").exists(), "no run started before the check: {err}");
+    }
 }
 
 #[test]
