@@ -51,52 +51,102 @@ impl Default for ClusterCount {
 
 /// Euclidean distances between the rows of `points` (`n × dim`), condensed (upper triangle,
 /// row by row, as scipy's `pdist`). Computed from differences in f64, not from the
-/// `|x|² + |y|² − 2x·y` expansion, whose cancellation would move close pairs' distances; rows
-/// are split across the rayon pool, and the sum runs in four lanes so it vectorises (the order
-/// differs from scipy's by round-off only: the parity tests hold it to 1e-9).
+/// `|x|² + |y|² − 2x·y` expansion, whose cancellation would move close pairs' distances (and
+/// give duplicates a non-zero distance). Each pair's sum runs in four lanes so it vectorises (the
+/// order differs from scipy's by round-off only: the parity tests hold it to 1e-9).
 pub fn pdist(points: &[f32], dim: usize) -> Vec<f64> {
     use rayon::prelude::*;
     let n = points.len() / dim;
     let rows: Vec<f64> = points.iter().map(|&v| v as f64).collect();
     let mut out = vec![0.0; n * n.saturating_sub(1) / 2];
-    // Row i's distances start at offset(i) in the condensed vector.
-    let offset = |i: usize| i * n - i * (i + 1) / 2;
-    let mut chunks: Vec<(usize, &mut [f64])> = Vec::with_capacity(n);
+    // Blocks of BLOCK consecutive rows, each with its rows' slices of the condensed vector.
+    let mut blocks: Vec<(usize, Vec<&mut [f64]>)> = Vec::with_capacity(n / BLOCK + 1);
     let mut rest = out.as_mut_slice();
     for i in 0..n.saturating_sub(1) {
         let (head, tail) = rest.split_at_mut(n - 1 - i);
-        chunks.push((i, head));
+        match blocks.last_mut() {
+            Some((first, dsts)) if dsts.len() < BLOCK && *first + dsts.len() == i => dsts.push(head),
+            _ => blocks.push((i, vec![head])),
+        }
         rest = tail;
     }
-    debug_assert_eq!(chunks.iter().map(|c| c.1.len()).sum::<usize>(), offset(n.saturating_sub(1)));
     #[cfg(target_arch = "x86_64")]
     let avx2 = std::arch::is_x86_feature_detected!("avx2");
-    chunks.into_par_iter().with_min_len(16).for_each(|(i, dst)| {
+    blocks.into_par_iter().with_min_len(4).for_each(|(i, mut dsts)| {
         #[cfg(target_arch = "x86_64")]
         if avx2 {
             // SAFETY: the CPU was just checked to support AVX2.
-            unsafe { row_avx2(&rows, dim, i, dst) };
+            unsafe { block_avx2(&rows, dim, i, &mut dsts) };
             return;
         }
-        row(&rows, dim, i, dst);
+        block(&rows, dim, i, &mut dsts);
     });
     out
 }
 
+/// Rows per block in the AVX2 kernel: four rows share each load of a later row, and their four
+/// sums are independent chains, so the adds' latency overlaps instead of being waited on pair
+/// by pair. Intrinsics, because LLVM vectorised the auto-vectorised version across the four
+/// rows (shuffles in the inner loop) and gained nothing.
+const BLOCK: usize = 4;
+
+/// Distances from rows `i..i + dsts.len()` to every later row, into `dsts` (row `i + a`'s
+/// distance to row `j` at `dsts[a][j - i - a - 1]`).
 #[inline(always)]
-fn row(rows: &[f64], dim: usize, i: usize, dst: &mut [f64]) {
-    let a = &rows[i * dim..(i + 1) * dim];
-    for (k, d) in dst.iter_mut().enumerate() {
-        let j = i + 1 + k;
-        *d = distance(a, &rows[j * dim..(j + 1) * dim]);
+fn block(rows: &[f64], dim: usize, i: usize, dsts: &mut [&mut [f64]]) {
+    let n = rows.len() / dim;
+    let row = |r: usize| &rows[r * dim..(r + 1) * dim];
+    for (a, dst) in dsts.iter_mut().enumerate() {
+        for j in i + a + 1..n {
+            dst[j - i - a - 1] = distance(row(i + a), row(j));
+        }
     }
 }
 
-/// The same loop compiled for AVX2 (4 f64 lanes); the release build targets baseline x86-64.
+/// [`block`] with four rows at a time in AVX2 registers. Each pair's sum is formed exactly as in
+/// [`distance`] (lane `l` sums the elements `k ≡ l mod 4`, multiply then add, no FMA), so it
+/// changes no bit of the result.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn row_avx2(rows: &[f64], dim: usize, i: usize, dst: &mut [f64]) {
-    row(rows, dim, i, dst)
+fn block_avx2(rows: &[f64], dim: usize, i: usize, dsts: &mut [&mut [f64]]) {
+    use std::arch::x86_64::{_mm256_add_pd, _mm256_loadu_pd, _mm256_mul_pd, _mm256_setzero_pd, _mm256_storeu_pd, _mm256_sub_pd};
+    let b = dsts.len();
+    if b < BLOCK {
+        block(rows, dim, i, dsts);
+        return;
+    }
+    let n = rows.len() / dim;
+    let row = |r: usize| &rows[r * dim..(r + 1) * dim];
+    for a in 0..b {
+        for c in a + 1..b {
+            dsts[a][c - a - 1] = distance(row(i + a), row(i + c));
+        }
+    }
+    let x: [&[f64]; BLOCK] = std::array::from_fn(|a| row(i + a));
+    let whole = dim / 4 * 4;
+    for j in i + BLOCK..n {
+        let y = row(j);
+        let mut acc = [_mm256_setzero_pd(); BLOCK];
+        for k in (0..whole).step_by(4) {
+            // SAFETY: k + 4 <= whole <= dim, the length of `y` and of every `x[a]`.
+            let yv = unsafe { _mm256_loadu_pd(y.as_ptr().add(k)) };
+            for (acc, xa) in acc.iter_mut().zip(&x) {
+                // SAFETY: as above.
+                let d = _mm256_sub_pd(unsafe { _mm256_loadu_pd(xa.as_ptr().add(k)) }, yv);
+                *acc = _mm256_add_pd(*acc, _mm256_mul_pd(d, d));
+            }
+        }
+        for (a, acc) in acc.iter().enumerate() {
+            let mut lanes = [0.0f64; 4];
+            // SAFETY: `lanes` holds exactly four f64.
+            unsafe { _mm256_storeu_pd(lanes.as_mut_ptr(), *acc) };
+            let mut s = (lanes[0] + lanes[1]) + (lanes[2] + lanes[3]);
+            for (xk, yk) in x[a][whole..].iter().zip(&y[whole..]) {
+                s += (xk - yk) * (xk - yk);
+            }
+            dsts[a][j - i - a - 1] = s.sqrt();
+        }
+    }
 }
 
 #[inline(always)]
@@ -187,6 +237,40 @@ mod tests {
     fn pdist_is_scipy_order() {
         let d = pdist(&[0.0, 0.0, 3.0, 4.0, 6.0, 8.0], 2);
         assert_eq!(d, vec![5.0, 10.0, 5.0]);
+    }
+
+    #[test]
+    fn blocked_pdist_is_bit_identical_to_pair_by_pair() {
+        // Sizes around the block and lane widths, including duplicate rows (distance 0).
+        let mut state = 0x9e37_79b9_7f4a_7c15u64;
+        let mut next = || {
+            state ^= state << 13;
+            state ^= state >> 7;
+            state ^= state << 17;
+            (state >> 40) as f32 / (1u64 << 24) as f32 - 0.5
+        };
+        for (n, dim) in [(1, 3), (2, 1), (5, 4), (9, 7), (13, 14), (64, 119)] {
+            let mut pts: Vec<f32> = (0..n * dim).map(|_| next() * 10.0).collect();
+            if n > 3 {
+                let first: Vec<f32> = pts[..dim].to_vec();
+                pts[2 * dim..3 * dim].copy_from_slice(&first);
+            }
+            let rows: Vec<f64> = pts.iter().map(|&v| v as f64).collect();
+            let mut want = Vec::new();
+            for i in 0..n {
+                for j in i + 1..n {
+                    want.push(distance(&rows[i * dim..(i + 1) * dim], &rows[j * dim..(j + 1) * dim]));
+                }
+            }
+            let got = pdist(&pts, dim);
+            assert_eq!(got.len(), want.len(), "n = {n}");
+            for (k, (g, w)) in got.iter().zip(&want).enumerate() {
+                assert_eq!(g.to_bits(), w.to_bits(), "n = {n}, dim = {dim}, pair {k}");
+            }
+            if n > 3 {
+                assert_eq!(got[1], 0.0, "a duplicate row is at distance 0");
+            }
+        }
     }
 }
 
