@@ -104,7 +104,7 @@ pub fn draw(
 }
 
 /// What a rebuild did, for the diagnostics the paper plots.
-#[derive(Clone, Debug, Default, Serialize)]
+#[derive(Clone, Debug, Default, Serialize, Deserialize)]
 pub struct BuildStats {
     pub n_clusters: usize,
     pub linkage_s: f64,

@@ -188,12 +188,12 @@ pub fn cluster_count(heights: &[f64], rule: ClusterCount) -> usize {
         ClusterCount::Threshold { height } => n - heights.iter().filter(|&&h| h <= height).count(),
         ClusterCount::LargestGap { min, max } => {
             // Keeping the first j merges leaves n - j clusters; the gap after merge j is
-            // heights[j] - heights[j - 1].
+            // heights[j] - heights[j - 1]. One cluster (j = n - 1) has no merge above it.
             let (lo, hi) = (min.clamp(1, n), max.clamp(1, n).max(min.clamp(1, n)));
             let mut best = (hi, f64::NEG_INFINITY);
             for k in lo..=hi {
                 let j = n - k; // merges kept
-                if j == 0 || j >= n {
+                if j == 0 || j >= n - 1 {
                     continue;
                 }
                 let gap = heights[j] - heights[j - 1];
@@ -231,6 +231,10 @@ mod tests {
         assert_eq!(cluster_count(&h, ClusterCount::Threshold { height: 1.0 }), 4);
         assert_eq!(cluster_count(&h, ClusterCount::Fixed { n: 7 }), 7);
         assert_eq!(cluster_count(&h, ClusterCount::Fixed { n: 70 }), 20, "capped at the number of points");
+        // A range down to one cluster: k = 1 has no gap above it to compare, and must not panic.
+        let k = cluster_count(&h, ClusterCount::LargestGap { min: 1, max: 10 });
+        assert_eq!(k, 4, "the planted count still has the largest gap");
+        assert_eq!(cluster_count(&h, ClusterCount::LargestGap { min: 1, max: 1 }), 1);
     }
 
     #[test]

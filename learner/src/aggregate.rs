@@ -1,5 +1,5 @@
-//! Seeds → statistics: return at fixed budgets (mean ± std over seeds), env steps and wall
-//! seconds to reach a threshold, and curves with a shaded ±1 std band.
+//! Seeds → statistics: return at fixed budgets (mean ± sample std over seeds), env steps and
+//! wall seconds to reach a threshold, and curves with a shaded ±1 std band.
 //!
 //! Input layout, as `scripts/bench-learning.sh` writes it: `DIR/ENV/seed-S/eval.csv`, one `DIR`
 //! per configuration (labelled on the command line).
@@ -18,10 +18,13 @@ struct Run {
     rows: Vec<(f64, f64, f64)>,
 }
 
+/// Mean and sample standard deviation (n − 1: with 3 seeds the population formula would
+/// understate the spread by a fifth); one value has no spread to speak of and gets 0.
 fn mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len().max(1) as f64;
-    let m = v.iter().sum::<f64>() / n;
-    (m, (v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / n).sqrt())
+    let n = v.len();
+    let m = v.iter().sum::<f64>() / n.max(1) as f64;
+    let var = if n > 1 { v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64 } else { 0.0 };
+    (m, var.sqrt())
 }
 
 fn load_runs(dir: &Path) -> anyhow::Result<BTreeMap<String, Vec<Run>>> {
@@ -123,9 +126,42 @@ fn time_average(run: &Run, lo: f64, hi: f64) -> Option<f64> {
     Some(area / (hi - lo))
 }
 
-/// Steps and wall seconds at the first evaluation ≥ `threshold`, per seed (None: never).
-fn to_threshold(run: &Run, threshold: f64) -> Option<(f64, f64)> {
-    run.rows.iter().find(|r| r.2 >= threshold).map(|r| (r.0, r.1))
+/// When a seed first reached a threshold.
+#[derive(Clone, Copy, Debug, PartialEq)]
+enum Reach {
+    /// Steps and wall seconds at the first evaluation ≥ the threshold.
+    At(f64, f64),
+    /// Not by the end of the run: at least its last evaluation's steps and wall seconds.
+    Never(f64, f64),
+}
+
+/// None while the run has neither reached the threshold nor `horizon` (it may yet).
+fn to_threshold(run: &Run, threshold: f64, horizon: f64) -> Option<Reach> {
+    if let Some(r) = run.rows.iter().find(|r| r.2 >= threshold) {
+        return Some(Reach::At(r.0, r.1));
+    }
+    run.rows.last().filter(|l| l.0 >= horizon).map(|l| Reach::Never(l.0, l.1))
+}
+
+/// Steps and wall seconds to a threshold over seeds. A seed that never got there counts at the
+/// end of its run, so the mean becomes a lower bound ("≥"): averaging only the seeds that did
+/// would rank a config that fails in one seed of three ahead of one that always succeeds.
+fn threshold_cells(reaches: &[Reach], of: usize) -> (String, String) {
+    let hit = reaches.iter().filter(|r| matches!(r, Reach::At(..))).count();
+    if hit == 0 {
+        return (format!("not reached (0/{of})"), "–".into());
+    }
+    let (steps, wall): (Vec<f64>, Vec<f64>) = reaches
+        .iter()
+        .map(|r| match *r {
+            Reach::At(s, w) | Reach::Never(s, w) => (s, w),
+        })
+        .unzip();
+    let bound = if hit < reaches.len() { "≥ " } else { "" };
+    let (s, _) = mean_std(&steps);
+    let (w, _) = mean_std(&wall);
+    let going = if reaches.len() < of { format!(", {} still going", of - reaches.len()) } else { String::new() };
+    (format!("{bound}{s:.0} ({hit}/{of}{going})"), format!("{bound}{w:.0}"))
 }
 
 /// A table cell: mean ± std over `n` seeds; seeds that have not got there yet are left out, and
@@ -159,11 +195,13 @@ pub fn aggregate(
             write!(head, " return @ {}k |", b / 1000.0)?;
             rule.push_str("---|");
         }
-        // The averages run up to the largest budget some seed has reached.
+        // The averages run up to the largest budget some seed has reached, and from the first
+        // evaluation every seed has (before it there is no curve to average).
         let last = cfgs.iter().flat_map(|(_, runs)| runs.iter().filter_map(|r| r.rows.last().map(|l| l.0))).fold(0.0, f64::max);
+        let first = cfgs.iter().flat_map(|(_, runs)| runs.iter().filter_map(|r| r.rows.first().map(|f| f.0))).fold(0.0, f64::max);
         let horizon = budgets.iter().copied().filter(|&b| b <= last).reduce(f64::max);
         if let Some(h) = horizon {
-            write!(head, " mean, last 20 % of {}k | mean, 0–{}k |", h / 1000.0, h / 1000.0)?;
+            write!(head, " mean, last 20 % of {}k | mean, {}k–{}k |", h / 1000.0, first / 1000.0, h / 1000.0)?;
             rule.push_str("---|---|");
         }
         let threshold = thresholds.get(env);
@@ -186,7 +224,7 @@ pub fn aggregate(
                 }
             }
             if let Some(h) = horizon {
-                for (statistic, lo) in [("last20", 0.8 * h), ("whole", 0.0)] {
+                for (statistic, lo) in [("last20", 0.8 * h), ("whole", first)] {
                     let v: Vec<f64> = runs.iter().filter_map(|r| time_average(r, lo, h)).collect();
                     if v.is_empty() {
                         line.push_str(" – |");
@@ -198,19 +236,19 @@ pub fn aggregate(
                 }
             }
             if let Some(&t) = threshold {
-                let hits: Vec<(f64, f64)> = runs.iter().filter_map(|r| to_threshold(r, t)).collect();
-                if hits.is_empty() {
-                    line.push_str(" not reached | – |");
-                } else {
-                    let (s, _) = mean_std(&hits.iter().map(|h| h.0).collect::<Vec<_>>());
-                    let (w, _) = mean_std(&hits.iter().map(|h| h.1).collect::<Vec<_>>());
-                    write!(line, " {s:.0} ({}/{}) | {w:.0} |", hits.len(), runs.len())?;
-                }
+                let reaches: Vec<Reach> = runs.iter().filter_map(|r| to_threshold(r, t, horizon.unwrap_or(last))).collect();
+                let (steps, wall) = threshold_cells(&reaches, runs.len());
+                write!(line, " {steps} | {wall} |")?;
             }
             writeln!(md, "{line}")?;
             curves.push((label.clone(), mean_curve(runs)));
         }
         writeln!(md)?;
+        let mut notes = vec!["Mean ± sample std (n − 1) over seeds.".to_string()];
+        if threshold.is_some() {
+            notes.push("≥: a seed that never reached the threshold counts at the end of its run.".into());
+        }
+        writeln!(md, "{}\n", notes.join(" "))?;
         let curves: Vec<Curve> = curves.iter().map(|(l, p)| Curve { label: l, points: p.clone() }).collect();
         let title = format!("{env}: eval return, mean ± std over seeds");
         // A grid stopped before its first evaluation has nothing to draw yet; its table says so.
@@ -266,6 +304,30 @@ mod tests {
         let done = Run { rows: vec![(5_000.0, 1.0, 10.0), (10_000.0, 2.0, 20.0), (15_000.0, 3.0, 30.0)] };
         let going = Run { rows: vec![(5_000.0, 1.0, 30.0), (7_300.0, 1.5, 99.0), (10_000.0, 2.0, 40.0)] };
         let curve = mean_curve(&[done, going]);
-        assert_eq!(curve, vec![(5_000.0, 20.0, 10.0), (10_000.0, 30.0, 10.0), (15_000.0, 30.0, 0.0)]);
+        let s = 200f64.sqrt();
+        assert_eq!(curve, vec![(5_000.0, 20.0, s), (10_000.0, 30.0, s), (15_000.0, 30.0, 0.0)]);
+    }
+
+    #[test]
+    fn a_seed_that_never_reaches_the_threshold_counts_at_its_end() {
+        let fast = Run { rows: vec![(50_000.0, 500.0, 2500.0), (100_000.0, 1000.0, 2600.0)] };
+        let never = Run { rows: vec![(50_000.0, 500.0, 100.0), (100_000.0, 1000.0, 200.0)] };
+        let going = Run { rows: vec![(50_000.0, 500.0, 100.0)] };
+        let reach = |r: &Run| to_threshold(r, 2000.0, 100_000.0);
+        assert_eq!(reach(&fast), Some(Reach::At(50_000.0, 500.0)));
+        assert_eq!(reach(&never), Some(Reach::Never(100_000.0, 1000.0)));
+        assert_eq!(reach(&going), None, "it may still get there");
+        let cells = |runs: &[&Run]| threshold_cells(&runs.iter().filter_map(|r| reach(r)).collect::<Vec<_>>(), runs.len());
+        assert_eq!(cells(&[&fast, &fast]), ("50000 (2/2)".to_string(), "500".to_string()));
+        // One failure in two must rank behind two successes: (50k + 100k) / 2.
+        assert_eq!(cells(&[&fast, &never]), ("≥ 75000 (1/2)".to_string(), "≥ 750".to_string()));
+        assert_eq!(cells(&[&never, &going]).0, "not reached (0/2)");
+        assert_eq!(cells(&[&fast, &going]).0, "50000 (1/2, 1 still going)");
+    }
+
+    #[test]
+    fn the_spread_is_the_sample_std() {
+        assert_eq!(mean_std(&[1.0, 3.0]), (2.0, 2f64.sqrt()));
+        assert_eq!(mean_std(&[5.0]), (5.0, 0.0));
     }
 }

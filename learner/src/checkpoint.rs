@@ -47,6 +47,10 @@ pub struct LoopState {
     pub cluster_rng: Option<Rng64>,
     #[serde(default)]
     pub select_rng: Option<Rng64>,
+    /// What the last rebuild measured, so that the diagnostics after a resume describe the
+    /// restored model rather than none.
+    #[serde(default)]
+    pub cluster_stats: Option<clusterer::build::BuildStats>,
 }
 
 pub fn dir(run: &Path) -> PathBuf {

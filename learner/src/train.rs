@@ -203,7 +203,7 @@ impl Trainer {
                     .unwrap_or_else(|| stream(cfg.seed, STREAM_CLUSTER)),
                 select_rng: state.as_ref().and_then(|s| s.select_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_SELECT)),
                 log: CsvLog::open(&out.join("selection.csv"), &SELECTION_HEADER, keep)?,
-                last_build: None,
+                last_build: state.as_ref().and_then(|s| s.cluster_stats.clone()),
                 selections: 0,
                 select_s: 0.0,
                 entropy_sum: 0.0,
@@ -296,6 +296,7 @@ impl Trainer {
             cluster_version: self.selective.as_ref().map_or(0, |s| s.version),
             cluster_rng: self.selective.as_ref().map(|s| s.cluster_rng.clone()),
             select_rng: self.selective.as_ref().map(|s| s.select_rng.clone()),
+            cluster_stats: self.selective.as_ref().and_then(|s| s.last_build.clone()),
         }
     }
 

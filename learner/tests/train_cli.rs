@@ -207,8 +207,23 @@ fn selective_runs_resume_exactly_too() {
     ok(train(&parts, &first));
     ok(Command::new(BIN).args(["train", "--resume", "--steps", "1200", "--out"]).arg(&parts).output().unwrap());
     // The stop at 700 added its own final evaluation; every other row must be identical.
-    let parts: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("700,")).collect();
-    assert_eq!(parts, returns(&whole));
+    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("700,")).collect();
+    assert_eq!(resumed, returns(&whole));
+    // The diagnostics too: N_c, the expert share of the top 5 and the model version, row by row
+    // (the first row after the resume describes the restored model, not an empty one).
+    let diagnostics = |dir: &Path| -> Vec<String> {
+        let text = std::fs::read_to_string(dir.join("selection.csv")).unwrap();
+        text.lines()
+            .filter(|l| !l.starts_with("700,"))
+            .map(|l| {
+                let c: Vec<&str> = l.split(',').collect();
+                [c[0], c[2], c[6], c[8]].join(",")
+            })
+            .collect()
+    };
+    let (a, b) = (diagnostics(&whole), diagnostics(&parts));
+    assert!(a.len() > 3, "{a:?}");
+    assert_eq!(a, b);
 }
 
 #[test]

@@ -82,6 +82,7 @@ pub fn kmeans(points: &[f32], dim: usize, k: usize, max_iter: usize, rng: &mut i
     let mut labels = vec![usize::MAX; n];
     let mut iterations = 0;
     let mut inertia = 0.0;
+    let mut converged = false;
     for it in 0..max_iter.max(1) {
         iterations = it + 1;
         inertia = 0.0;
@@ -95,6 +96,7 @@ pub fn kmeans(points: &[f32], dim: usize, k: usize, max_iter: usize, rng: &mut i
             }
         }
         if !changed {
+            converged = true;
             break;
         }
         let mut sums = vec![0.0f64; k * dim];
@@ -112,6 +114,16 @@ pub fn kmeans(points: &[f32], dim: usize, k: usize, max_iter: usize, rng: &mut i
                     centroids[c * dim + j] = (sums[c * dim + j] / counts[c] as f64) as f32;
                 }
             }
+        }
+    }
+    if !converged {
+        // Out of iterations right after moving the centres: label by the centres returned, as
+        // the model will classify candidates by them.
+        inertia = 0.0;
+        for (i, label) in labels.iter_mut().enumerate() {
+            let (c, d) = nearest(&centroids, dim, row(i));
+            *label = c;
+            inertia += d as f64;
         }
     }
     KMeans { centroids, labels, inertia, iterations }

@@ -31,3 +31,19 @@ fn same_seed_same_clusters_and_k_capped_by_distinct_points() {
     let c = kmeans(&[3.0f32, 3.0, 3.0], 1, 3, 10, &mut rand_pcg::Pcg64::seed_from_u64(1));
     assert_eq!(c.centroids, vec![3.0], "one distinct point gives one cluster");
 }
+
+#[test]
+fn labels_belong_to_the_returned_centres_even_when_iterations_run_out() {
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(9);
+    let pts: Vec<f32> = (0..400).map(|_| rng.random_range(-1.0..1.0)).collect();
+    for max_iter in [1, 2, 3] {
+        let km = kmeans(&pts, 2, 6, max_iter, &mut rand_pcg::Pcg64::seed_from_u64(2));
+        let mut inertia = 0.0;
+        for (i, &label) in km.labels.iter().enumerate() {
+            let (c, d) = nearest(&km.centroids, 2, &pts[2 * i..2 * i + 2]);
+            assert_eq!(label, c, "point {i} after {max_iter} iterations");
+            inertia += d as f64;
+        }
+        assert!((km.inertia - inertia).abs() < 1e-6 * inertia.max(1.0));
+    }
+}
