@@ -168,20 +168,27 @@ fn threshold_cells(reaches: &[Reach], of: usize) -> (String, String) {
 /// said so.
 fn cell(mean: f64, std: f64, n: usize, of: usize) -> String {
     let partial = if n < of { format!(" ({n}/{of} seeds)") } else { String::new() };
-    format!("{mean:.0} ± {std:.0}{partial}")
+    // One seed has no spread to show; "± 0" would claim one.
+    let spread = if n > 1 { format!(" ± {std:.0}") } else { String::new() };
+    format!("{mean:.0}{spread}{partial}")
 }
 
-/// Writes `OUT/summary.md`, `OUT/summary.csv` and one `OUT/ENV.png` per environment; returns the markdown.
+/// Writes `OUT/summary.md`, `OUT/summary.csv` and one `OUT/ENV.png` per environment (of `envs`,
+/// or every one found if it is empty); returns the markdown.
 pub fn aggregate(
     out: &Path,
     configs: &[(String, PathBuf)],
     budgets: &[f64],
     thresholds: &BTreeMap<String, f64>,
+    envs: &[String],
 ) -> anyhow::Result<String> {
     std::fs::create_dir_all(out)?;
     let mut by_env: BTreeMap<String, Vec<(String, Vec<Run>)>> = BTreeMap::new();
     for (label, dir) in configs {
         for (env, runs) in load_runs(dir)? {
+            if !envs.is_empty() && !envs.contains(&env) {
+                continue;
+            }
             by_env.entry(env).or_default().push((label.clone(), runs));
         }
     }

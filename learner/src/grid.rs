@@ -187,7 +187,7 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
     let configs: Vec<(String, PathBuf)> =
         grid.configs.keys().map(|l| (l.clone(), grid.out.join(l))).filter(|(_, d)| d.is_dir()).collect();
     let budgets = if grid.budgets.is_empty() { vec![grid.steps as f64] } else { grid.budgets.clone() };
-    let md = crate::aggregate::aggregate(&grid.out, &configs, &budgets, &grid.thresholds)?;
+    let md = crate::aggregate::aggregate(&grid.out, &configs, &budgets, &grid.thresholds, &grid.envs)?;
     if forwarded {
         bail!("stopped by a signal; run `learner grid {}` again to resume\n{md}", file.display());
     }

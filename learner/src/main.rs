@@ -55,6 +55,9 @@ enum Command {
         /// Return thresholds, ENV=VALUE (repeatable).
         #[arg(long = "threshold")]
         thresholds: Vec<String>,
+        /// Only these envs (comma-separated; default: every env found).
+        #[arg(long, value_delimiter = ',')]
+        envs: Vec<String>,
         /// Configurations as LABEL=DIR, each DIR holding ENV/seed-*/eval.csv.
         #[arg(required = true)]
         configs: Vec<String>,
@@ -413,7 +416,7 @@ fn main() -> anyhow::Result<()> {
             Ok(())
         }
         Command::Record { run, episodes, seed, out, dataset_id } => record(&run, episodes, seed, &out, &dataset_id),
-        Command::Aggregate { out, budgets, thresholds, configs } => {
+        Command::Aggregate { out, budgets, thresholds, envs, configs } => {
             let split = |s: &String, what: &str| -> anyhow::Result<(String, String)> {
                 s.split_once('=')
                     .map(|(a, b)| (a.to_string(), b.to_string()))
@@ -430,7 +433,7 @@ fn main() -> anyhow::Result<()> {
                     Ok((env, v.parse::<f64>().with_context(|| format!("threshold '{t}': not a number"))?))
                 })
                 .collect::<anyhow::Result<_>>()?;
-            print!("{}", learner::aggregate::aggregate(&out, &configs, &budgets, &thresholds)?);
+            print!("{}", learner::aggregate::aggregate(&out, &configs, &budgets, &thresholds, &envs)?);
             Ok(())
         }
         Command::BenchUpdate { env, preset, iters, threads } => {
