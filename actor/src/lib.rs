@@ -7,6 +7,7 @@ pub mod collect;
 pub mod dataset;
 pub mod env;
 pub mod eval;
+pub mod informed;
 pub mod remote;
 pub mod replay;
 pub mod select;

@@ -67,8 +67,15 @@ pub struct Choice {
     pub index: usize,
     /// The probability of each group (empty for arg-max-Q).
     pub group_probs: Vec<f32>,
-    /// Every candidate fell into one cluster: the model could not tell them apart.
+    /// The model could not tell the candidates apart: every one fell into one cluster (centroid
+    /// values) or got the same value (neighbour values).
     pub one_cluster: bool,
+    /// The value of what was chosen: the drawn group's mean (group modes) or the candidate's
+    /// min(Q1, Q2) (arg-max-Q).
+    pub value: Option<f32>,
+    /// The standard deviation of the candidates' values at this state, in units of the std of
+    /// η over the clustering buffer: 0 when the model sees no difference between them.
+    pub value_spread: Option<f32>,
 }
 
 impl Choice {
@@ -113,6 +120,12 @@ fn argmax_probabilities(values: &[f64]) -> Vec<f32> {
     tied.into_iter().map(|t| if t { 1.0 / n } else { 0.0 }).collect()
 }
 
+fn std_dev(v: &[f32]) -> f32 {
+    let n = v.len().max(1) as f64;
+    let mean = v.iter().map(|&x| x as f64).sum::<f64>() / n;
+    (v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n).sqrt() as f32
+}
+
 fn draw(probs: &[f32], rng: &mut impl Rng) -> usize {
     let mut u = rng.random::<f32>();
     for (i, p) in probs.iter().enumerate() {
@@ -139,28 +152,33 @@ pub fn choose(
     match (cfg.mode, model, q_values) {
         (Exploration::ArgmaxQ, _, Some(q)) => {
             let index = q.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
-            Choice { index, group_probs: Vec::new(), one_cluster: false }
+            Choice { index, group_probs: Vec::new(), one_cluster: false, value: q.get(index).copied(), value_spread: None }
         }
         (Exploration::Softmax | Exploration::ArgmaxGroup, Some(model), _) => {
-            let mut x = Vec::with_capacity(obs.len() + act_dim);
-            let clusters: Vec<usize> = candidates
-                .chunks_exact(act_dim)
-                .map(|a| {
-                    x.clear();
-                    x.extend_from_slice(obs);
-                    x.extend_from_slice(a);
-                    model.classify(&x)
-                })
-                .collect();
+            let (clusters, values) = model.candidate_values(obs, candidates);
             let one_cluster = clusters.iter().all(|&c| c == clusters[0]);
-            if one_cluster && cfg.uninformed == Uninformed::Policy {
-                return Choice { index: 0, group_probs: Vec::new(), one_cluster };
+            let spread = std_dev(&values) / model.eta_std.max(f32::MIN_POSITIVE);
+            // Centroid values tie exactly when every candidate shares a cluster; neighbour values
+            // differ by action, so for them "uninformed" means every candidate valued the same.
+            let uninformed = if model.neighbours.is_some() {
+                tied_with_best(&values.iter().map(|&v| v as f64).collect::<Vec<_>>()).into_iter().all(|t| t)
+            } else {
+                one_cluster
+            };
+            if uninformed && cfg.uninformed == Uninformed::Policy {
+                return Choice {
+                    index: 0,
+                    group_probs: Vec::new(),
+                    one_cluster: uninformed,
+                    value: Some(values[0]),
+                    value_spread: Some(spread),
+                };
             }
             let km = kmeans(candidates, act_dim, cfg.groups, 20, rng);
             let k = km.centroids.len() / act_dim;
             let (mut sum, mut count) = (vec![0.0f64; k], vec![0usize; k]);
             for (i, &g) in km.labels.iter().enumerate() {
-                sum[g] += model.values[clusters[i]] as f64;
+                sum[g] += values[i] as f64;
                 count[g] += 1;
             }
             // Groups left empty by K-means cannot be drawn.
@@ -170,13 +188,20 @@ pub fn choose(
                 Exploration::Softmax => group_probabilities(&group_values, cfg.temperature),
                 _ => argmax_probabilities(&group_values),
             };
-            let group = live[draw(&probs, rng)];
+            let drawn = draw(&probs, rng);
+            let group = live[drawn];
             let members: Vec<usize> = (0..m).filter(|&i| km.labels[i] == group).collect();
-            Choice { index: members[rng.random_range(0..members.len())], group_probs: probs, one_cluster }
+            Choice {
+                index: members[rng.random_range(0..members.len())],
+                group_probs: probs,
+                one_cluster: uninformed,
+                value: Some(group_values[drawn] as f32),
+                value_spread: Some(spread),
+            }
         }
         // Plain SAC, or a guided mode without what guides it: the first candidate is an
         // ordinary policy sample.
-        _ => Choice { index: 0, group_probs: Vec::new(), one_cluster: false },
+        _ => Choice { index: 0, group_probs: Vec::new(), one_cluster: false, value: None, value_spread: None },
     }
 }
 
@@ -242,6 +267,8 @@ mod tests {
             centroids,
             values,
             expert_fraction_top5: 0.0,
+            eta_std: 1.0,
+            neighbours: None,
         }
     }
 

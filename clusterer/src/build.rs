@@ -4,12 +4,13 @@
 use std::time::Instant;
 
 use proto::cluster::kmeans::kmeans;
-use proto::cluster::{ClusterModel, Scaler, Source};
+use proto::cluster::{ClusterModel, Neighbours, Scaler, Source};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use crate::linkage::{ClusterCount, Linkage, cluster_count, merge_heights};
 use crate::ratio::Ratio;
+use crate::valuation::{ActionWeight, Valuation};
 
 /// Experience the buffer draws from: the replay (newest last) or an expert dataset.
 pub trait Pool {
@@ -31,6 +32,12 @@ pub struct ClusterConfig {
     /// Z-score every dimension over the buffer before clustering.
     pub standardize: bool,
     pub kmeans_iters: usize,
+    /// The action block's share of the distance, for clustering and classifying alike (none:
+    /// its natural share, `act_dim / dim` after z-scoring).
+    #[serde(default)]
+    pub action_weight: Option<ActionWeight>,
+    #[serde(default)]
+    pub valuation: Valuation,
 }
 
 impl Default for ClusterConfig {
@@ -43,6 +50,8 @@ impl Default for ClusterConfig {
             count: ClusterCount::default(),
             standardize: true,
             kmeans_iters: 100,
+            action_weight: None,
+            valuation: Valuation::Cluster,
         }
     }
 }
@@ -131,7 +140,13 @@ pub fn build(
     }
     let dim = members.dim;
     let mut points = members.rows.clone();
-    let scaler = cfg.standardize.then(|| Scaler::fit(&points, dim));
+    let mut scaler = cfg.standardize.then(|| Scaler::fit(&points, dim));
+    if let Some(w) = cfg.action_weight {
+        // Weighting is folded into the scaler (std / factor), so actors classify with it too.
+        let s = scaler.get_or_insert_with(|| Scaler { mean: vec![0.0; dim], std: vec![1.0; dim] });
+        let (fs, fa) = w.factors(obs_dim, dim - obs_dim);
+        s.std.iter_mut().enumerate().for_each(|(i, v)| *v /= if i < obs_dim { fs } else { fa });
+    }
     if let Some(s) = &scaler {
         points.chunks_exact_mut(dim).for_each(|r| s.apply(r));
     }
@@ -163,6 +178,11 @@ pub fn build(
         }
     }
     let expert_fraction_top5 = if in_top > 0 { expert as f32 / in_top as f32 } else { 0.0 };
+    let eta_std = (eta.iter().map(|&v| (v as f64 - overall).powi(2)).sum::<f64>() / n.max(1) as f64).sqrt() as f32;
+    let neighbours = match cfg.valuation {
+        Valuation::Cluster => None,
+        Valuation::Knn(k) => Some(Neighbours { k: k.min(n), points, eta: eta.to_vec() }),
+    };
     let model = ClusterModel {
         version,
         env_steps,
@@ -172,6 +192,8 @@ pub fn build(
         centroids: km.centroids,
         values,
         expert_fraction_top5,
+        eta_std,
+        neighbours,
     };
     Ok((model, BuildStats { n_clusters: kc, linkage_s, kmeans_s, expert_fraction_top5 }))
 }
@@ -219,5 +241,45 @@ mod tests {
         let no_expert = draw(&cfg, 2, &replay, None, &mut rng).err();
         assert!(matches!(no_expert, Some(BuildError::EmptyPool { pool: Source::Expert, .. })));
         assert!(matches!(build(&cfg, &m, &m.rewards[1..], 1, 1, 0, &mut rng), Err(BuildError::EtaLength { .. })));
+    }
+
+    /// Rewards that depend on the action only, over states that vary a lot: the case where the
+    /// paper's centroid values cannot tell candidates at one state apart.
+    #[test]
+    fn weighting_and_neighbour_values_separate_candidates_at_one_state() {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(3);
+        let replay = VecPool(
+            (0..2000)
+                .map(|_| {
+                    let mut row: Vec<f32> = (0..6).map(|_| rng.random_range(-3.0f32..3.0)).collect();
+                    let a = rng.random_range(-1.0f32..1.0);
+                    row.push(a);
+                    (row, a)
+                })
+                .collect(),
+        );
+        let base = ClusterConfig {
+            size: 1000,
+            ratio: "110".parse().unwrap(),
+            on_policy_degree: 2000,
+            count: ClusterCount::Fixed { n: 8 },
+            ..ClusterConfig::default()
+        };
+        let m = draw(&base, 7, &replay, None, &mut rng).unwrap();
+        let obs = [0.5f32, -0.5, 1.0, 0.0, -1.0, 2.0];
+        let cands: Vec<f32> = (0..30).map(|i| -0.95 + i as f32 * 1.9 / 29.0).collect();
+        let spread = |cfg: &ClusterConfig, rng: &mut rand_pcg::Pcg64| {
+            let (model, _) = build(cfg, &m, &m.rewards, 6, 1, 0, rng).unwrap();
+            model.validate().unwrap();
+            let (clusters, values) = model.candidate_values(&obs, &cands);
+            let distinct = clusters.iter().collect::<std::collections::HashSet<_>>().len();
+            (distinct, values[29] - values[0])
+        };
+        let weighted = ClusterConfig { action_weight: Some("0.9".parse().unwrap()), ..base.clone() };
+        let (distinct, gain) = spread(&weighted, &mut rng);
+        assert!(distinct >= 2 && gain > 0.5, "weighted clusters split the candidates: {distinct} clusters, gain {gain}");
+        let knn = ClusterConfig { valuation: Valuation::Knn(16), ..weighted };
+        let (_, gain) = spread(&knn, &mut rng);
+        assert!(gain > 1.2, "neighbour values follow the action's reward: {gain}");
     }
 }

@@ -46,6 +46,12 @@ struct ServeArgs {
     /// Z-score the buffer before clustering (true/false).
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     standardize: bool,
+    /// The action block's share of the clustering distance, in (0, 1); unset: its natural share.
+    #[arg(long)]
+    action_weight: Option<clusterer::valuation::ActionWeight>,
+    /// A candidate's value: cluster (its cluster's mean reward) or knn:K (its K nearest members').
+    #[arg(long, default_value = "cluster")]
+    valuation: clusterer::valuation::Valuation,
     /// Global env steps between rebuilds.
     #[arg(long, default_value_t = 1000)]
     cluster_every: u64,
@@ -65,6 +71,9 @@ struct ServeArgs {
 fn serve(a: ServeArgs) -> anyhow::Result<()> {
     anyhow::ensure!(!a.connect.is_empty(), "--connect ENDPOINT is required (e.g. tcp/127.0.0.1:7447)");
     let ratio = a.ratio.parse().map_err(|e| anyhow::anyhow!("--ratio: {e}"))?;
+    for (flag, v) in [("--size", a.size as u64), ("--cluster-every", a.cluster_every), ("--capacity", a.capacity as u64)] {
+        anyhow::ensure!(v > 0, "{flag} must be at least 1");
+    }
     let count = a.cluster_count.parse().map_err(|e| anyhow::anyhow!("--cluster-count: {e}"))?;
     let run = match &a.run_id {
         Some(s) => Some(s.parse::<proto::wire::RunId>().map_err(|e| anyhow::anyhow!("--run-id: {e}"))?),
@@ -82,6 +91,8 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
             count,
             standardize: a.standardize,
             kmeans_iters: 100,
+            action_weight: a.action_weight,
+            valuation: a.valuation,
         },
         cluster_every: a.cluster_every,
         capacity: a.capacity,

@@ -102,6 +102,8 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         values: (0..km.centroids.len() / dim).map(|i| i as f32).collect(),
         centroids: km.centroids,
         expert_fraction_top5: 0.0,
+        eta_std: 1.0,
+        neighbours: None,
     };
     let sel = actor::select::SelectConfig { mode: actor::select::Exploration::Softmax, ..Default::default() };
     let selective_choice_ms = time(&mut || {

@@ -51,6 +51,9 @@ pub struct LoopState {
     /// restored model rather than none.
     #[serde(default)]
     pub cluster_stats: Option<clusterer::build::BuildStats>,
+    /// The rolling window behind `return_corr`, so a resumed run's diagnostics continue it.
+    #[serde(default)]
+    pub select_returns: Option<actor::informed::ReturnCorrelation>,
 }
 
 pub fn dir(run: &Path) -> PathBuf {
@@ -179,6 +182,18 @@ pub fn load(run: &Path, sac: &mut Sac, replay: &mut ReplayBuffer) -> anyhow::Res
     replay.reward = take(&r, "reward", &rpath, &[n])?;
     replay.next_obs = take(&r, "next_obs", &rpath, &[n, od])?;
     replay.done = take(&r, "done", &rpath, &[n])?;
+    // The replay fills in order and then wraps, so a head anywhere else is an edited or foreign
+    // state.json; caught here, it would index past the buffer at the next insert.
+    let head_ok = if n < replay.capacity { state.replay_head == n } else { state.replay_head < n };
+    if !head_ok || state.replay_inserted < n as u64 {
+        bail!(
+            "{}: replay_head {} / replay_inserted {} do not fit a replay of {n} transitions (buffer_size {})",
+            state_path.display(),
+            state.replay_head,
+            state.replay_inserted,
+            replay.capacity
+        );
+    }
     replay.len = n;
     replay.head = state.replay_head;
     replay.inserted = state.replay_inserted;

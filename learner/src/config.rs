@@ -7,6 +7,7 @@ use actor::select::Exploration;
 use anyhow::{Context, bail};
 use clusterer::linkage::{ClusterCount, Linkage};
 use clusterer::ratio::Ratio;
+use clusterer::valuation::{ActionWeight, Valuation};
 use proto::nets::LogStdMode;
 use serde::{Deserialize, Serialize};
 
@@ -100,6 +101,14 @@ pub struct TrainConfig {
     /// The assessment value η a cluster is valued by.
     #[serde(default)]
     pub eta: Eta,
+    /// The action block's share of the clustering distance, in (0, 1); unset: its natural share
+    /// after z-scoring (act_dim / dim), where candidates at one state mostly share a cluster.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub action_weight: Option<ActionWeight>,
+    /// A candidate's value: its cluster's mean η (`cluster`, the paper) or the mean η of its K
+    /// nearest buffer members (`knn:K`).
+    #[serde(default)]
+    pub valuation: Valuation,
     /// Expert demonstrations (a Minari folder or a D4RL/Minari HDF5 file): the expert part of
     /// the clustering buffer, and with `sacfd` also part of the replay.
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -124,6 +133,12 @@ pub enum Eta {
     Q,
     /// min of the target critics.
     TargetQ,
+    /// min(Q1, Q2)(s, a) less its mean over policy samples at s: how much better than the
+    /// policy's own choice the action was, with the value of the state taken out.
+    Advantage,
+    /// 1 for expert members, 0 for the rest: a value is then the expert share of a cluster or
+    /// neighbourhood, a non-parametric discriminator (the indicator reward of SQIL, Reddy et al. 2019).
+    Expert,
 }
 
 mod defaults {
@@ -175,6 +190,8 @@ impl TrainConfig {
             count: parse_cluster_count(&self.cluster_count)?,
             standardize: self.standardize,
             kmeans_iters: 100,
+            action_weight: self.action_weight,
+            valuation: self.valuation,
         })
     }
 
@@ -241,6 +258,8 @@ impl TrainConfig {
             cluster_count: defaults::cluster_count(),
             standardize: true,
             eta: Eta::Reward,
+            action_weight: None,
+            valuation: Valuation::Cluster,
             expert_dataset: None,
             sacfd: false,
             expert_mix: 0.0,
@@ -335,6 +354,9 @@ impl TrainConfig {
             }
             if !(self.temperature > 0.0 && self.temperature.is_finite()) {
                 bail!("temperature must be positive, got {}", self.temperature);
+            }
+            if self.exploration.uses_clusters() && self.eta == Eta::Expert && self.ratio.expert == 0 {
+                bail!("eta = expert values members by being expert data, but ratio {} has no expert part", self.ratio);
             }
             if self.exploration.uses_clusters() && self.ratio.expert > 0 && self.expert_dataset.is_none() {
                 bail!("ratio {} has an expert part: pass --expert-dataset, or use a ratio without one (e.g. 110)", self.ratio);

@@ -265,10 +265,21 @@ struct HyperFlags {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     standardize: Option<bool>,
-    /// Assessment value of buffer members: reward, q or target-q.
+    /// Assessment value of buffer members: reward, q, target-q, advantage (Q less its mean over
+    /// policy samples at the state) or expert (1 for expert members, 0 otherwise).
     #[arg(long, value_enum)]
     #[serde(skip_serializing_if = "Option::is_none")]
     eta: Option<learner::config::Eta>,
+    /// The action block's share of the clustering distance, in (0, 1) (e.g. 0.5); unset: its
+    /// natural share after z-scoring.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    action_weight: Option<f32>,
+    /// A candidate's value: cluster (its cluster's mean η, the paper) or knn:K (the mean η of
+    /// its K nearest clustering-buffer members).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    valuation: Option<String>,
     /// Expert demonstrations: a Minari dataset folder, or a Minari / D4RL HDF5 file.
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -407,9 +407,14 @@ impl Sac {
 
     /// `m` stochastic actions for one observation (`m × act_dim`): the candidate set.
     pub fn sample_candidates(&self, obs: &[f32], m: usize, rng: &mut Rng64) -> Vec<f32> {
-        let eps = standard_normal(rng, m * self.spec.act_dim);
         let rows: Vec<f32> = (0..m).flat_map(|_| obs.iter().copied()).collect();
-        self.policy_forward(rows, m, eps).action
+        self.sample_actions(rows, m, rng)
+    }
+
+    /// One stochastic action for each of `n` observation rows (`n × act_dim`).
+    pub fn sample_actions(&self, obs: Vec<f32>, n: usize, rng: &mut Rng64) -> Vec<f32> {
+        let eps = standard_normal(rng, n * self.spec.act_dim);
+        self.policy_forward(obs, n, eps).action
     }
 
     /// min(Q1, Q2) of `n` observation/action rows, from the online critics or the targets.

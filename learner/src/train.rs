@@ -13,8 +13,9 @@ use proto::nets::NetSpec;
 
 use actor::collect::{Collector, EpisodeEnd, uniform_action};
 use actor::env;
+use actor::informed::ReturnCorrelation;
 use actor::select::{Exploration, choose};
-use proto::cluster::ClusterModel;
+use proto::cluster::{ClusterModel, Source};
 
 use crate::checkpoint::{self, FORMAT_VERSION, LoopState};
 use crate::config::{Eta, TrainConfig};
@@ -28,7 +29,7 @@ use crate::sac::{ActorStats, CriticStats, Sac, UpdateError};
 
 pub const EVAL_HEADER: [&str; 6] = ["step", "wall_s", "return_mean", "return_std", "return_min", "return_max"];
 pub const EPISODE_HEADER: [&str; 4] = ["step", "wall_s", "return", "length"];
-pub const SELECTION_HEADER: [&str; 10] = [
+pub const SELECTION_HEADER: [&str; 12] = [
     "step",
     "wall_s",
     "n_clusters",
@@ -39,6 +40,8 @@ pub const SELECTION_HEADER: [&str; 10] = [
     "fallbacks",
     "model_version",
     "one_cluster_frac",
+    "value_spread",
+    "return_corr",
 ];
 pub const TRAIN_HEADER: [&str; 9] =
     ["step", "wall_s", "q_loss", "q_mean", "policy_loss", "entropy", "alpha", "rejected_updates", "steps_per_s"];
@@ -142,7 +145,18 @@ struct Selective {
     entropy_sum: f64,
     fallbacks: u64,
     one_cluster: u64,
+    spread_sum: f64,
+    spread_count: u64,
+    /// Over a rolling window of choices, not reset between rows.
+    returns: ReturnCorrelation,
 }
+
+/// Choices are scored against the discounted return of this many following steps, over the
+/// latest `RETURN_WINDOW` of them.
+const RETURN_HORIZON: u32 = 100;
+const RETURN_WINDOW: usize = 5000;
+/// Policy samples per buffer member that the advantage's baseline averages over.
+const ADVANTAGE_SAMPLES: usize = 8;
 
 impl Trainer {
     /// A new run in `out`, or — with `resume` — the run saved there.
@@ -209,6 +223,12 @@ impl Trainer {
                 entropy_sum: 0.0,
                 fallbacks: 0,
                 one_cluster: 0,
+                spread_sum: 0.0,
+                spread_count: 0,
+                returns: state
+                    .as_ref()
+                    .and_then(|s| s.select_returns.clone())
+                    .unwrap_or_else(|| ReturnCorrelation::new(RETURN_HORIZON, cfg.gamma, RETURN_WINDOW)),
             }),
         };
         let mut t = Self {
@@ -297,6 +317,7 @@ impl Trainer {
             cluster_rng: self.selective.as_ref().map(|s| s.cluster_rng.clone()),
             select_rng: self.selective.as_ref().map(|s| s.select_rng.clone()),
             cluster_stats: self.selective.as_ref().and_then(|s| s.last_build.clone()),
+            select_returns: self.selective.as_ref().map(|s| s.returns.clone()),
         }
     }
 
@@ -323,6 +344,13 @@ impl Trainer {
         sel.selections += 1;
         sel.entropy_sum += choice.entropy() as f64;
         sel.one_cluster += u64::from(choice.one_cluster);
+        if let Some(spread) = choice.value_spread {
+            sel.spread_sum += spread as f64;
+            sel.spread_count += 1;
+        }
+        if let Some(v) = choice.value {
+            sel.returns.chose(v);
+        }
         sel.select_s += clock.elapsed().as_secs_f64();
         candidates[choice.index * a..(choice.index + 1) * a].to_vec()
     }
@@ -336,14 +364,25 @@ impl Trainer {
         let members = clusterer::build::draw(&ccfg, o + a, &self.replay, expert, &mut sel.cluster_rng)?;
         let eta = match self.cfg.eta {
             Eta::Reward => members.rewards.clone(),
-            Eta::Q | Eta::TargetQ => {
+            Eta::Expert => members.sources.iter().map(|&s| if s == Source::Expert { 1.0 } else { 0.0 }).collect(),
+            Eta::Q | Eta::TargetQ | Eta::Advantage => {
                 let n = members.rewards.len();
                 let (mut obs, mut act) = (Vec::with_capacity(n * o), Vec::with_capacity(n * a));
                 for row in members.rows.chunks_exact(o + a) {
                     obs.extend_from_slice(&row[..o]);
                     act.extend_from_slice(&row[o..]);
                 }
-                self.sac.q_min(&obs, &act, n, self.cfg.eta == Eta::TargetQ)
+                let mut q = self.sac.q_min(&obs, &act, n, self.cfg.eta == Eta::TargetQ);
+                if self.cfg.eta == Eta::Advantage {
+                    let k = ADVANTAGE_SAMPLES;
+                    let rows: Vec<f32> = obs.chunks_exact(o).flat_map(|r| (0..k).flat_map(move |_| r.iter().copied())).collect();
+                    let sampled = self.sac.sample_actions(rows.clone(), n * k, &mut sel.cluster_rng);
+                    let baseline = self.sac.q_min(&rows, &sampled, n * k, false);
+                    for (qi, b) in q.iter_mut().zip(baseline.chunks_exact(k)) {
+                        *qi -= (b.iter().map(|&v| v as f64).sum::<f64>() / k as f64) as f32;
+                    }
+                }
+                q
             }
         };
         sel.version += 1;
@@ -372,6 +411,9 @@ impl Trainer {
         let Some(sel) = self.selective.as_mut() else { return Ok(()) };
         let n = sel.selections.max(1) as f64;
         let (select_us, entropy, one_cluster) = (sel.select_s / n * 1e6, sel.entropy_sum / n, sel.one_cluster as f64 / n);
+        let spread = (sel.spread_count > 0).then(|| sel.spread_sum / sel.spread_count as f64);
+        let return_corr = sel.returns.spearman();
+        let cell = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
         let b = sel.last_build.clone().unwrap_or_default();
         sel.log.row(&[
             step.to_string(),
@@ -384,17 +426,20 @@ impl Trainer {
             sel.fallbacks.to_string(),
             sel.version.to_string(),
             format!("{one_cluster:.4}"),
+            cell(spread),
+            cell(return_corr),
         ])?;
-        self.tb.scalars(
-            step,
-            &[
-                ("select/select_us", select_us),
-                ("select/group_entropy", entropy),
-                ("select/fallbacks", sel.fallbacks as f64),
-                ("select/one_cluster_frac", one_cluster),
-            ],
-        )?;
+        let mut scalars = vec![
+            ("select/select_us", select_us),
+            ("select/group_entropy", entropy),
+            ("select/fallbacks", sel.fallbacks as f64),
+            ("select/one_cluster_frac", one_cluster),
+        ];
+        scalars.extend(spread.map(|v| ("select/value_spread", v)));
+        scalars.extend(return_corr.map(|v| ("select/return_corr", v)));
+        self.tb.scalars(step, &scalars)?;
         (sel.selections, sel.select_s, sel.entropy_sum, sel.one_cluster) = (0, 0.0, 0.0, 0);
+        (sel.spread_sum, sel.spread_count) = (0.0, 0);
         Ok(())
     }
 
@@ -508,9 +553,10 @@ impl Trainer {
     /// One step of the local env: warm-up or exploration action, with a cluster rebuild first
     /// when one is due.
     fn local_step(&mut self) -> anyhow::Result<Incoming> {
-        // A model is built as learning starts, then every `cluster_every` steps.
-        let due = self.step == self.cfg.learning_starts || self.step % self.cfg.cluster_every == 0;
-        if self.cfg.exploration.uses_clusters() && self.step >= self.cfg.learning_starts && due && !self.replay.is_empty() {
+        // A model is built as learning starts, then every `cluster_every` steps (checked only
+        // where clusters are used: plain SAC may leave `cluster_every` at 0).
+        let uses = self.cfg.exploration.uses_clusters() && self.step >= self.cfg.learning_starts;
+        if uses && (self.step == self.cfg.learning_starts || self.step % self.cfg.cluster_every == 0) && !self.replay.is_empty() {
             self.rebuild_clusters()?;
         }
         let action = if self.step < self.cfg.learning_starts {
@@ -519,6 +565,9 @@ impl Trainer {
             self.explore()
         };
         let (transition, end) = self.collector.step(&action)?;
+        if let Some(sel) = self.selective.as_mut() {
+            sel.returns.reward(transition.reward as f64, end.is_some());
+        }
         Ok(Incoming { actor_id: 0, seq: 0, transitions: vec![transition], episodes: end.into_iter().collect() })
     }
 

@@ -196,6 +196,33 @@ fn every_exploration_mode_trains_and_logs_its_diagnostics() {
     }
 }
 
+/// The informed valuations: neighbour values with the action weighted and η = advantage. Their
+/// candidates at a state must get different values on nearly every step, which the paper's
+/// centroid values do not manage (`one_cluster_frac` 0.64–0.92 on hopper and halfcheetah).
+#[test]
+fn neighbour_values_tell_candidates_apart_and_log_it() {
+    let d = tempdir("knn");
+    let informed = ["--valuation", "knn:8", "--action-weight", "0.5", "--eta", "advantage"];
+    ok(train(&d, &[&["--steps", "800", "--exploration", "softmax"][..], &SELECTIVE, &informed].concat()));
+    let (header, rows) = learner::metrics::csv::read(&d.join("selection.csv")).unwrap();
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap();
+    let last = rows.last().unwrap();
+    assert!(last[col("one_cluster_frac")] < 0.1, "candidates told apart: {last:?}");
+    assert!(last[col("value_spread")] > 0.0, "{last:?}");
+    assert!(last[col("return_corr")].is_finite(), "the return correlation has a window by 800: {last:?}");
+    let config = std::fs::read_to_string(d.join("config.toml")).unwrap();
+    assert!(config.contains("valuation = \"knn:8\"") && config.contains("action_weight = 0.5"), "{config}");
+    for (bad, named) in [
+        (&["--valuation", "knn:0"][..], "knn:0"),
+        (&["--action-weight", "1.5"][..], "action_weight"),
+        (&["--eta", "expert"][..], "expert part"),
+    ] {
+        let out = train(&d.join("bad"), &[&["--exploration", "softmax"][..], &SELECTIVE, bad].concat());
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(named), "{bad:?}: {err}");
+    }
+}
+
 #[test]
 fn selective_runs_resume_exactly_too() {
     let (whole, parts) = (tempdir("ss-whole"), tempdir("ss-parts"));
@@ -209,15 +236,16 @@ fn selective_runs_resume_exactly_too() {
     // The stop at 700 added its own final evaluation; every other row must be identical.
     let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("700,")).collect();
     assert_eq!(resumed, returns(&whole));
-    // The diagnostics too: N_c, the expert share of the top 5 and the model version, row by row
-    // (the first row after the resume describes the restored model, not an empty one).
+    // The diagnostics too: N_c, the expert share of the top 5, the model version and the return
+    // correlation's window, row by row (the first row after the resume describes the restored
+    // model, not an empty one).
     let diagnostics = |dir: &Path| -> Vec<String> {
         let text = std::fs::read_to_string(dir.join("selection.csv")).unwrap();
         text.lines()
             .filter(|l| !l.starts_with("700,"))
             .map(|l| {
                 let c: Vec<&str> = l.split(',').collect();
-                [c[0], c[2], c[6], c[8]].join(",")
+                [c[0], c[2], c[6], c[8], c[11]].join(",")
             })
             .collect()
     };

@@ -14,7 +14,8 @@ pub enum Source {
     Expert,
 }
 
-/// Per-dimension z-scoring fitted on the clustering buffer.
+/// Per-dimension z-scoring fitted on the clustering buffer. The clusterer may divide `std` by a
+/// per-block weight as well (`--action-weight`), so one pass z-scores and weights a point.
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Scaler {
     pub mean: Vec<f32>,
@@ -65,6 +66,24 @@ pub struct ClusterModel {
     pub values: Vec<f32>,
     /// Fraction of expert members in the five highest-valued clusters (paper Fig. 4).
     pub expert_fraction_top5: f32,
+    /// Standard deviation of η over the buffer: the scale the spread of candidate values is
+    /// measured against, so the diagnostic means the same for every η.
+    #[serde(default)]
+    pub eta_std: f32,
+    /// With these, a candidate is valued by its nearest buffer members instead of its cluster.
+    #[serde(default)]
+    pub neighbours: Option<Neighbours>,
+}
+
+/// The clustering buffer itself, for valuing a candidate by the mean η of its `k` nearest
+/// members (a k-nearest-neighbour regression of η): unlike a centroid's value, it changes with
+/// the action even where every candidate at a state falls into one cluster.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Neighbours {
+    pub k: usize,
+    /// `n × dim` members, already scaled like the centroids.
+    pub points: Vec<f32>,
+    pub eta: Vec<f32>,
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
@@ -77,6 +96,8 @@ pub enum ModelError {
     NotFinite,
     #[error("scaler has {got} dimensions, the model {dim}")]
     Scaler { got: usize, dim: usize },
+    #[error("neighbour table has {points} values for {n} members of dimension {dim}, and k = {k}")]
+    Neighbours { points: usize, n: usize, dim: usize, k: usize },
 }
 
 impl ClusterModel {
@@ -105,24 +126,84 @@ impl ClusterModel {
                 return Err(ModelError::NotFinite);
             }
         }
-        if self.centroids.iter().chain(&self.values).any(|v| !v.is_finite()) {
+        if self.centroids.iter().chain(&self.values).any(|v| !v.is_finite()) || !self.eta_std.is_finite() {
             return Err(ModelError::NotFinite);
         }
+        if let Some(nb) = &self.neighbours {
+            let n = nb.eta.len();
+            if n == 0 || nb.k == 0 || nb.k > n || nb.points.len() != n * dim {
+                return Err(ModelError::Neighbours { points: nb.points.len(), n, dim, k: nb.k });
+            }
+            if nb.points.iter().chain(&nb.eta).any(|v| !v.is_finite()) {
+                return Err(ModelError::NotFinite);
+            }
+        }
         Ok(())
+    }
+
+    /// Scales a raw `concat(obs, action)` the way the model's points are.
+    fn scale(&self, z: &mut [f32]) {
+        if let Some(s) = &self.scaler {
+            s.apply(z);
+        }
+    }
+
+    /// The cluster and the value of each candidate action (`m × act_dim`) at `obs`.
+    pub fn candidate_values(&self, obs: &[f32], candidates: &[f32]) -> (Vec<usize>, Vec<f32>) {
+        let mut x = Vec::with_capacity(self.dim());
+        let mut scaled = Vec::with_capacity(candidates.len() / self.act_dim.max(1) * self.dim());
+        for a in candidates.chunks_exact(self.act_dim) {
+            x.clear();
+            x.extend_from_slice(obs);
+            x.extend_from_slice(a);
+            self.scale(&mut x);
+            scaled.extend_from_slice(&x);
+        }
+        let clusters: Vec<usize> =
+            scaled.chunks_exact(self.dim()).map(|z| kmeans::nearest(&self.centroids, self.dim(), z).0).collect();
+        let values = match &self.neighbours {
+            None => clusters.iter().map(|&c| self.values[c]).collect(),
+            Some(nb) => nb.values(&scaled, self.obs_dim, self.dim()),
+        };
+        (clusters, values)
     }
 
     /// The nearest centroid to `x` (raw, unscaled `concat(obs, action)`).
     pub fn classify(&self, x: &[f32]) -> usize {
         let mut z = x.to_vec();
-        if let Some(s) = &self.scaler {
-            s.apply(&mut z);
-        }
+        self.scale(&mut z);
         kmeans::nearest(&self.centroids, self.dim(), &z).0
     }
 
-    /// The value of the cluster `x` falls in.
+    /// The value of `x` (raw `concat(obs, action)`): its cluster's, or its neighbours'.
     pub fn value(&self, x: &[f32]) -> f32 {
-        self.values[self.classify(x)]
+        let (obs, action) = x.split_at(self.obs_dim.min(x.len()));
+        self.candidate_values(obs, action).1.first().copied().unwrap_or(f32::NAN)
+    }
+}
+
+impl Neighbours {
+    /// Mean η of the `k` nearest members of each scaled candidate row. The candidates share
+    /// their state, so its part of every distance is computed once.
+    fn values(&self, scaled: &[f32], obs_dim: usize, dim: usize) -> Vec<f32> {
+        let Some(first) = scaled.get(..dim) else { return Vec::new() };
+        let state: Vec<f32> =
+            self.points.chunks_exact(dim).map(|p| kmeans::squared_distance(&p[..obs_dim], &first[..obs_dim])).collect();
+        let mut d = vec![0.0f32; self.eta.len()];
+        let mut order: Vec<usize> = (0..self.eta.len()).collect();
+        scaled
+            .chunks_exact(dim)
+            .map(|z| {
+                for ((di, p), s) in d.iter_mut().zip(self.points.chunks_exact(dim)).zip(&state) {
+                    *di = s + kmeans::squared_distance(&p[obs_dim..], &z[obs_dim..]);
+                }
+                // Ties broken by index, so the value does not depend on the sort's whims.
+                let k = self.k.min(d.len());
+                order.iter_mut().enumerate().for_each(|(i, o)| *o = i);
+                order.select_nth_unstable_by(k - 1, |&a, &b| d[a].total_cmp(&d[b]).then(a.cmp(&b)));
+                (order[..k].iter().map(|&i| self.eta[i] as f64).sum::<f64>() / k as f64) as f32
+            })
+            .collect()
     }
 }
 

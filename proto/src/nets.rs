@@ -24,6 +24,8 @@ pub enum NetError {
     Shape { name: String, got: Vec<usize>, expected: Vec<usize> },
     #[error("tensor '{0}' holds NaN or infinite values")]
     NotFinite(String),
+    #[error("network spec: {0}")]
+    Spec(String),
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
 }
@@ -62,6 +64,29 @@ impl NetSpec {
             action_low: env.action.low().to_vec(),
             action_high: env.action.high().to_vec(),
         }
+    }
+
+    /// Checks what a spec from a file or the network must hold before networks are built from it.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(NetError::Spec(m));
+        if self.obs_dim == 0 || self.act_dim == 0 {
+            return bad(format!("obs_dim {} and act_dim {} must both be at least 1", self.obs_dim, self.act_dim));
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad(format!("hidden must list at least one non-zero layer width, got {:?}", self.hidden));
+        }
+        if self.action_low.len() != self.act_dim || self.action_high.len() != self.act_dim {
+            return bad(format!(
+                "{} / {} action bounds for act_dim {}",
+                self.action_low.len(),
+                self.action_high.len(),
+                self.act_dim
+            ));
+        }
+        if self.action_low.iter().zip(&self.action_high).any(|(l, h)| !(l.is_finite() && h.is_finite() && l < h)) {
+            return bad("action bounds must be finite with low < high".into());
+        }
+        Ok(())
     }
 
     /// Every parameter as `(name, shape, fan_in)` in a fixed order, for `prefix` in
@@ -183,6 +208,7 @@ impl Policy {
     /// Builds the policy from `weights`. `check_finite` rejects weights holding NaN/inf: set it
     /// for anything that arrives from a file or the network.
     pub fn load(spec: &NetSpec, weights: &Weights, check_finite: bool) -> Result<Self> {
+        spec.validate()?;
         let trunk = Mlp::load(spec, "policy", weights, true, check_finite)?;
         let h = *spec.hidden.last().unwrap_or(&spec.obs_dim);
         let head = |name: &str| -> Result<Linear> {
@@ -258,6 +284,7 @@ pub struct QNet {
 impl QNet {
     /// `prefix` is `q1`, `q2`, `q1_target` or `q2_target`.
     pub fn load(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) -> Result<Self> {
+        spec.validate()?;
         Ok(Self { mlp: Mlp::load(spec, prefix, weights, false, check_finite)? })
     }
 

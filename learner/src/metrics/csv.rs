@@ -1,7 +1,7 @@
 //! Append-only CSV tables whose first column is the env step.
 
 use std::fs::{File, OpenOptions};
-use std::io::{BufRead, BufReader, Write};
+use std::io::Write;
 use std::path::{Path, PathBuf};
 
 use anyhow::{Context, bail};
@@ -18,10 +18,12 @@ impl CsvLog {
     pub fn open(path: &Path, header: &[&str], keep_through: Option<u64>) -> anyhow::Result<Self> {
         let head = header.join(",");
         if let (Some(step), true) = (keep_through, path.exists()) {
-            let reader = BufReader::new(File::open(path).with_context(|| format!("cannot read {}", path.display()))?);
+            let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
+            // A last line without its newline was cut off mid-write by a crash: it is after the
+            // checkpoint (rows are written before the checkpoint that covers them), so it goes.
+            let complete = text.rfind('\n').map_or("", |end| &text[..end]);
             let mut kept = Vec::new();
-            for (i, line) in reader.lines().enumerate() {
-                let line = line?;
+            for (i, line) in complete.lines().enumerate() {
                 if i == 0 {
                     if line != head {
                         bail!("{}: header '{line}' differs from '{head}'", path.display());
@@ -29,7 +31,11 @@ impl CsvLog {
                     continue;
                 }
                 let first = line.split(',').next().unwrap_or("");
+                let width = line.split(',').count();
                 match first.parse::<u64>() {
+                    Ok(s) if s <= step && width != header.len() => {
+                        bail!("{} line {}: {width} values for {} columns", path.display(), i + 1, header.len())
+                    }
                     Ok(s) if s <= step => kept.push(line),
                     Ok(_) => {}
                     Err(_) => bail!("{} line {}: first column '{first}' is not a step", path.display(), i + 1),
@@ -56,18 +62,28 @@ impl CsvLog {
     }
 }
 
-/// Reads a CSV written by [`CsvLog`] as a header and rows of numbers.
+/// Reads a CSV written by [`CsvLog`] as a header and rows of numbers; an empty cell (a value not
+/// defined at that step) reads as NaN. A last line without its newline is a row still being
+/// written (or cut off by a crash) and is left out; any other row of the wrong width or with a
+/// cell that is not a number is an error naming the file and line.
 pub fn read(path: &Path) -> anyhow::Result<(Vec<String>, Vec<Vec<f64>>)> {
     let text = std::fs::read_to_string(path).with_context(|| format!("cannot read {}", path.display()))?;
-    let mut lines = text.lines();
+    let complete = text.rfind('\n').map_or("", |end| &text[..end]);
+    let mut lines = complete.lines();
     let header: Vec<String> = lines.next().unwrap_or("").split(',').map(str::to_string).collect();
+    if header.iter().all(|h| h.is_empty()) {
+        bail!("{}: no header line", path.display());
+    }
     let mut rows = Vec::new();
     for (i, line) in lines.enumerate() {
         let row = line
             .split(',')
-            .map(|v| v.parse::<f64>())
+            .map(|v| if v.is_empty() { Ok(f64::NAN) } else { v.parse::<f64>() })
             .collect::<Result<Vec<_>, _>>()
             .with_context(|| format!("{} line {}: not numbers", path.display(), i + 2))?;
+        if row.len() != header.len() {
+            bail!("{} line {}: {} values for {} columns", path.display(), i + 2, row.len(), header.len());
+        }
         rows.push(row);
     }
     Ok((header, rows))
@@ -93,5 +109,27 @@ mod tests {
         assert_eq!(h, vec!["step", "x"]);
         assert_eq!(rows, vec![vec![10.0, 1.5], vec![20.0, 1.5], vec![25.0, 2.0]]);
         assert!(CsvLog::open(&p, &["step", "y"], Some(20)).is_err(), "a foreign file is not overwritten");
+    }
+
+    #[test]
+    fn torn_and_short_rows_are_named_or_dropped_never_a_panic() {
+        let dir = std::env::temp_dir().join(format!("csv-torn-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let p = dir.join("e.csv");
+        // A crash cut the last row short: reading and resuming both leave it out.
+        std::fs::write(&p, "step,x,y\n10,1,2\n20,,3\n3").unwrap();
+        let (_, rows) = read(&p).unwrap();
+        assert_eq!(rows.len(), 2);
+        assert!(rows[1][1].is_nan(), "an empty cell is NaN");
+        CsvLog::open(&p, &["step", "x", "y"], Some(30)).unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "step,x,y\n10,1,2\n20,,3\n");
+        // A short row inside the file is an error that names the line.
+        std::fs::write(&p, "step,x,y\n10,1\n20,1,2\n").unwrap();
+        let err = read(&p).unwrap_err().to_string();
+        assert!(err.contains("line 2") && err.contains("2 values for 3 columns"), "{err}");
+        let err = CsvLog::open(&p, &["step", "x", "y"], Some(30)).err().unwrap().to_string();
+        assert!(err.contains("line 2"), "{err}");
+        std::fs::write(&p, "").unwrap();
+        assert!(read(&p).is_err());
     }
 }

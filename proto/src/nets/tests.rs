@@ -70,3 +70,22 @@ fn rejects_missing_misshapen_and_nan_weights() {
         .unwrap();
     assert_eq!(out.dims(), &[4, 1]);
 }
+
+/// A spec from a file or the network with no hidden layer, a zero width or mismatched bounds is
+/// an error, not an index panic in the forward pass.
+#[test]
+fn malformed_specs_are_refused() {
+    let good = spec();
+    let w = weights(&good, "policy");
+    for (what, bad) in [
+        ("no hidden layer", NetSpec { hidden: vec![], ..good.clone() }),
+        ("zero width", NetSpec { hidden: vec![8, 0], ..good.clone() }),
+        ("bounds", NetSpec { action_low: vec![-1.0], ..good.clone() }),
+        ("inverted bounds", NetSpec { action_low: vec![2.0, 0.0], ..good.clone() }),
+        ("no actions", NetSpec { act_dim: 0, action_low: vec![], action_high: vec![], ..good.clone() }),
+    ] {
+        let err = Policy::load(&bad, &w, true).err().unwrap_or_else(|| panic!("{what}: accepted"));
+        assert!(matches!(err, NetError::Spec(_)), "{what}: {err}");
+        assert!(QNet::load(&bad, "q1", &weights(&good, "q1"), true).is_err(), "{what}");
+    }
+}
