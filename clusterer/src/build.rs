@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use proto::cluster::kmeans::kmeans;
-use proto::cluster::{ClusterModel, Neighbours, Scaler, Source};
+use proto::cluster::{ClusterModel, Neighbours, Scaler, Score, Source};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -121,6 +121,27 @@ pub struct BuildStats {
     pub expert_fraction_top5: f32,
 }
 
+/// The std of the expert-distance score over (up to 256 of) the agent's own members.
+fn own_score_std(nb: &Neighbours, points: &[f32], sources: &[Source], obs_dim: usize, dim: usize) -> f32 {
+    let own: Vec<&[f32]> =
+        points.chunks_exact(dim).zip(sources).filter(|(_, s)| **s != Source::Expert).map(|(p, _)| p).take(256).collect();
+    let probe = ClusterModel {
+        version: 0,
+        env_steps: 0,
+        obs_dim,
+        act_dim: dim - obs_dim,
+        scaler: None,
+        centroids: vec![0.0; dim],
+        values: vec![0.0],
+        expert_fraction_top5: 0.0,
+        eta_std: 1.0,
+        neighbours: Some(nb.clone()),
+    };
+    let v: Vec<f64> = own.iter().map(|p| probe.value(p) as f64).collect();
+    let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
+    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt() as f32
+}
+
 /// Builds the model from `members` with assessment values `eta` (one per member).
 pub fn build(
     cfg: &ClusterConfig,
@@ -178,10 +199,26 @@ pub fn build(
         }
     }
     let expert_fraction_top5 = if in_top > 0 { expert as f32 / in_top as f32 } else { 0.0 };
-    let eta_std = (eta.iter().map(|&v| (v as f64 - overall).powi(2)).sum::<f64>() / n.max(1) as f64).sqrt() as f32;
+    let mut eta_std = (eta.iter().map(|&v| (v as f64 - overall).powi(2)).sum::<f64>() / n.max(1) as f64).sqrt() as f32;
     let neighbours = match cfg.valuation {
         Valuation::Cluster => None,
-        Valuation::Knn(k) => Some(Neighbours { k: k.min(n), points, eta: eta.to_vec() }),
+        Valuation::Knn(k) => Some(Neighbours { k: k.min(n), points, eta: eta.to_vec(), score: Score::MeanEta }),
+        Valuation::ExpertKnn(k) => {
+            let expert: Vec<f32> = points
+                .chunks_exact(dim)
+                .zip(&members.sources)
+                .filter(|(_, s)| **s == Source::Expert)
+                .flat_map(|(p, _)| p.iter().copied())
+                .collect();
+            let n_expert = expert.len() / dim;
+            if n_expert == 0 {
+                return Err(BuildError::EmptyPool { ratio: cfg.ratio, wanted: k, pool: Source::Expert });
+            }
+            let nb = Neighbours { k: k.min(n_expert), points: expert, eta: Vec::new(), score: Score::ExpertDistance };
+            // The spread of values is measured against how the agent's own members score.
+            eta_std = own_score_std(&nb, &points, &members.sources, obs_dim, dim);
+            Some(nb)
+        }
     };
     let model = ClusterModel {
         version,
@@ -281,5 +318,48 @@ mod tests {
         let knn = ClusterConfig { valuation: Valuation::Knn(16), ..weighted };
         let (_, gain) = spread(&knn, &mut rng);
         assert!(gain > 1.2, "neighbour values follow the action's reward: {gain}");
+    }
+
+    /// The expert always acts +0.8; the agent acts anywhere. Closeness to the expert must rank
+    /// a candidate near +0.8 above one near −0.8 at the same state.
+    #[test]
+    fn expert_distance_prefers_what_the_expert_did() {
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(4);
+        let state = |rng: &mut rand_pcg::Pcg64| -> Vec<f32> { (0..4).map(|_| rng.random_range(-2.0f32..2.0)).collect() };
+        let replay = VecPool(
+            (0..500)
+                .map(|_| {
+                    let mut r = state(&mut rng);
+                    r.push(rng.random_range(-1.0f32..1.0));
+                    (r, 0.0)
+                })
+                .collect(),
+        );
+        let expert = VecPool(
+            (0..500)
+                .map(|_| {
+                    let mut r = state(&mut rng);
+                    r.push(0.8);
+                    (r, 1.0)
+                })
+                .collect(),
+        );
+        let cfg = ClusterConfig {
+            size: 400,
+            on_policy_degree: 500,
+            count: ClusterCount::Fixed { n: 4 },
+            action_weight: Some("0.5".parse().unwrap()),
+            valuation: Valuation::ExpertKnn(8),
+            ..ClusterConfig::default()
+        };
+        let m = draw(&cfg, 5, &replay, Some(&expert), &mut rng).unwrap();
+        let (model, _) = build(&cfg, &m, &m.rewards, 4, 1, 0, &mut rng).unwrap();
+        model.validate().unwrap();
+        assert!(model.eta_std > 0.0);
+        let (_, v) = model.candidate_values(&[0.3, -0.2, 1.0, 0.5], &[0.8, 0.0, -0.8]);
+        assert!(v[0] > v[1] && v[1] > v[2], "{v:?}");
+        let no_expert = ClusterConfig { ratio: "110".parse().unwrap(), ..cfg };
+        let m = draw(&no_expert, 5, &replay, None, &mut rng).unwrap();
+        assert!(matches!(build(&no_expert, &m, &m.rewards, 4, 1, 0, &mut rng), Err(BuildError::EmptyPool { .. })));
     }
 }

@@ -49,7 +49,8 @@ struct ServeArgs {
     /// The action block's share of the clustering distance, in (0, 1); unset: its natural share.
     #[arg(long)]
     action_weight: Option<clusterer::valuation::ActionWeight>,
-    /// A candidate's value: cluster (its cluster's mean reward) or knn:K (its K nearest members').
+    /// A candidate's value: cluster (its cluster's mean reward), knn:K (its K nearest members'
+    /// mean reward) or expert-knn:K (minus its mean distance to the K nearest expert members).
     #[arg(long, default_value = "cluster")]
     valuation: clusterer::valuation::Valuation,
     /// Global env steps between rebuilds.

@@ -16,10 +16,13 @@ pub enum Valuation {
     /// The mean η of its `k` nearest clustering-buffer members in the (scaled, weighted) feature
     /// space: a k-NN regression of η that moves with the action at a fixed state.
     Knn(usize),
+    /// Minus its mean distance to the `k` nearest expert members: closeness to what the expert
+    /// did in the nearest states it visited (needs an expert part in the buffer).
+    ExpertKnn(usize),
 }
 
 #[derive(Debug, thiserror::Error, PartialEq)]
-#[error("valuation '{0}' must be cluster or knn:K with K >= 1 (e.g. knn:16)")]
+#[error("valuation '{0}' must be cluster, knn:K or expert-knn:K with K >= 1 (e.g. knn:16)")]
 pub struct ValuationError(String);
 
 impl FromStr for Valuation {
@@ -27,8 +30,9 @@ impl FromStr for Valuation {
     fn from_str(s: &str) -> Result<Self, ValuationError> {
         match s.split_once(':') {
             None if s == "cluster" => Ok(Valuation::Cluster),
-            Some(("knn", k)) => match k.parse::<usize>() {
-                Ok(k) if k >= 1 => Ok(Valuation::Knn(k)),
+            Some((kind @ ("knn" | "expert-knn"), k)) => match k.parse::<usize>() {
+                Ok(k) if k >= 1 && kind == "knn" => Ok(Valuation::Knn(k)),
+                Ok(k) if k >= 1 => Ok(Valuation::ExpertKnn(k)),
                 _ => Err(ValuationError(s.into())),
             },
             _ => Err(ValuationError(s.into())),
@@ -54,6 +58,7 @@ impl fmt::Display for Valuation {
         match self {
             Valuation::Cluster => f.write_str("cluster"),
             Valuation::Knn(k) => write!(f, "knn:{k}"),
+            Valuation::ExpertKnn(k) => write!(f, "expert-knn:{k}"),
         }
     }
 }
@@ -110,7 +115,9 @@ mod tests {
     fn parses_and_prints_its_forms() {
         assert_eq!("cluster".parse(), Ok(Valuation::Cluster));
         assert_eq!("knn:16".parse(), Ok(Valuation::Knn(16)));
-        for bad in ["knn:0", "knn", "knn:x", "nearest:3", ""] {
+        assert_eq!("expert-knn:4".parse(), Ok(Valuation::ExpertKnn(4)));
+        assert_eq!(Valuation::ExpertKnn(4).to_string(), "expert-knn:4");
+        for bad in ["knn:0", "knn", "knn:x", "nearest:3", "expert-knn:0", ""] {
             assert!(bad.parse::<Valuation>().is_err(), "{bad}");
         }
         assert_eq!(Valuation::Knn(8).to_string(), "knn:8");

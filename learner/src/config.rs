@@ -105,8 +105,9 @@ pub struct TrainConfig {
     /// after z-scoring (act_dim / dim), where candidates at one state mostly share a cluster.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub action_weight: Option<ActionWeight>,
-    /// A candidate's value: its cluster's mean η (`cluster`, the paper) or the mean η of its K
-    /// nearest buffer members (`knn:K`).
+    /// A candidate's value: its cluster's mean η (`cluster`, the paper), the mean η of its K
+    /// nearest buffer members (`knn:K`), or minus its mean distance to the K nearest expert
+    /// members (`expert-knn:K`).
     #[serde(default)]
     pub valuation: Valuation,
     /// Expert demonstrations (a Minari folder or a D4RL/Minari HDF5 file): the expert part of
@@ -354,6 +355,9 @@ impl TrainConfig {
             }
             if !(self.temperature > 0.0 && self.temperature.is_finite()) {
                 bail!("temperature must be positive, got {}", self.temperature);
+            }
+            if self.exploration.uses_clusters() && matches!(self.valuation, Valuation::ExpertKnn(_)) && self.ratio.expert == 0 {
+                bail!("valuation {} scores closeness to expert members, but ratio {} has none", self.valuation, self.ratio);
             }
             if self.exploration.uses_clusters() && self.eta == Eta::Expert && self.ratio.expert == 0 {
                 bail!("eta = expert values members by being expert data, but ratio {} has no expert part", self.ratio);

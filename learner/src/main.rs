@@ -275,8 +275,9 @@ struct HyperFlags {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     action_weight: Option<f32>,
-    /// A candidate's value: cluster (its cluster's mean η, the paper) or knn:K (the mean η of
-    /// its K nearest clustering-buffer members).
+    /// A candidate's value: cluster (its cluster's mean η, the paper), knn:K (the mean η of
+    /// its K nearest clustering-buffer members) or expert-knn:K (minus its mean distance to the
+    /// K nearest expert members).
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     valuation: Option<String>,

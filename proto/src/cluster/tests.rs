@@ -60,7 +60,7 @@ fn neighbour_values_separate_actions_at_one_state() {
     m.values = vec![0.5];
     m.scaler = None;
     let points = vec![0.0, 1.0, 0.1, 1.1, 0.0, -1.0, -0.1, -0.9, 9.0, 1.0];
-    m.neighbours = Some(Neighbours { k: 2, points, eta: vec![1.0, 1.0, 0.0, 0.0, -50.0] });
+    m.neighbours = Some(Neighbours { k: 2, points, eta: vec![1.0, 1.0, 0.0, 0.0, -50.0], score: Score::MeanEta });
     m.validate().unwrap();
     let (clusters, values) = m.candidate_values(&[0.0], &[1.0, -1.0, 0.9]);
     assert_eq!(clusters, vec![0, 0, 0]);
@@ -78,4 +78,33 @@ fn neighbour_values_separate_actions_at_one_state() {
     let mut bad = m;
     bad.neighbours.as_mut().unwrap().points.pop();
     assert!(matches!(bad.validate(), Err(ModelError::Neighbours { .. })));
+}
+
+/// The pruned search keeps exactly the k nearest (by distance, then index) of a full sort.
+#[test]
+fn neighbour_values_match_a_full_sort() {
+    use rand::{Rng, SeedableRng};
+    let mut rng = rand_pcg::Pcg64::seed_from_u64(9);
+    let (obs_dim, act_dim, n, k) = (5, 3, 600, 7);
+    let dim = obs_dim + act_dim;
+    // Coarse values make exact ties common.
+    let points: Vec<f32> = (0..n * dim).map(|_| rng.random_range(-3i32..=3) as f32 * 0.5).collect();
+    let eta: Vec<f32> = (0..n).map(|i| i as f32).collect();
+    let mut m = model();
+    (m.obs_dim, m.act_dim, m.scaler) = (obs_dim, act_dim, None);
+    m.centroids = vec![0.0; dim];
+    m.values = vec![0.0];
+    m.neighbours = Some(Neighbours { k, points: points.clone(), eta: eta.clone(), score: Score::MeanEta });
+    m.validate().unwrap();
+    let obs: Vec<f32> = (0..obs_dim).map(|_| rng.random_range(-3i32..=3) as f32 * 0.5).collect();
+    let cands: Vec<f32> = (0..20 * act_dim).map(|_| rng.random_range(-3i32..=3) as f32 * 0.5).collect();
+    let (_, got) = m.candidate_values(&obs, &cands);
+    for (c, a) in cands.chunks_exact(act_dim).enumerate() {
+        let x: Vec<f32> = obs.iter().chain(a).copied().collect();
+        let mut order: Vec<(f32, usize)> =
+            points.chunks_exact(dim).enumerate().map(|(i, p)| (kmeans::squared_distance(p, &x), i)).collect();
+        order.sort_by(|a, b| a.0.total_cmp(&b.0).then(a.1.cmp(&b.1)));
+        let want = (order[..k].iter().map(|&(_, i)| eta[i] as f64).sum::<f64>() / k as f64) as f32;
+        assert_eq!(got[c], want, "candidate {c}");
+    }
 }

@@ -48,7 +48,12 @@ fn samples() -> Vec<Body> {
             values: vec![1.0, -1.0],
             expert_fraction_top5: 0.5,
             eta_std: 1.0,
-            neighbours: Some(crate::cluster::Neighbours { k: 1, points: vec![0.0, 1.0], eta: vec![0.5] }),
+            neighbours: Some(crate::cluster::Neighbours {
+                k: 1,
+                points: vec![0.0, 1.0],
+                eta: vec![0.5],
+                score: crate::cluster::Score::MeanEta,
+            }),
         }),
         Body::Heartbeat(Heartbeat { role: Role::Actor, id: 1, uptime_s: 12.5 }),
     ]
