@@ -117,13 +117,22 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
     let run = bus::discover_run(&session, opts.run, Duration::from_secs(24 * 3600))?;
     let _span = tracing::info_span!("clusterer", run = %run).entered();
-    tracing::info!(ratio = %opts.cluster.ratio, every = opts.cluster_every, "clusterer joined");
+    // The run's shapes come from its learner, so an actor of another env that happens to speak
+    // first cannot fix them for everyone.
+    let hello = bus::announced(&session, run, Duration::from_secs(24 * 3600))?;
+    let (o, a) = (hello.spec.obs_dim, hello.spec.act_dim);
+    if let Some((eo, ea, _)) = &expert {
+        if (*eo, *ea) != (o, a) {
+            anyhow::bail!("the expert dataset has obs/action dims {eo}/{ea} but the run's env {} has {o}/{a}", hello.env);
+        }
+    }
+    tracing::info!(env = %hello.env, ratio = %opts.cluster.ratio, every = opts.cluster_every, "clusterer joined");
     let transitions = bus::queue(&session, &keys::all_transitions(run), 4096)?;
     let publisher = Sender::new(&session, run, keys::cluster_model(run));
     let latest = Latest::serve(&session, keys::cluster_model(run))?;
     let _beat = bus::heartbeat(&session, run, Role::Clusterer, 0);
     let mut rng = rand_pcg::Pcg64::seed_from_u64(opts.seed);
-    let mut recent: Option<Recent> = None;
+    let mut recent = Recent::new(o + a, opts.capacity);
     let (mut received, mut next_build, mut version) = (0u64, opts.cluster_every, 0u64);
     loop {
         let sample = match transitions.recv_timeout(Duration::from_millis(500)) {
@@ -132,24 +141,11 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
             Err(e) => anyhow::bail!("transition subscriber closed: {e}"),
         };
         let Some(Body::Transitions(batch)) = bus::accept("transitions", &bus::payload(&sample), run) else { continue };
-        let Some(first) = batch.transitions.first() else { continue };
-        let (o, a) = (first.obs.len(), first.action.len());
-        let buf = recent.get_or_insert_with(|| Recent::new(o + a, opts.capacity));
-        if let Some((eo, ea, _)) = &expert {
-            if (*eo, *ea) != (o, a) {
-                anyhow::bail!("the expert dataset has obs/action dims {eo}/{ea} but the actors send {o}/{a}");
-            }
-        }
-        let ok = batch.transitions.iter().all(|t| {
-            t.obs.len() == o
-                && t.action.len() == a
-                && t.reward.is_finite()
-                && t.obs.iter().chain(&t.action).all(|v| v.is_finite())
-        });
-        if !ok || buf.dim != o + a {
-            tm::rejected("transitions", "shape", &format!("batch {} of actor {}", batch.seq, batch.actor_id));
+        if let Err(e) = batch.validate(o, a) {
+            tm::rejected("transitions", e.reason(), &format!("batch {} of actor {}: {e}", batch.seq, batch.actor_id));
             continue;
         }
+        let buf = &mut recent;
         for t in &batch.transitions {
             buf.push(&t.obs, &t.action, t.reward);
         }

@@ -20,7 +20,7 @@ use proto::bus::{self, Latest, Link, Sender};
 use proto::keys;
 use proto::nets::NetSpec;
 use proto::telemetry as tm;
-use proto::wire::{self, Ack, Body, Heartbeat, PolicyWeights, Role, RunId, TransitionBatch};
+use proto::wire::{self, Ack, Body, Hello, PolicyWeights, Role, RunId, TransitionBatch};
 use zenoh::Wait;
 
 use crate::config::TrainConfig;
@@ -107,7 +107,7 @@ struct Zenoh {
 impl Zenoh {
     fn new(session: &bus::Session, run: RunId, cfg: &TrainConfig, spec: NetSpec, publish_every: u64) -> anyhow::Result<Self> {
         let hello = Latest::serve(session, keys::hello(run))?;
-        hello.set(wire::encode(run, &Body::Heartbeat(Heartbeat { role: Role::Learner, id: 0, uptime_s: 0.0 }))?);
+        hello.set(wire::encode(run, &Body::Hello(Hello { env: cfg.env.clone(), spec: spec.clone() }))?);
         // Sized for many actors' windows; actors never have more than a few batches in flight.
         let transitions = bus::queue(session, &keys::all_transitions(run), 4096)?;
         let live: Arc<Mutex<HashMap<u32, Instant>>> = Arc::default();
@@ -181,17 +181,7 @@ impl Zenoh {
 
     /// Why a batch that decoded cannot be used, if it cannot.
     fn check(&self, b: &TransitionBatch) -> Option<&'static str> {
-        let (o, a) = (self.spec.obs_dim, self.spec.act_dim);
-        for t in &b.transitions {
-            if t.obs.len() != o || t.next_obs.len() != o || t.action.len() != a {
-                return Some("shape");
-            }
-            let finite = t.reward.is_finite() && t.obs.iter().chain(&t.next_obs).chain(&t.action).all(|v| v.is_finite());
-            if !finite {
-                return Some("non_finite");
-            }
-        }
-        None
+        b.validate(self.spec.obs_dim, self.spec.act_dim).err().map(|e| e.reason())
     }
 }
 

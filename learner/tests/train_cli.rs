@@ -254,6 +254,20 @@ fn selective_runs_resume_exactly_too() {
     assert_eq!(a, b);
 }
 
+/// An edited or foreign state.json must not index past the replay at the next insert.
+#[test]
+fn a_checkpoint_whose_replay_head_does_not_fit_is_refused_by_name() {
+    let d = tempdir("head");
+    ok(train(&d, &["--steps", "400"]));
+    let path = d.join("checkpoint/state.json");
+    let mut state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
+    state["replay_head"] = serde_json::json!(1_000_000_000u64);
+    std::fs::write(&path, state.to_string()).unwrap();
+    let out = Command::new(BIN).args(["train", "--resume", "--steps", "600", "--out"]).arg(&d).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("replay_head") && err.contains("state.json"), "{err}");
+}
+
 #[test]
 fn a_ratio_with_experts_needs_a_dataset() {
     let d = tempdir("ratio");

@@ -200,6 +200,22 @@ pub fn discover_run(session: &Session, given: Option<RunId>, wait: Duration) -> 
     }
 }
 
+/// The env and network shapes the learner of `run` announces, asking again until `wait` has
+/// passed (a learner answers its hello key from its first moment).
+pub fn announced(session: &Session, run: RunId, wait: Duration) -> Result<wire::Hello, BusError> {
+    let key = keys::hello(run);
+    let start = Instant::now();
+    loop {
+        if let Some((_, Body::Hello(hello))) = fetch(session, &key, Some(run), Duration::from_millis(500)) {
+            return Ok(hello);
+        }
+        if start.elapsed() > wait {
+            return Err(BusError::NoRun { key, waited_s: start.elapsed().as_secs_f64() });
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+}
+
 /// Asks the queryables on `key` and returns the first reply that decodes (of run `run`, when
 /// given). Undecodable replies are counted like any rejected frame.
 pub fn fetch(session: &Session, key: &str, run: Option<RunId>, timeout: Duration) -> Option<(RunId, Body)> {

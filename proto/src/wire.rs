@@ -60,6 +60,50 @@ pub struct TransitionBatch {
     pub episodes: Vec<EpisodeReport>,
 }
 
+/// Why a batch that decoded cannot be used by a run.
+#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+pub enum BatchError {
+    #[error(
+        "transition {index} has obs/next_obs/action of {obs}/{next_obs}/{action} values, the run's env {want_obs}/{want_obs}/{want_act}"
+    )]
+    Shape { index: usize, obs: usize, next_obs: usize, action: usize, want_obs: usize, want_act: usize },
+    #[error("transition {index} holds a non-finite value")]
+    NotFinite { index: usize },
+}
+
+impl BatchError {
+    /// The label metrics count it under.
+    pub fn reason(&self) -> &'static str {
+        match self {
+            BatchError::Shape { .. } => "shape",
+            BatchError::NotFinite { .. } => "non_finite",
+        }
+    }
+}
+
+impl TransitionBatch {
+    /// Checks every transition against the run's spaces: the learner and the clusterer take
+    /// batches from any peer, so neither may let one of another env or with a NaN in.
+    pub fn validate(&self, obs_dim: usize, act_dim: usize) -> Result<(), BatchError> {
+        for (index, t) in self.transitions.iter().enumerate() {
+            if t.obs.len() != obs_dim || t.next_obs.len() != obs_dim || t.action.len() != act_dim {
+                return Err(BatchError::Shape {
+                    index,
+                    obs: t.obs.len(),
+                    next_obs: t.next_obs.len(),
+                    action: t.action.len(),
+                    want_obs: obs_dim,
+                    want_act: act_dim,
+                });
+            }
+            if !(t.reward.is_finite() && t.obs.iter().chain(&t.next_obs).chain(&t.action).all(|v| v.is_finite())) {
+                return Err(BatchError::NotFinite { index });
+            }
+        }
+        Ok(())
+    }
+}
+
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
 pub struct EpisodeReport {
     pub episode_return: f64,
@@ -91,6 +135,14 @@ pub struct Ack {
     pub policy_version: u64,
 }
 
+/// What the learner announces on its hello key: the run's env and network shapes, which every
+/// other process takes its dimensions from (never from whichever peer speaks first).
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Hello {
+    pub env: String,
+    pub spec: NetSpec,
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 pub struct Heartbeat {
     pub role: Role,
@@ -105,6 +157,7 @@ pub enum Body {
     ClusterModel(ClusterModel),
     Heartbeat(Heartbeat),
     Ack(Ack),
+    Hello(Hello),
 }
 
 impl Body {
@@ -115,6 +168,7 @@ impl Body {
             Body::ClusterModel(_) => "cluster_model",
             Body::Heartbeat(_) => "heartbeat",
             Body::Ack(_) => "ack",
+            Body::Hello(_) => "hello",
         }
     }
 }

@@ -193,6 +193,29 @@ fn actors_fall_back_without_the_clusterer_and_use_it_again_when_it_returns() {
     }
 }
 
+/// Before the clusterer took its shapes from the learner's announcement, the first batch fixed
+/// them: an actor of another env that spoke first locked out every real actor.
+#[test]
+fn an_actor_of_another_env_that_speaks_first_does_not_lock_out_the_real_ones() {
+    let _t = turn();
+    let dir = scratch("stranger");
+    let net = Net::new();
+    let l = learner(&dir, &net, &dir.join("run"), &[&["--steps", "100000000"], FAST].concat());
+    let c = clusterer(&dir, "clusterer", &net, &["--cluster-every", "500", "--size", "1024", "--on-policy-degree", "512"]);
+    if !wait_until(Duration::from_secs(30), || c.log_count("clusterer joined") >= 1) {
+        fail("the clusterer did not join", &[&l, &c]);
+    }
+    let stranger =
+        Proc::start(&dir, "stranger", &bin("actor"), &strings(&["--env", "hopper-v3", "--connect", &net.endpoint, "--id", "7"]));
+    if !wait_until(Duration::from_secs(30), || c.log_count("rejected a frame") >= 1) {
+        fail("the clusterer did not refuse the hopper actor's batches", &[&c, &stranger]);
+    }
+    let a = actor(&dir, "actor", &net, 1, &["--exploration", "softmax"]);
+    if !wait_until(Duration::from_secs(90), || a.log_count("selective sampling with the clusterer's model") >= 1) {
+        fail("the pendulum actor never got a cluster model", &[&l, &c, &stranger, &a]);
+    }
+}
+
 /// Frames an attacker or a confused process could send.
 fn bad_frames(run: proto::wire::RunId) -> Vec<(&'static str, Vec<u8>)> {
     use proto::wire::{Body, Heartbeat, Role, RunId, encode};

@@ -56,6 +56,17 @@ fn samples() -> Vec<Body> {
             }),
         }),
         Body::Heartbeat(Heartbeat { role: Role::Actor, id: 1, uptime_s: 12.5 }),
+        Body::Hello(Hello {
+            env: "hopper-v3".into(),
+            spec: NetSpec {
+                obs_dim: 11,
+                act_dim: 3,
+                hidden: vec![256, 256],
+                log_std: crate::nets::LogStdMode::TanhRescale,
+                action_low: vec![-1.0; 3],
+                action_high: vec![1.0; 3],
+            },
+        }),
     ]
 }
 
@@ -116,4 +127,31 @@ fn run_ids_print_and_parse_back() {
     assert_eq!(RUN.to_string().parse::<RunId>(), Ok(RUN));
     assert_eq!(format!(" {RUN}\n").parse::<RunId>(), Ok(RUN));
     assert!("not-hex".parse::<RunId>().is_err());
+}
+
+#[test]
+fn batches_of_another_shape_or_with_a_nan_are_named() {
+    let t = Transition {
+        obs: vec![0.0; 3],
+        action: vec![0.5],
+        reward: 1.0,
+        next_obs: vec![0.0; 3],
+        terminated: false,
+        truncated: false,
+    };
+    let batch = |ts: Vec<Transition>| TransitionBatch {
+        actor_id: 1,
+        seq: 1,
+        policy_version: 0,
+        env_steps: 1,
+        transitions: ts,
+        episodes: vec![],
+    };
+    assert_eq!(batch(vec![t.clone(), t.clone()]).validate(3, 1), Ok(()));
+    let err = batch(vec![t.clone()]).validate(11, 3).unwrap_err();
+    assert_eq!(err.reason(), "shape");
+    assert!(err.to_string().contains("11/11/3"), "{err}");
+    let mut nan = t.clone();
+    nan.next_obs[1] = f32::NAN;
+    assert_eq!(batch(vec![t, nan]).validate(3, 1), Err(BatchError::NotFinite { index: 1 }));
 }
