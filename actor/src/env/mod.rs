@@ -7,6 +7,7 @@
 mod ant;
 mod half_cheetah;
 mod hopper;
+pub mod lane_change;
 pub(crate) mod mujoco;
 mod numpy;
 mod pendulum;
@@ -21,7 +22,8 @@ use serde::{Deserialize, Serialize};
 pub use pendulum::Pendulum;
 
 /// The names accepted on the command line.
-pub const ENV_NAMES: [&str; 6] = ["hopper-v3", "halfcheetah-v3", "walker2d-v3", "ant-v3", "reacher-v2", "pendulum-v1"];
+pub const ENV_NAMES: [&str; 7] =
+    ["hopper-v3", "halfcheetah-v3", "walker2d-v3", "ant-v3", "reacher-v2", "pendulum-v1", "lane-change-v0"];
 
 /// The RNG behind reset noise. Pcg64 is small, fast, and its state serialises for checkpoints.
 pub type EnvRng = rand_pcg::Pcg64;
@@ -120,6 +122,7 @@ pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
         "ant-v3" => Box::new(mujoco::MujocoEnv::<ant::Ant>::new()?),
         "reacher-v2" => Box::new(mujoco::MujocoEnv::<reacher::Reacher>::new()?),
         "pendulum-v1" => Box::new(Pendulum::new()),
+        "lane-change-v0" => Box::new(lane_change::LaneChange::new()),
         _ => return Err(EnvError::UnknownEnv { name: name.to_string() }),
     })
 }
@@ -136,7 +139,7 @@ pub(crate) fn raw_sim(name: &str) -> Result<Option<(mujoco::Sim, usize)>, EnvErr
         "walker2d-v3" => load::<walker2d::Walker2d>(),
         "ant-v3" => load::<ant::Ant>(),
         "reacher-v2" => load::<reacher::Reacher>(),
-        "pendulum-v1" => Ok(None),
+        "pendulum-v1" | "lane-change-v0" => Ok(None),
         _ => Err(EnvError::UnknownEnv { name: name.to_string() }),
     }
 }
@@ -184,8 +187,8 @@ mod tests {
 
     #[test]
     fn every_env_has_paper_dimensions() {
-        // SPEC Table 1, plus pendulum.
-        let dims = [(11, 3), (17, 6), (17, 6), (111, 8), (11, 2), (3, 1)];
+        // SPEC Table 1, plus pendulum and the driving task's vector observation.
+        let dims = [(11, 3), (17, 6), (17, 6), (111, 8), (11, 2), (3, 1), (13, 2)];
         for (name, (obs, act)) in ENV_NAMES.iter().zip(dims) {
             let mut env = make(name).expect(name);
             assert_eq!(env.spec().observation.dim(), obs, "{name}");
@@ -249,7 +252,7 @@ mod tests {
 
     #[test]
     fn restore_continues_the_episode() {
-        for name in ["hopper-v3", "pendulum-v1"] {
+        for name in ["hopper-v3", "pendulum-v1", "lane-change-v0"] {
             let mut a = make(name).unwrap();
             a.reset(Some(5));
             let act = vec![0.2; a.spec().action.dim()];

@@ -1,0 +1,461 @@
+//! `lane-change-v0`: the paper's driving task (SPEC §7, Table 3) as a native environment, so
+//! driving runs where no SVL simulator can be had.
+//!
+//! A two-lane road in the ego's direction, a double yellow line on its left and the opposite
+//! lane beyond: a straight section, then a left curve. The ego starts in the right lane behind
+//! a slow car and must reach a goal in the left lane of the curve: change lanes, then follow
+//! the curve. The ego is a kinematic bicycle; the action is the simulator's (steering −1 full
+//! left … +1 full right; accel (0, 1] throttle, [−1, 0) brake). Rewards and ends follow
+//! Table 3:
+//! - collision (the slow car, or the kerb on the right) → −30 and end;
+//! - the ego's centre across the double yellow line → −30 and end;
+//! - otherwise −1.4 × the distance (m) to the nearest lane centre plus 2.4 × the distance (m)
+//!   travelled this step;
+//! - within 5 m of the goal, that is replaced by 400 / (d + 1), times 1.0 when d decreased and
+//!   −0.5 when it grew, for at most 10 steps, then the episode ends;
+//! - within 2 m, the goal is reached: 400 / (d + 1) once, and the episode ends.
+//!
+//! Coordinates: x along the straight, y to the left (metres), heading counter-clockwise. The
+//! road's reference line is the right lane's centre; (s, d) are arc length along it and the
+//! offset to its left.
+
+use std::f64::consts::PI;
+
+use proto::{BoxSpace, EnvSpec};
+use rand::{Rng, SeedableRng};
+
+use super::{Env, EnvError, EnvRng, EnvSnapshot, PhysicsState, Step, check_action, check_state_field};
+
+const ID: &str = "lane-change-v0";
+/// Control period (s).
+pub const DT: f64 = 0.1;
+pub const LANE_WIDTH: f64 = 3.5;
+/// Length of the straight section, then the curve's radius and angle (left turn).
+const STRAIGHT: f64 = 60.0;
+const RADIUS: f64 = 60.0;
+const ARC: f64 = PI / 3.0;
+/// The goal: on the curve, in the left lane.
+const GOAL_S: f64 = STRAIGHT + 30.0;
+const GOAL_D: f64 = LANE_WIDTH;
+const WHEELBASE: f64 = 2.7;
+const MAX_STEER: f64 = 0.5;
+const MAX_THROTTLE: f64 = 3.0;
+const MAX_BRAKE: f64 = 6.0;
+pub const MAX_SPEED: f64 = 20.0;
+const CAR_LENGTH: f64 = 4.6;
+const CAR_WIDTH: f64 = 1.9;
+/// The kerb on the right, and the double yellow line on the left, as offsets from the reference.
+const KERB: f64 = -LANE_WIDTH / 2.0;
+const YELLOW: f64 = 1.5 * LANE_WIDTH;
+const NEAR_GOAL: f64 = 5.0;
+const AT_GOAL: f64 = 2.0;
+const NEAR_GOAL_STEPS: u32 = 10;
+const MAX_STEPS: u32 = 400;
+pub const OBS_DIM: usize = 13;
+
+/// A point of the road in world coordinates and the reference line's heading there.
+fn road_point(s: f64, d: f64) -> (f64, f64, f64) {
+    let end = STRAIGHT + RADIUS * ARC;
+    if s <= STRAIGHT {
+        (s, d, 0.0)
+    } else if s <= end {
+        let phi = (s - STRAIGHT) / RADIUS;
+        let r = RADIUS - d;
+        (STRAIGHT + r * phi.sin(), RADIUS - r * phi.cos(), phi)
+    } else {
+        let (ex, ey, h) = road_point(end, 0.0);
+        let t = s - end;
+        (ex + t * h.cos() - d * h.sin(), ey + t * h.sin() + d * h.cos(), h)
+    }
+}
+
+/// (s, d, reference heading) of a world point: the inverse of [`road_point`].
+fn project(x: f64, y: f64) -> (f64, f64, f64) {
+    let phi = (x - STRAIGHT).atan2(RADIUS - y);
+    if x <= STRAIGHT || phi <= 0.0 {
+        (x, y, 0.0)
+    } else if phi <= ARC {
+        (STRAIGHT + RADIUS * phi, RADIUS - (x - STRAIGHT).hypot(y - RADIUS), phi)
+    } else {
+        let end = STRAIGHT + RADIUS * ARC;
+        let (ex, ey, h) = road_point(end, 0.0);
+        let (dx, dy) = (x - ex, y - ey);
+        (end + dx * h.cos() + dy * h.sin(), -dx * h.sin() + dy * h.cos(), h)
+    }
+}
+
+fn curvature(s: f64) -> f64 {
+    if s > STRAIGHT && s <= STRAIGHT + RADIUS * ARC { 1.0 / RADIUS } else { 0.0 }
+}
+
+fn wrap(a: f64) -> f64 {
+    (a + PI).rem_euclid(2.0 * PI) - PI
+}
+
+/// Distance to the nearest centre of the ego's two lanes.
+fn lane_distance(d: f64) -> f64 {
+    d.abs().min((d - LANE_WIDTH).abs())
+}
+
+/// Everything that determines the future of an episode.
+#[derive(Clone, Copy, Debug, PartialEq)]
+struct World {
+    x: f64,
+    y: f64,
+    heading: f64,
+    speed: f64,
+    lead_s: f64,
+    lead_speed: f64,
+    near_steps: u32,
+    /// Distance to the goal after the last step.
+    goal_dist: f64,
+}
+
+pub struct LaneChange {
+    spec: EnvSpec,
+    rng: EnvRng,
+    w: World,
+    obs: [f64; OBS_DIM],
+    info: [(&'static str, f64); 4],
+    elapsed: u32,
+}
+
+impl Default for LaneChange {
+    fn default() -> Self {
+        Self::new()
+    }
+}
+
+/// Why a step ended the episode, if it did.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Ending {
+    Collision,
+    OppositeLane,
+    Goal,
+    /// Ten steps within 5 m of the goal without reaching 2 m.
+    NearGoalLimit,
+}
+
+impl LaneChange {
+    pub fn new() -> Self {
+        let action = BoxSpace::new(vec![-1.0, -1.0], vec![1.0, 1.0]).expect("constant bounds are ordered");
+        let spec =
+            EnvSpec { id: ID.to_string(), observation: BoxSpace::unbounded(OBS_DIM), action, max_episode_steps: MAX_STEPS };
+        let (gx, gy, _) = road_point(GOAL_S, GOAL_D);
+        let w = World {
+            x: 0.0,
+            y: 0.0,
+            heading: 0.0,
+            speed: 5.0,
+            lead_s: 30.0,
+            lead_speed: 3.0,
+            near_steps: 0,
+            goal_dist: gx.hypot(gy),
+        };
+        let mut env = Self {
+            spec,
+            rng: super::new_rng(),
+            w,
+            obs: [0.0; OBS_DIM],
+            info: [("lane_distance", 0.0), ("travelled", 0.0), ("goal_distance", 0.0), ("ending", 0.0)],
+            elapsed: 0,
+        };
+        env.observe();
+        env
+    }
+
+    fn goal_distance(&self) -> f64 {
+        let (gx, gy, _) = road_point(GOAL_S, GOAL_D);
+        (gx - self.w.x).hypot(gy - self.w.y)
+    }
+
+    /// The vector observation: pose relative to the road, speed, room to the kerb and the
+    /// yellow line, the goal, the curve ahead and the slow car (13 values, each about unit scale).
+    fn observe(&mut self) {
+        let w = &self.w;
+        let (s, d, h) = project(w.x, w.y);
+        let err = wrap(w.heading - h);
+        let gap = ((w.lead_s - s) / 50.0).clamp(-1.0, 1.0);
+        self.obs = [
+            d / LANE_WIDTH,
+            err.sin(),
+            err.cos(),
+            w.speed / MAX_SPEED,
+            (d - KERB) / LANE_WIDTH,
+            (YELLOW - d) / LANE_WIDTH,
+            ((GOAL_S - s) / 100.0).clamp(-1.0, 1.5),
+            (GOAL_D - d) / LANE_WIDTH,
+            curvature(s + 10.0) * RADIUS,
+            curvature(s + 25.0) * RADIUS,
+            gap,
+            // How much of the slow car (on the right lane's centre) is in the ego's path.
+            ((CAR_WIDTH - d.abs()) / CAR_WIDTH).clamp(0.0, 1.0),
+            (w.lead_speed - w.speed) / MAX_SPEED,
+        ];
+    }
+
+    fn collided(&self) -> bool {
+        let (s, d, _) = project(self.w.x, self.w.y);
+        let hit_car = (s - self.w.lead_s).abs() < CAR_LENGTH && d.abs() < CAR_WIDTH;
+        hit_car || d - CAR_WIDTH / 2.0 < KERB
+    }
+
+    /// A pure-pursuit driver that changes to the left lane, passes the slow car and slows for
+    /// the goal: the scripted expert of the task, and a check that the task can be solved.
+    pub fn scripted_action(&self) -> [f64; 2] {
+        let w = &self.w;
+        let (s, _, _) = project(w.x, w.y);
+        let lookahead = (2.0 + 0.8 * w.speed).max(6.0);
+        let (tx, ty, _) = road_point(s + lookahead, GOAL_D);
+        let alpha = wrap((ty - w.y).atan2(tx - w.x) - w.heading);
+        let steer = (2.0 * WHEELBASE * alpha.sin() / lookahead).atan();
+        let target = if self.goal_distance() < 15.0 { 4.0 } else { 9.0 };
+        let accel = ((target - w.speed) * 0.5).clamp(-1.0, 1.0);
+        [(-steer / MAX_STEER).clamp(-1.0, 1.0), accel]
+    }
+}
+
+impl Env for LaneChange {
+    fn spec(&self) -> &EnvSpec {
+        &self.spec
+    }
+
+    fn reset(&mut self, seed: Option<u64>) -> &[f64] {
+        if let Some(seed) = seed {
+            self.rng = EnvRng::seed_from_u64(seed);
+        }
+        let r = &mut self.rng;
+        self.w = World {
+            x: r.random_range(0.0..2.0),
+            y: r.random_range(-0.2..0.2),
+            heading: r.random_range(-0.03..0.03),
+            speed: r.random_range(4.0..6.0),
+            lead_s: r.random_range(25.0..35.0),
+            lead_speed: r.random_range(2.0..4.0),
+            near_steps: 0,
+            goal_dist: 0.0,
+        };
+        self.w.goal_dist = self.goal_distance();
+        self.elapsed = 0;
+        self.observe();
+        &self.obs
+    }
+
+    fn step(&mut self, action: &[f64]) -> Result<Step<'_>, EnvError> {
+        check_action(ID, action, 2)?;
+        let steer = action[0].clamp(-1.0, 1.0);
+        let accel = action[1].clamp(-1.0, 1.0);
+        let a = if accel >= 0.0 { accel * MAX_THROTTLE } else { accel * MAX_BRAKE };
+        // Positive steering turns right, which is clockwise here.
+        let delta = -steer * MAX_STEER;
+        let w = &mut self.w;
+        let (x0, y0) = (w.x, w.y);
+        w.x += w.speed * w.heading.cos() * DT;
+        w.y += w.speed * w.heading.sin() * DT;
+        w.heading = wrap(w.heading + w.speed / WHEELBASE * delta.tan() * DT);
+        w.speed = (w.speed + a * DT).clamp(0.0, MAX_SPEED);
+        w.lead_s += w.lead_speed * DT;
+        let travelled = (w.x - x0).hypot(w.y - y0);
+        self.elapsed += 1;
+
+        let (_, d, _) = project(self.w.x, self.w.y);
+        let goal = self.goal_distance();
+        let (reward, ending) = if self.collided() {
+            (-30.0, Some(Ending::Collision))
+        } else if d > YELLOW {
+            (-30.0, Some(Ending::OppositeLane))
+        } else if goal <= AT_GOAL {
+            (400.0 / (goal + 1.0), Some(Ending::Goal))
+        } else if goal <= NEAR_GOAL {
+            self.w.near_steps += 1;
+            let sign = if goal < self.w.goal_dist { 1.0 } else { -0.5 };
+            let end = (self.w.near_steps >= NEAR_GOAL_STEPS).then_some(Ending::NearGoalLimit);
+            (sign * 400.0 / (goal + 1.0), end)
+        } else {
+            (-1.4 * lane_distance(d) + 2.4 * travelled, None)
+        };
+        self.w.goal_dist = goal;
+        self.info = [
+            ("lane_distance", lane_distance(d)),
+            ("travelled", travelled),
+            ("goal_distance", goal),
+            ("ending", ending.map_or(0.0, |e| e as u8 as f64 + 1.0)),
+        ];
+        self.observe();
+        Ok(Step {
+            obs: &self.obs,
+            reward,
+            terminated: ending.is_some(),
+            truncated: ending.is_none() && self.elapsed >= MAX_STEPS,
+            info: &self.info,
+        })
+    }
+
+    /// `qpos` = [x, y, heading, slow car's s, steps within 5 m of the goal, last goal distance],
+    /// `qvel` = [speed, slow car's speed]: the goal counters decide future rewards, so they are
+    /// state too.
+    fn state(&self) -> PhysicsState {
+        let w = &self.w;
+        PhysicsState {
+            qpos: vec![w.x, w.y, w.heading, w.lead_s, w.near_steps as f64, w.goal_dist],
+            qvel: vec![w.speed, w.lead_speed],
+        }
+    }
+
+    fn set_state(&mut self, state: &PhysicsState) -> Result<&[f64], EnvError> {
+        check_state_field(ID, "qpos", &state.qpos, 6)?;
+        check_state_field(ID, "qvel", &state.qvel, 2)?;
+        let (p, v) = (&state.qpos, &state.qvel);
+        self.w = World {
+            x: p[0],
+            y: p[1],
+            heading: p[2],
+            lead_s: p[3],
+            near_steps: p[4].clamp(0.0, NEAR_GOAL_STEPS as f64) as u32,
+            goal_dist: p[5],
+            speed: v[0].clamp(0.0, MAX_SPEED),
+            lead_speed: v[1],
+        };
+        self.elapsed = 0;
+        self.observe();
+        Ok(&self.obs)
+    }
+
+    fn elapsed_steps(&self) -> u32 {
+        self.elapsed
+    }
+
+    fn snapshot(&self) -> EnvSnapshot {
+        EnvSnapshot { state: self.state(), warmstart: Vec::new(), elapsed: self.elapsed, rng: self.rng.clone() }
+    }
+
+    fn restore(&mut self, s: &EnvSnapshot) -> Result<(), EnvError> {
+        self.set_state(&s.state)?;
+        self.elapsed = s.elapsed;
+        self.rng = s.rng.clone();
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn at(x: f64, y: f64, heading: f64, speed: f64) -> LaneChange {
+        let mut env = LaneChange::new();
+        let far = 1e6;
+        let goal = env.goal_distance();
+        env.set_state(&PhysicsState { qpos: vec![x, y, heading, far, 0.0, goal], qvel: vec![speed, 0.0] }).unwrap();
+        env.w.goal_dist = env.goal_distance();
+        env
+    }
+
+    #[test]
+    fn the_road_projects_back_onto_itself() {
+        for s in [0.0, 30.0, 59.9, 60.1, 75.0, 90.0, 122.0, 130.0, 150.0] {
+            for d in [-1.0, 0.0, 2.0, LANE_WIDTH, 5.0] {
+                let (x, y, h) = road_point(s, d);
+                let (s2, d2, h2) = project(x, y);
+                assert!((s - s2).abs() < 1e-9 && (d - d2).abs() < 1e-9 && (h - h2).abs() < 1e-12, "({s}, {d}) -> ({s2}, {d2})");
+            }
+        }
+        // The curve turns left: at its end the road heads 60° to the left.
+        assert!((road_point(STRAIGHT + RADIUS * ARC, 0.0).2 - PI / 3.0).abs() < 1e-12);
+    }
+
+    /// Table 3, one case at a time.
+    #[test]
+    fn each_reward_case_pays_what_table_3_says() {
+        // Driving straight in the right lane, 0.5 m off its centre, at 10 m/s: 1 m travelled.
+        let mut env = at(10.0, 0.5, 0.0, 10.0);
+        let step = env.step(&[0.0, 0.0]).unwrap();
+        assert!((step.reward - (-1.4 * 0.5 + 2.4 * 1.0)).abs() < 1e-9, "{}", step.reward);
+        assert!(!step.terminated && !step.truncated);
+        // Across the double yellow line: −30 and the end.
+        let mut env = at(10.0, YELLOW - 0.05, 0.3, 10.0);
+        let step = env.step(&[0.0, 0.0]).unwrap();
+        assert_eq!((step.reward, step.terminated), (-30.0, true));
+        assert_eq!(step.info[3].1, Ending::OppositeLane as u8 as f64 + 1.0);
+        // Into the kerb on the right: a collision.
+        let mut env = at(10.0, KERB + CAR_WIDTH / 2.0 + 0.05, -0.3, 10.0);
+        let step = env.step(&[0.0, 0.0]).unwrap();
+        assert_eq!((step.reward, step.terminated), (-30.0, true));
+        // Into the slow car.
+        let mut env = at(10.0, 0.0, 0.0, 10.0);
+        env.w.lead_s = 15.0;
+        let step = env.step(&[0.0, 0.0]).unwrap();
+        assert_eq!((step.reward, step.terminated), (-30.0, true));
+        assert_eq!(step.info[3].1, Ending::Collision as u8 as f64 + 1.0);
+        // Closing in on the goal from 4 m: 400 / (d + 1) with factor 1.0.
+        let (gx, gy, h) = road_point(GOAL_S - 4.0, GOAL_D);
+        let mut env = at(gx, gy, h, 5.0);
+        let step = env.step(&[0.0, 0.0]).unwrap();
+        let d = step.info[2].1;
+        assert!(d < 4.0 && d > 2.0);
+        assert!((step.reward - 400.0 / (d + 1.0)).abs() < 1e-9 && !step.terminated);
+        // Moving away inside 5 m: factor −0.5.
+        let (gx, gy, h) = road_point(GOAL_S + 2.5, GOAL_D);
+        let mut env = at(gx, gy, h, 5.0);
+        let step = env.step(&[0.0, 0.0]).unwrap();
+        let d = step.info[2].1;
+        assert!((step.reward + 0.5 * 400.0 / (d + 1.0)).abs() < 1e-9, "{} at {d}", step.reward);
+        // Lingering within 5 m ends the episode after 10 steps.
+        let (gx, gy, h) = road_point(GOAL_S - 4.5, GOAL_D);
+        let mut env = at(gx, gy, h, 0.0);
+        for i in 1..=10 {
+            let step = env.step(&[0.0, -1.0]).unwrap();
+            assert_eq!(step.terminated, i == 10, "step {i}");
+        }
+        // Within 2 m: the goal, once, then the end.
+        let (gx, gy, h) = road_point(GOAL_S - 2.5, GOAL_D);
+        let mut env = at(gx, gy, h, 10.0);
+        let step = env.step(&[0.0, 0.0]).unwrap();
+        let d = step.info[2].1;
+        assert!(d <= 2.0 && step.terminated && (step.reward - 400.0 / (d + 1.0)).abs() < 1e-9);
+    }
+
+    #[test]
+    fn steering_right_turns_right_and_braking_stops() {
+        let mut env = at(10.0, 0.0, 0.0, 10.0);
+        for _ in 0..5 {
+            env.step(&[0.5, 0.0]).unwrap();
+        }
+        assert!(env.w.heading < 0.0 && env.w.y < 0.0, "turned right: {:?}", env.w);
+        for _ in 0..30 {
+            env.step(&[0.0, -1.0]).unwrap();
+        }
+        assert_eq!(env.w.speed, 0.0);
+    }
+
+    #[test]
+    fn the_scripted_driver_reaches_the_goal_on_every_seed() {
+        let mut env = LaneChange::new();
+        for seed in 0..20 {
+            env.reset(Some(seed));
+            let (mut ret, mut end) = (0.0, None);
+            for _ in 0..MAX_STEPS {
+                let a = env.scripted_action();
+                let step = env.step(&a).unwrap();
+                ret += step.reward;
+                if step.terminated || step.truncated {
+                    end = Some(step.info[3].1);
+                    break;
+                }
+            }
+            assert_eq!(end, Some(Ending::Goal as u8 as f64 + 1.0), "seed {seed}: return {ret}");
+            assert!(ret > 900.0, "seed {seed}: return {ret}");
+        }
+    }
+
+    #[test]
+    fn the_time_limit_truncates_a_car_that_stands_still() {
+        let mut env = LaneChange::new();
+        env.reset(Some(1));
+        env.w.lead_s = 1e6;
+        for t in 1..=MAX_STEPS {
+            let step = env.step(&[0.0, -1.0]).unwrap();
+            assert!(!step.terminated);
+            assert_eq!(step.truncated, t == MAX_STEPS);
+        }
+    }
+}
