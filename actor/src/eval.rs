@@ -1,5 +1,6 @@
 //! Evaluation: the deterministic policy (tanh of the mean) on a separate env instance.
 
+use anyhow::Context;
 use candle_core::{Device, Tensor};
 use proto::nets::Policy;
 
@@ -28,9 +29,18 @@ pub fn evaluate(env: &mut dyn Env, policy: &Policy, episodes: u32, seed: u64) ->
     Ok(returns)
 }
 
-/// Rolls `policy` out deterministically for `episodes` episodes (episode `i` from
-/// `reset(Some(seed + i))`) and keeps everything as a dataset.
-pub fn record(env: &mut dyn Env, policy: &Policy, episodes: u32, seed: u64) -> anyhow::Result<crate::dataset::Dataset> {
+/// Who acts in a recording.
+#[derive(Clone, Copy)]
+pub enum Driver<'a> {
+    /// A trained policy's deterministic action (tanh of the mean).
+    Policy(&'a Policy),
+    /// The env's own scripted expert ([`Env::scripted_action`]).
+    Scripted,
+}
+
+/// Rolls `driver` out for `episodes` episodes (episode `i` from `reset(Some(seed + i))`) and
+/// keeps everything as a dataset.
+pub fn record(env: &mut dyn Env, driver: Driver, episodes: u32, seed: u64) -> anyhow::Result<crate::dataset::Dataset> {
     let (obs_dim, act_dim) = (env.spec().observation.dim(), env.spec().action.dim());
     let mut out = Vec::with_capacity(episodes as usize);
     for i in 0..episodes {
@@ -46,8 +56,18 @@ pub fn record(env: &mut dyn Env, policy: &Policy, episodes: u32, seed: u64) -> a
         loop {
             let last = &ep.observations[ep.observations.len() - obs_dim..];
             let obs: Vec<f32> = last.iter().map(|&v| v as f32).collect();
-            let input = Tensor::from_slice(&obs, (1, obs_dim), &Device::Cpu)?;
-            let action: Vec<f32> = policy.mode(&input)?.flatten_all()?.to_vec1::<f32>()?;
+            // Stored as f32, so the env is stepped with exactly what the dataset says.
+            let action: Vec<f32> = match driver {
+                Driver::Policy(policy) => {
+                    policy.mode(&Tensor::from_slice(&obs, (1, obs_dim), &Device::Cpu)?)?.flatten_all()?.to_vec1::<f32>()?
+                }
+                Driver::Scripted => env
+                    .scripted_action()
+                    .with_context(|| format!("{} has no scripted expert", env.spec().id))?
+                    .into_iter()
+                    .map(|v| v as f32)
+                    .collect(),
+            };
             let a64: Vec<f64> = action.iter().map(|&v| v as f64).collect();
             let step = env.step(&a64)?;
             ep.observations.extend_from_slice(step.obs);

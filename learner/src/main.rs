@@ -26,12 +26,16 @@ enum Command {
     /// Run a grid of envs × configs × seeds from a TOML file, two at a time, resumable, then
     /// aggregate it (summary.md, summary.csv, one PNG per env in the grid's out folder).
     Grid { file: PathBuf },
-    /// Roll a trained policy out deterministically into a Minari dataset (expert data).
+    /// Roll a trained policy (or a task's scripted expert) out deterministically into a Minari
+    /// dataset (expert data).
     Record {
         /// A run folder (holds checkpoint/, net_spec.json, config.toml), or a dataset's policy/
         /// folder (weights.safetensors beside them).
+        #[arg(long, required_unless_present = "scripted", conflicts_with = "scripted")]
+        run: Option<PathBuf>,
+        /// Record this env's scripted expert instead of a policy (lane-change-v0 has one).
         #[arg(long)]
-        run: PathBuf,
+        scripted: Option<String>,
         #[arg(long, default_value_t = 20)]
         episodes: u32,
         /// Episode i starts from reset(seed + i).
@@ -374,7 +378,46 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
-fn record(run: &std::path::Path, episodes: u32, seed: u64, out: &std::path::Path, id: &str) -> anyhow::Result<()> {
+fn record(
+    run: Option<&std::path::Path>,
+    scripted: Option<&str>,
+    episodes: u32,
+    seed: u64,
+    out: &std::path::Path,
+    id: &str,
+) -> anyhow::Result<()> {
+    let (env_name, policy, source) = match (run, scripted) {
+        (_, Some(env)) => (env.to_string(), None, "scripted".to_string()),
+        (Some(run), None) => {
+            let (env, policy) = load_run_policy(run)?;
+            (env, Some(policy), run.display().to_string())
+        }
+        (None, None) => anyhow::bail!("pass --run RUN or --scripted ENV"),
+    };
+    let mut env = actor::env::make(&env_name)?;
+    let (driver, author) = match &policy {
+        Some(p) => (actor::eval::Driver::Policy(p), "SAC (selective-sampling learner record)"),
+        None => (actor::eval::Driver::Scripted, "scripted expert (selective-sampling learner record)"),
+    };
+    let data = actor::eval::record(env.as_mut(), driver, episodes, seed)?;
+    let (obs_space, act_space) = (env.spec().observation.clone(), env.spec().action.clone());
+    data.write_minari(out, id, &obs_space, &act_space, author)?;
+    let returns = data.returns();
+    let mean = returns.iter().sum::<f64>() / returns.len().max(1) as f64;
+    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / returns.len().max(1) as f64).sqrt();
+    let summary = serde_json::json!({"dataset_id": id, "env": env_name, "episodes": returns.len(), "steps": data.total_steps(), "return_mean": mean, "return_std": std, "returns": returns, "source_run": source});
+    std::fs::write(out.join("returns.json"), serde_json::to_vec_pretty(&summary)?)?;
+    println!(
+        "recorded {} episodes ({} steps) into {}: return {mean:.1} ± {std:.1}",
+        returns.len(),
+        data.total_steps(),
+        out.display()
+    );
+    Ok(())
+}
+
+/// The env and deterministic policy of a run folder, or of a dataset's policy/ folder.
+fn load_run_policy(run: &std::path::Path) -> anyhow::Result<(String, proto::nets::Policy)> {
     let cfg_path = run.join("config.toml");
     let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("cannot read {}", cfg_path.display()))?;
     let cfg: TrainConfig = toml::from_str(&text).with_context(|| format!("{} is not a run configuration", cfg_path.display()))?;
@@ -393,22 +436,7 @@ fn record(run: &std::path::Path, episodes: u32, seed: u64, out: &std::path::Path
         .into_iter()
         .collect();
     let policy = proto::nets::Policy::load(&spec, &weights, true).with_context(|| format!("{}", wpath.display()))?;
-    let mut env = actor::env::make(&cfg.env)?;
-    let data = actor::eval::record(env.as_mut(), &policy, episodes, seed)?;
-    let (obs_space, act_space) = (env.spec().observation.clone(), env.spec().action.clone());
-    data.write_minari(out, id, &obs_space, &act_space, "SAC (selective-sampling learner record)")?;
-    let returns = data.returns();
-    let mean = returns.iter().sum::<f64>() / returns.len().max(1) as f64;
-    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / returns.len().max(1) as f64).sqrt();
-    let summary = serde_json::json!({"dataset_id": id, "env": cfg.env, "episodes": returns.len(), "steps": data.total_steps(), "return_mean": mean, "return_std": std, "returns": returns, "source_run": run.display().to_string()});
-    std::fs::write(out.join("returns.json"), serde_json::to_vec_pretty(&summary)?)?;
-    println!(
-        "recorded {} episodes ({} steps) into {}: return {mean:.1} ± {std:.1}",
-        returns.len(),
-        data.total_steps(),
-        out.display()
-    );
-    Ok(())
+    Ok((cfg.env, policy))
 }
 
 fn main() -> anyhow::Result<()> {
@@ -427,7 +455,9 @@ fn main() -> anyhow::Result<()> {
             print!("{}", learner::grid::run(&file)?);
             Ok(())
         }
-        Command::Record { run, episodes, seed, out, dataset_id } => record(&run, episodes, seed, &out, &dataset_id),
+        Command::Record { run, scripted, episodes, seed, out, dataset_id } => {
+            record(run.as_deref(), scripted.as_deref(), episodes, seed, &out, &dataset_id)
+        }
         Command::Aggregate { out, budgets, thresholds, envs, configs } => {
             let split = |s: &String, what: &str| -> anyhow::Result<(String, String)> {
                 s.split_once('=')

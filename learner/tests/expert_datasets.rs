@@ -58,13 +58,15 @@ fn check(dir: &Path, readme: &str) {
     let seed = first.seed.unwrap_or_else(|| panic!("{name}: episode_0 has no seed attribute"));
     let out = std::env::temp_dir().join(format!("learner-rerecord-{env_name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    let run = Command::new(BIN)
-        .args(["record", "--episodes", "1", "--dataset-id", "check/rerecord-v0", "--seed", &seed.to_string(), "--run"])
-        .arg(dir.join("policy"))
-        .arg("--out")
-        .arg(&out)
-        .output()
-        .unwrap();
+    // A scripted expert's dataset has no policy/: the script itself is re-run.
+    let mut record = Command::new(BIN);
+    record.args(["record", "--episodes", "1", "--dataset-id", "check/rerecord-v0", "--seed", &seed.to_string()]);
+    if summary["source_run"].as_str() == Some("scripted") {
+        record.args(["--scripted", env_name]);
+    } else {
+        record.arg("--run").arg(dir.join("policy"));
+    }
+    let run = record.arg("--out").arg(&out).output().unwrap();
     assert!(run.status.success(), "{name}: record failed: {}", String::from_utf8_lossy(&run.stderr));
     let again = Dataset::load(&out).unwrap_or_else(|e| panic!("{e}"));
     let _ = std::fs::remove_dir_all(&out);
@@ -84,8 +86,8 @@ fn committed_expert_datasets_are_what_the_readme_says() {
         .filter(|p| p.join("returns.json").is_file())
         .collect();
     dirs.sort();
-    // The three made so far; walker2d and ant join as soon as they are committed.
-    assert!(dirs.len() >= 3, "expected the committed datasets under {}, found {dirs:?}", datasets_dir().display());
+    // The five MuJoCo experts and the scripted driver.
+    assert!(dirs.len() >= 6, "expected the committed datasets under {}, found {dirs:?}", datasets_dir().display());
     for dir in &dirs {
         check(dir, &readme);
     }

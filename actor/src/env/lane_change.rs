@@ -335,6 +335,10 @@ impl Env for LaneChange {
         self.rng = s.rng.clone();
         Ok(())
     }
+
+    fn scripted_action(&self) -> Option<Vec<f64>> {
+        Some(LaneChange::scripted_action(self).to_vec())
+    }
 }
 
 #[cfg(test)]

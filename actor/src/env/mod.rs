@@ -111,6 +111,12 @@ pub trait Env: Send {
     /// (reacher's fingertip, ant's contact forces) are recomputed here, so for those two tasks
     /// the first step after a restore can differ from the uninterrupted run at round-off level.
     fn restore(&mut self, snapshot: &EnvSnapshot) -> Result<(), EnvError>;
+
+    /// The task's scripted expert, where it has one: the action it takes now (it may read the
+    /// full state, not just the observation).
+    fn scripted_action(&self) -> Option<Vec<f64>> {
+        None
+    }
 }
 
 /// Builds an environment by its command-line name.
