@@ -12,7 +12,7 @@ scripts/setup-deps.sh --oracle
 cargo fmt --all -- --check || { echo "cargo fmt --all would reformat the files above" >&2; exit 1; }
 log=$(mktemp)
 set +e
-cargo test --workspace --release --locked "$@" 2>&1 | tee "$log"
+cargo test --workspace --release --locked --no-fail-fast "$@" 2>&1 | tee "$log"
 status=${PIPESTATUS[0]}
 set -e
 passed=$(awk '/^test result:/ { for (i = 1; i < NF; i++) if ($(i + 1) ~ /^passed/) s += $i } END { print s + 0 }' "$log")

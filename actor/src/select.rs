@@ -76,6 +76,9 @@ pub struct Choice {
     /// The standard deviation of the candidates' values at this state, in units of the std of
     /// η over the clustering buffer: 0 when the model sees no difference between them.
     pub value_spread: Option<f32>,
+    /// The chosen candidate's value less the mean of the candidates' values, in the same units:
+    /// how far above its alternatives at this state the choice was (state value taken out).
+    pub margin: Option<f32>,
 }
 
 impl Choice {
@@ -148,16 +151,41 @@ pub fn choose(
     q_values: Option<&[f32]>,
     rng: &mut impl Rng,
 ) -> Choice {
-    let m = candidates.len() / act_dim;
+    let m = candidates.len() / act_dim.max(1);
+    if m == 0 {
+        return Choice { index: 0, group_probs: Vec::new(), one_cluster: false, value: None, value_spread: None, margin: None };
+    }
     match (cfg.mode, model, q_values) {
         (Exploration::ArgmaxQ, _, Some(q)) => {
             let index = q.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
-            Choice { index, group_probs: Vec::new(), one_cluster: false, value: q.get(index).copied(), value_spread: None }
+            Choice {
+                index,
+                group_probs: Vec::new(),
+                one_cluster: false,
+                value: q.get(index).copied(),
+                value_spread: None,
+                margin: None,
+            }
         }
         (Exploration::Softmax | Exploration::ArgmaxGroup, Some(model), _) => {
             let (clusters, values) = model.candidate_values(obs, candidates);
+            if values.len() != m {
+                // A model of other dimensions than the candidates: nothing to choose by.
+                return Choice {
+                    index: 0,
+                    group_probs: Vec::new(),
+                    one_cluster: false,
+                    value: None,
+                    value_spread: None,
+                    margin: None,
+                };
+            }
             let one_cluster = clusters.iter().all(|&c| c == clusters[0]);
-            let spread = std_dev(&values) / model.eta_std.max(f32::MIN_POSITIVE);
+            // A model whose η does not vary has no scale to measure a spread against.
+            let scale = (model.eta_std > 1e-12).then_some(model.eta_std);
+            let spread = scale.map(|s| std_dev(&values) / s);
+            let mean = (values.iter().map(|&v| v as f64).sum::<f64>() / m as f64) as f32;
+            let margin = |v: f32| scale.map(|s| (v - mean) / s);
             // Centroid values tie exactly when every candidate shares a cluster; neighbour values
             // differ by action, so for them "uninformed" means every candidate valued the same.
             let uninformed = if model.neighbours.is_some() {
@@ -171,7 +199,8 @@ pub fn choose(
                     group_probs: Vec::new(),
                     one_cluster: uninformed,
                     value: Some(values[0]),
-                    value_spread: Some(spread),
+                    value_spread: spread,
+                    margin: margin(values[0]),
                 };
             }
             let km = kmeans(candidates, act_dim, cfg.groups, 20, rng);
@@ -191,17 +220,19 @@ pub fn choose(
             let drawn = draw(&probs, rng);
             let group = live[drawn];
             let members: Vec<usize> = (0..m).filter(|&i| km.labels[i] == group).collect();
+            let index = members[rng.random_range(0..members.len())];
             Choice {
-                index: members[rng.random_range(0..members.len())],
+                index,
                 group_probs: probs,
                 one_cluster: uninformed,
                 value: Some(group_values[drawn] as f32),
-                value_spread: Some(spread),
+                value_spread: spread,
+                margin: margin(values[index]),
             }
         }
         // Plain SAC, or a guided mode without what guides it: the first candidate is an
         // ordinary policy sample.
-        _ => Choice { index: 0, group_probs: Vec::new(), one_cluster: false, value: None, value_spread: None },
+        _ => Choice { index: 0, group_probs: Vec::new(), one_cluster: false, value: None, value_spread: None, margin: None },
     }
 }
 

@@ -75,6 +75,14 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
     for (flag, v) in [("--size", a.size as u64), ("--cluster-every", a.cluster_every), ("--capacity", a.capacity as u64)] {
         anyhow::ensure!(v > 0, "{flag} must be at least 1");
     }
+    let ratio: clusterer::ratio::Ratio = ratio;
+    if let clusterer::valuation::Valuation::ExpertKnn(_) = a.valuation {
+        anyhow::ensure!(ratio.expert > 0, "--valuation {} needs expert members, but --ratio {ratio} has none", a.valuation);
+    }
+    anyhow::ensure!(
+        ratio.expert == 0 || a.expert_dataset.is_some(),
+        "--ratio {ratio} has an expert part: pass --expert-dataset, or use a ratio without one (e.g. 110)"
+    );
     let count = a.cluster_count.parse().map_err(|e| anyhow::anyhow!("--cluster-count: {e}"))?;
     let run = match &a.run_id {
         Some(s) => Some(s.parse::<proto::wire::RunId>().map_err(|e| anyhow::anyhow!("--run-id: {e}"))?),

@@ -120,6 +120,7 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     // The run's shapes come from its learner, so an actor of another env that happens to speak
     // first cannot fix them for everyone.
     let hello = bus::announced(&session, run, Duration::from_secs(24 * 3600))?;
+    hello.spec.validate().with_context(|| format!("the learner of run {run} announced an unusable spec"))?;
     let (o, a) = (hello.spec.obs_dim, hello.spec.act_dim);
     if let Some((eo, ea, _)) = &expert {
         if (*eo, *ea) != (o, a) {

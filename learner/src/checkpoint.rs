@@ -54,6 +54,8 @@ pub struct LoopState {
     /// The rolling window behind `return_corr`, so a resumed run's diagnostics continue it.
     #[serde(default)]
     pub select_returns: Option<actor::informed::ReturnCorrelation>,
+    #[serde(default)]
+    pub select_margins: Option<actor::informed::ReturnCorrelation>,
 }
 
 pub fn dir(run: &Path) -> PathBuf {

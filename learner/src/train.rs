@@ -29,7 +29,7 @@ use crate::sac::{ActorStats, CriticStats, Sac, UpdateError};
 
 pub const EVAL_HEADER: [&str; 6] = ["step", "wall_s", "return_mean", "return_std", "return_min", "return_max"];
 pub const EPISODE_HEADER: [&str; 4] = ["step", "wall_s", "return", "length"];
-pub const SELECTION_HEADER: [&str; 12] = [
+pub const SELECTION_HEADER: [&str; 13] = [
     "step",
     "wall_s",
     "n_clusters",
@@ -42,6 +42,7 @@ pub const SELECTION_HEADER: [&str; 12] = [
     "one_cluster_frac",
     "value_spread",
     "return_corr",
+    "margin_corr",
 ];
 pub const TRAIN_HEADER: [&str; 9] =
     ["step", "wall_s", "q_loss", "q_mean", "policy_loss", "entropy", "alpha", "rejected_updates", "steps_per_s"];
@@ -147,8 +148,10 @@ struct Selective {
     one_cluster: u64,
     spread_sum: f64,
     spread_count: u64,
-    /// Over a rolling window of choices, not reset between rows.
+    /// Over a rolling window of choices, not reset between rows: the chosen value, and its
+    /// margin over the candidates' mean, against the return that followed.
     returns: ReturnCorrelation,
+    margins: ReturnCorrelation,
 }
 
 /// Choices are scored against the discounted return of this many following steps, over the
@@ -228,6 +231,10 @@ impl Trainer {
                 returns: state
                     .as_ref()
                     .and_then(|s| s.select_returns.clone())
+                    .unwrap_or_else(|| ReturnCorrelation::new(RETURN_HORIZON, cfg.gamma, RETURN_WINDOW)),
+                margins: state
+                    .as_ref()
+                    .and_then(|s| s.select_margins.clone())
                     .unwrap_or_else(|| ReturnCorrelation::new(RETURN_HORIZON, cfg.gamma, RETURN_WINDOW)),
             }),
         };
@@ -318,6 +325,7 @@ impl Trainer {
             select_rng: self.selective.as_ref().map(|s| s.select_rng.clone()),
             cluster_stats: self.selective.as_ref().and_then(|s| s.last_build.clone()),
             select_returns: self.selective.as_ref().map(|s| s.returns.clone()),
+            select_margins: self.selective.as_ref().map(|s| s.margins.clone()),
         }
     }
 
@@ -350,6 +358,9 @@ impl Trainer {
         }
         if let Some(v) = choice.value {
             sel.returns.chose(v);
+        }
+        if let Some(v) = choice.margin {
+            sel.margins.chose(v);
         }
         sel.select_s += clock.elapsed().as_secs_f64();
         candidates[choice.index * a..(choice.index + 1) * a].to_vec()
@@ -413,6 +424,7 @@ impl Trainer {
         let (select_us, entropy, one_cluster) = (sel.select_s / n * 1e6, sel.entropy_sum / n, sel.one_cluster as f64 / n);
         let spread = (sel.spread_count > 0).then(|| sel.spread_sum / sel.spread_count as f64);
         let return_corr = sel.returns.spearman();
+        let margin_corr = sel.margins.spearman();
         let cell = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
         let b = sel.last_build.clone().unwrap_or_default();
         sel.log.row(&[
@@ -428,6 +440,7 @@ impl Trainer {
             format!("{one_cluster:.4}"),
             cell(spread),
             cell(return_corr),
+            cell(margin_corr),
         ])?;
         let mut scalars = vec![
             ("select/select_us", select_us),
@@ -437,6 +450,7 @@ impl Trainer {
         ];
         scalars.extend(spread.map(|v| ("select/value_spread", v)));
         scalars.extend(return_corr.map(|v| ("select/return_corr", v)));
+        scalars.extend(margin_corr.map(|v| ("select/margin_corr", v)));
         self.tb.scalars(step, &scalars)?;
         (sel.selections, sel.select_s, sel.entropy_sum, sel.one_cluster) = (0, 0.0, 0.0, 0);
         (sel.spread_sum, sel.spread_count) = (0.0, 0);
@@ -567,6 +581,7 @@ impl Trainer {
         let (transition, end) = self.collector.step(&action)?;
         if let Some(sel) = self.selective.as_mut() {
             sel.returns.reward(transition.reward as f64, end.is_some());
+            sel.margins.reward(transition.reward as f64, end.is_some());
         }
         Ok(Incoming { actor_id: 0, seq: 0, transitions: vec![transition], episodes: end.into_iter().collect() })
     }

@@ -210,6 +210,7 @@ fn neighbour_values_tell_candidates_apart_and_log_it() {
     assert!(last[col("one_cluster_frac")] < 0.1, "candidates told apart: {last:?}");
     assert!(last[col("value_spread")] > 0.0, "{last:?}");
     assert!(last[col("return_corr")].is_finite(), "the return correlation has a window by 800: {last:?}");
+    assert!(last[col("margin_corr")].is_finite(), "{last:?}");
     let config = std::fs::read_to_string(d.join("config.toml")).unwrap();
     assert!(config.contains("valuation = \"knn:8\"") && config.contains("action_weight = 0.5"), "{config}");
     for (bad, named) in [
@@ -245,7 +246,7 @@ fn selective_runs_resume_exactly_too() {
             .filter(|l| !l.starts_with("700,"))
             .map(|l| {
                 let c: Vec<&str> = l.split(',').collect();
-                [c[0], c[2], c[6], c[8], c[11]].join(",")
+                [c[0], c[2], c[6], c[8], c[11], c[12]].join(",")
             })
             .collect()
     };
@@ -260,9 +261,12 @@ fn a_checkpoint_whose_replay_head_does_not_fit_is_refused_by_name() {
     let d = tempdir("head");
     ok(train(&d, &["--steps", "400"]));
     let path = d.join("checkpoint/state.json");
-    let mut state: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&path).unwrap()).unwrap();
-    state["replay_head"] = serde_json::json!(1_000_000_000u64);
-    std::fs::write(&path, state.to_string()).unwrap();
+    // Edited as text: the RNG states are 128-bit integers, which serde_json's Value cannot hold.
+    let text = std::fs::read_to_string(&path).unwrap();
+    let at = text.find("\"replay_head\"").expect("state.json has replay_head") + "\"replay_head\"".len();
+    let digits = text[at..].find(|c: char| c.is_ascii_digit()).unwrap() + at;
+    let end = text[digits..].find(|c: char| !c.is_ascii_digit()).unwrap() + digits;
+    std::fs::write(&path, format!("{}1000000000{}", &text[..digits], &text[end..])).unwrap();
     let out = Command::new(BIN).args(["train", "--resume", "--steps", "600", "--out"]).arg(&d).output().unwrap();
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("replay_head") && err.contains("state.json"), "{err}");

@@ -66,8 +66,8 @@ pub struct ClusterModel {
     pub values: Vec<f32>,
     /// Fraction of expert members in the five highest-valued clusters (paper Fig. 4).
     pub expert_fraction_top5: f32,
-    /// Standard deviation of η over the buffer: the scale the spread of candidate values is
-    /// measured against, so the diagnostic means the same for every η.
+    /// The scale candidate values are measured against, so the diagnostics mean the same for
+    /// every η: the std of η over the buffer, or (expert-knn) of the agent's own members' scores.
     #[serde(default)]
     pub eta_std: f32,
     /// With these, a candidate is valued by its nearest buffer members instead of its cluster.
@@ -103,7 +103,7 @@ pub enum Score {
 pub enum ModelError {
     #[error("cluster model has {centroids} centroid values for {k} clusters of dimension {dim}")]
     Shape { centroids: usize, k: usize, dim: usize },
-    #[error("cluster model has no clusters")]
+    #[error("cluster model has no clusters or no action dimensions")]
     Empty,
     #[error("cluster model holds non-finite numbers")]
     NotFinite,
@@ -125,7 +125,7 @@ impl ClusterModel {
     /// Checks the invariants a model from the network must hold before it is used.
     pub fn validate(&self) -> Result<(), ModelError> {
         let (k, dim) = (self.k(), self.dim());
-        if k == 0 {
+        if k == 0 || self.act_dim == 0 {
             return Err(ModelError::Empty);
         }
         if self.centroids.len() != k * dim {
@@ -166,6 +166,9 @@ impl ClusterModel {
 
     /// The cluster and the value of each candidate action (`m × act_dim`) at `obs`.
     pub fn candidate_values(&self, obs: &[f32], candidates: &[f32]) -> (Vec<usize>, Vec<f32>) {
+        if self.act_dim == 0 || self.centroids.is_empty() {
+            return (Vec::new(), Vec::new());
+        }
         let mut x = Vec::with_capacity(self.dim());
         let mut scaled = Vec::with_capacity(candidates.len() / self.act_dim.max(1) * self.dim());
         for a in candidates.chunks_exact(self.act_dim) {

@@ -15,6 +15,11 @@
 //!   −0.5 when it grew, for at most 10 steps, then the episode ends;
 //! - within 2 m, the goal is reached: 400 / (d + 1) once, and the episode ends.
 //!
+//! Two choices Table 3 leaves open: an unchanged distance within 5 m earns nothing (the table
+//! has factors only for "decrease" and "expand"), and driving more than 5 m past the goal ends
+//! the episode (no penalty beyond the lost goal reward); without that end, the road going on
+//! past the curve would pay 2.4 per metre for speeding past the goal more than the goal pays.
+//!
 //! Coordinates: x along the straight, y to the left (metres), heading counter-clockwise. The
 //! road's reference line is the right lane's centre; (s, d) are arc length along it and the
 //! offset to its left.
@@ -134,6 +139,8 @@ pub enum Ending {
     Goal,
     /// Ten steps within 5 m of the goal without reaching 2 m.
     NearGoalLimit,
+    /// More than 5 m past the goal along the road.
+    MissedGoal,
 }
 
 impl LaneChange {
@@ -258,7 +265,7 @@ impl Env for LaneChange {
         let travelled = (w.x - x0).hypot(w.y - y0);
         self.elapsed += 1;
 
-        let (_, d, _) = project(self.w.x, self.w.y);
+        let (s, d, _) = project(self.w.x, self.w.y);
         let goal = self.goal_distance();
         let (reward, ending) = if self.collided() {
             (-30.0, Some(Ending::Collision))
@@ -268,11 +275,16 @@ impl Env for LaneChange {
             (400.0 / (goal + 1.0), Some(Ending::Goal))
         } else if goal <= NEAR_GOAL {
             self.w.near_steps += 1;
-            let sign = if goal < self.w.goal_dist { 1.0 } else { -0.5 };
+            let sign = match goal.partial_cmp(&self.w.goal_dist) {
+                Some(std::cmp::Ordering::Less) => 1.0,
+                Some(std::cmp::Ordering::Greater) => -0.5,
+                _ => 0.0,
+            };
             let end = (self.w.near_steps >= NEAR_GOAL_STEPS).then_some(Ending::NearGoalLimit);
             (sign * 400.0 / (goal + 1.0), end)
         } else {
-            (-1.4 * lane_distance(d) + 2.4 * travelled, None)
+            let missed = (s > GOAL_S + NEAR_GOAL).then_some(Ending::MissedGoal);
+            (-1.4 * lane_distance(d) + 2.4 * travelled, missed)
         };
         self.w.goal_dist = goal;
         self.info = [
@@ -416,6 +428,20 @@ mod tests {
         let step = env.step(&[0.0, 0.0]).unwrap();
         let d = step.info[2].1;
         assert!(d <= 2.0 && step.terminated && (step.reward - 400.0 / (d + 1.0)).abs() < 1e-9);
+    }
+
+    /// Speeding past the goal ends the episode instead of paying for the road beyond it.
+    #[test]
+    fn driving_past_the_goal_ends_the_episode() {
+        let (x, y, h) = road_point(GOAL_S + NEAR_GOAL - 0.5, 0.0);
+        let mut env = at(x, y, h, 10.0);
+        let step = env.step(&[0.0, 0.0]).unwrap();
+        assert!(step.terminated && step.reward > 0.0, "{}", step.reward);
+        assert_eq!(step.info[3].1, Ending::MissedGoal as u8 as f64 + 1.0);
+        // Standing still within 5 m earns nothing: the distance neither shrinks nor grows.
+        let (gx, gy, h) = road_point(GOAL_S - 4.0, GOAL_D);
+        let mut env = at(gx, gy, h, 0.0);
+        assert_eq!(env.step(&[0.0, -1.0]).unwrap().reward, 0.0);
     }
 
     #[test]

@@ -23,20 +23,25 @@ impl CsvLog {
             // checkpoint (rows are written before the checkpoint that covers them), so it goes.
             let complete = text.rfind('\n').map_or("", |end| &text[..end]);
             let mut kept = Vec::new();
+            // A run from before columns were added keeps its rows, padded with empty cells.
+            let mut pad = String::new();
             for (i, line) in complete.lines().enumerate() {
                 if i == 0 {
                     if line != head {
-                        bail!("{}: header '{line}' differs from '{head}'", path.display());
+                        match head.strip_prefix(line).filter(|rest| rest.starts_with(',')) {
+                            Some(rest) => pad = ",".repeat(rest.matches(',').count()),
+                            None => bail!("{}: header '{line}' differs from '{head}'", path.display()),
+                        }
                     }
                     continue;
                 }
                 let first = line.split(',').next().unwrap_or("");
-                let width = line.split(',').count();
+                let width = line.split(',').count() + pad.len();
                 match first.parse::<u64>() {
                     Ok(s) if s <= step && width != header.len() => {
                         bail!("{} line {}: {width} values for {} columns", path.display(), i + 1, header.len())
                     }
-                    Ok(s) if s <= step => kept.push(line),
+                    Ok(s) if s <= step => kept.push(format!("{line}{pad}")),
                     Ok(_) => {}
                     Err(_) => bail!("{} line {}: first column '{first}' is not a step", path.display(), i + 1),
                 }
@@ -109,6 +114,10 @@ mod tests {
         assert_eq!(h, vec!["step", "x"]);
         assert_eq!(rows, vec![vec![10.0, 1.5], vec![20.0, 1.5], vec![25.0, 2.0]]);
         assert!(CsvLog::open(&p, &["step", "y"], Some(20)).is_err(), "a foreign file is not overwritten");
+        // A file from before a column was added resumes, its rows padded.
+        drop(log);
+        CsvLog::open(&p, &["step", "x", "z"], Some(20)).unwrap();
+        assert_eq!(std::fs::read_to_string(&p).unwrap(), "step,x,z\n10,1.5,\n20,1.5,\n");
     }
 
     #[test]
