@@ -82,6 +82,11 @@ pub struct Choice {
 }
 
 impl Choice {
+    /// The first candidate, an ordinary policy sample: what a mode does with nothing to guide it.
+    fn policy_sample() -> Self {
+        Choice { index: 0, group_probs: Vec::new(), one_cluster: false, value: None, value_spread: None, margin: None }
+    }
+
     /// Entropy (nats) of the group distribution: log k_a when the model cannot tell groups apart,
     /// 0 when it is sure.
     pub fn entropy(&self) -> f32 {
@@ -153,32 +158,18 @@ pub fn choose(
 ) -> Choice {
     let m = candidates.len() / act_dim.max(1);
     if m == 0 {
-        return Choice { index: 0, group_probs: Vec::new(), one_cluster: false, value: None, value_spread: None, margin: None };
+        return Choice::policy_sample();
     }
     match (cfg.mode, model, q_values) {
         (Exploration::ArgmaxQ, _, Some(q)) => {
             let index = q.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
-            Choice {
-                index,
-                group_probs: Vec::new(),
-                one_cluster: false,
-                value: q.get(index).copied(),
-                value_spread: None,
-                margin: None,
-            }
+            Choice { index, value: q.get(index).copied(), ..Choice::policy_sample() }
         }
         (Exploration::Softmax | Exploration::ArgmaxGroup, Some(model), _) => {
             let (clusters, values) = model.candidate_values(obs, candidates);
             if values.len() != m {
                 // A model of other dimensions than the candidates: nothing to choose by.
-                return Choice {
-                    index: 0,
-                    group_probs: Vec::new(),
-                    one_cluster: false,
-                    value: None,
-                    value_spread: None,
-                    margin: None,
-                };
+                return Choice::policy_sample();
             }
             let one_cluster = clusters.iter().all(|&c| c == clusters[0]);
             // A model whose η does not vary has no scale to measure a spread against.
@@ -232,7 +223,7 @@ pub fn choose(
         }
         // Plain SAC, or a guided mode without what guides it: the first candidate is an
         // ordinary policy sample.
-        _ => Choice { index: 0, group_probs: Vec::new(), one_cluster: false, value: None, value_spread: None, margin: None },
+        _ => Choice::policy_sample(),
     }
 }
 

@@ -56,6 +56,28 @@ impl Default for ClusterConfig {
     }
 }
 
+/// A buffer configuration that cannot be built, whoever runs it (learner or clusterer service).
+#[derive(Debug, thiserror::Error, PartialEq)]
+pub enum ConfigError {
+    #[error("ratio {0} has an expert part: pass --expert-dataset, or use a ratio without one (e.g. 110)")]
+    NoExpertData(Ratio),
+    #[error("valuation {valuation} scores closeness to expert members, but ratio {ratio} has none")]
+    NoExpertPart { valuation: Valuation, ratio: Ratio },
+}
+
+impl ClusterConfig {
+    /// Checks what must hold before the first rebuild, so a run fails at its start, not there.
+    pub fn check(&self, has_expert_data: bool) -> Result<(), ConfigError> {
+        if matches!(self.valuation, Valuation::ExpertKnn(_)) && self.ratio.expert == 0 {
+            return Err(ConfigError::NoExpertPart { valuation: self.valuation, ratio: self.ratio });
+        }
+        if self.ratio.expert > 0 && !has_expert_data {
+            return Err(ConfigError::NoExpertData(self.ratio));
+        }
+        Ok(())
+    }
+}
+
 /// The clustering buffer: member rows, their rewards and sources.
 pub struct Members {
     pub dim: usize,
@@ -125,19 +147,7 @@ pub struct BuildStats {
 fn own_score_std(nb: &Neighbours, points: &[f32], sources: &[Source], obs_dim: usize, dim: usize) -> f32 {
     let own: Vec<&[f32]> =
         points.chunks_exact(dim).zip(sources).filter(|(_, s)| **s != Source::Expert).map(|(p, _)| p).take(256).collect();
-    let probe = ClusterModel {
-        version: 0,
-        env_steps: 0,
-        obs_dim,
-        act_dim: dim - obs_dim,
-        scaler: None,
-        centroids: vec![0.0; dim],
-        values: vec![0.0],
-        expert_fraction_top5: 0.0,
-        eta_std: 1.0,
-        neighbours: Some(nb.clone()),
-    };
-    let v: Vec<f64> = own.iter().map(|p| probe.value(p) as f64).collect();
+    let v: Vec<f64> = own.iter().flat_map(|p| nb.values(p, obs_dim, dim)).map(f64::from).collect();
     let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
     (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt() as f32
 }

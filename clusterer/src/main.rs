@@ -71,18 +71,10 @@ struct ServeArgs {
 
 fn serve(a: ServeArgs) -> anyhow::Result<()> {
     anyhow::ensure!(!a.connect.is_empty(), "--connect ENDPOINT is required (e.g. tcp/127.0.0.1:7447)");
-    let ratio = a.ratio.parse().map_err(|e| anyhow::anyhow!("--ratio: {e}"))?;
+    let ratio: clusterer::ratio::Ratio = a.ratio.parse().map_err(|e| anyhow::anyhow!("--ratio: {e}"))?;
     for (flag, v) in [("--size", a.size as u64), ("--cluster-every", a.cluster_every), ("--capacity", a.capacity as u64)] {
         anyhow::ensure!(v > 0, "{flag} must be at least 1");
     }
-    let ratio: clusterer::ratio::Ratio = ratio;
-    if let clusterer::valuation::Valuation::ExpertKnn(_) = a.valuation {
-        anyhow::ensure!(ratio.expert > 0, "--valuation {} needs expert members, but --ratio {ratio} has none", a.valuation);
-    }
-    anyhow::ensure!(
-        ratio.expert == 0 || a.expert_dataset.is_some(),
-        "--ratio {ratio} has an expert part: pass --expert-dataset, or use a ratio without one (e.g. 110)"
-    );
     let count = a.cluster_count.parse().map_err(|e| anyhow::anyhow!("--cluster-count: {e}"))?;
     let run = match &a.run_id {
         Some(s) => Some(s.parse::<proto::wire::RunId>().map_err(|e| anyhow::anyhow!("--run-id: {e}"))?),
@@ -109,6 +101,7 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
         seed: a.seed,
         metrics: a.metrics,
     };
+    opts.cluster.check(opts.expert_dataset.is_some())?;
     clusterer::service::run(&opts)
 }
 

@@ -356,14 +356,11 @@ impl TrainConfig {
             if !(self.temperature > 0.0 && self.temperature.is_finite()) {
                 bail!("temperature must be positive, got {}", self.temperature);
             }
-            if self.exploration.uses_clusters() && matches!(self.valuation, Valuation::ExpertKnn(_)) && self.ratio.expert == 0 {
-                bail!("valuation {} scores closeness to expert members, but ratio {} has none", self.valuation, self.ratio);
-            }
             if self.exploration.uses_clusters() && self.eta == Eta::Expert && self.ratio.expert == 0 {
                 bail!("eta = expert values members by being expert data, but ratio {} has no expert part", self.ratio);
             }
-            if self.exploration.uses_clusters() && self.ratio.expert > 0 && self.expert_dataset.is_none() {
-                bail!("ratio {} has an expert part: pass --expert-dataset, or use a ratio without one (e.g. 110)", self.ratio);
+            if self.exploration.uses_clusters() {
+                self.cluster_config()?.check(self.expert_dataset.is_some())?;
             }
         }
         if self.sacfd && self.expert_dataset.is_none() {

@@ -206,7 +206,7 @@ impl Neighbours {
     /// by index, summed nearest first). The candidates share their state, so its part of every
     /// distance is computed once; the `k` best are kept in a sorted array, which after the first
     /// few hundred members is rarely touched (a full sort or select costs 5× more here).
-    fn values(&self, scaled: &[f32], obs_dim: usize, dim: usize) -> Vec<f32> {
+    pub fn values(&self, scaled: &[f32], obs_dim: usize, dim: usize) -> Vec<f32> {
         let Some(first) = scaled.get(..dim) else { return Vec::new() };
         let state: Vec<f32> =
             self.points.chunks_exact(dim).map(|p| kmeans::squared_distance(&p[..obs_dim], &first[..obs_dim])).collect();
