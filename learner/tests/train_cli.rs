@@ -97,13 +97,18 @@ fn a_run_stopped_by_sigint_resumes_to_the_same_returns() {
         assert!(Instant::now() < deadline, "run made no progress");
         std::thread::sleep(Duration::from_millis(5));
     }
+    // Frozen first: on a fast machine the run's last 1600 steps took less than the twin below
+    // needs to start, so the SIGINT landed after the end (CI, stop 17). Stopped, the run still
+    // holds its lock, and the SIGINT is delivered the moment it continues.
+    let pid = child.id() as libc::pid_t;
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGSTOP) }, 0);
     // A second learner on the same folder would truncate the CSVs under this one: refused, and
     // the returns compared at the end show the first run was not disturbed.
     let twin = Command::new(BIN).args(["train", "--resume"]).arg(&parts).output().unwrap();
     let err = String::from_utf8_lossy(&twin.stderr);
     assert!(!twin.status.success() && err.contains("in use by another learner"), "{err}");
-    let status = Command::new("kill").args(["-INT", &child.id().to_string()]).status().unwrap();
-    assert!(status.success());
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGINT) }, 0);
+    assert_eq!(unsafe { libc::kill(pid, libc::SIGCONT) }, 0);
     let out = child.wait_with_output().unwrap();
     assert!(out.status.success(), "SIGINT must end the run cleanly: {}", String::from_utf8_lossy(&out.stderr));
     let said = String::from_utf8_lossy(&out.stdout);
