@@ -33,12 +33,12 @@ pub fn bench_env(name: &str, steps: u64, seed: u64, repeats: usize) -> anyhow::R
 
     // Untimed pass: the episodes as (start state, length).
     let mut episodes: Vec<(PhysicsState, usize)> = Vec::new();
-    env.reset(Some(seed));
+    env.reset(Some(seed))?;
     let mut start = (env.state(), 0);
     for a in actions.chunks_exact(dim) {
         start.1 += 1;
         if env.step(a)?.done() {
-            env.reset(None);
+            env.reset(None)?;
             episodes.push(std::mem::replace(&mut start, (env.state(), 0)));
         }
     }
@@ -49,11 +49,11 @@ pub fn bench_env(name: &str, steps: u64, seed: u64, repeats: usize) -> anyhow::R
     let mut raw = env::raw_sim(name)?;
     let (mut env_s, mut raw_s) = (f64::INFINITY, raw.as_ref().map(|_| f64::INFINITY));
     for _ in 0..repeats.max(1) {
-        env.reset(Some(seed));
+        env.reset(Some(seed))?;
         let clock = Instant::now();
         for a in actions.chunks_exact(dim) {
             if env.step(a)?.done() {
-                env.reset(None);
+                env.reset(None)?;
             }
         }
         env_s = env_s.min(clock.elapsed().as_secs_f64());

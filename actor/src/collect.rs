@@ -34,13 +34,31 @@ pub struct Collector {
 
 impl Collector {
     /// Starts the first episode from `reset(Some(seed))`.
-    pub fn new(mut env: Box<dyn Env>, seed: u64) -> Self {
-        let obs = env.reset(Some(seed)).iter().map(|&v| v as f32).collect();
-        Self { env, obs, episode_return: 0.0, episode_len: 0, episodes: 0 }
+    pub fn new(mut env: Box<dyn Env>, seed: u64) -> Result<Self, EnvError> {
+        let obs = env.reset(Some(seed))?.iter().map(|&v| v as f32).collect();
+        Ok(Self { env, obs, episode_return: 0.0, episode_len: 0, episodes: 0 })
+    }
+
+    /// After a transient env error ([`EnvError::is_transient`]: its simulator went away):
+    /// drops the episode in progress and starts a new one, which reconnects. The transitions
+    /// already handed out stay valid; the lost episode is not counted.
+    pub fn restart(&mut self) -> Result<(), EnvError> {
+        self.obs = self.env.reset(None)?.iter().map(|&v| v as f32).collect();
+        self.episode_return = 0.0;
+        self.episode_len = 0;
+        Ok(())
     }
 
     pub fn env(&self) -> &dyn Env {
         self.env.as_ref()
+    }
+
+    /// Runs `f` on this env (an evaluation where the env is [`Env::exclusive`]), then starts
+    /// a new training episode: the one in progress is cut, its transitions stay valid.
+    pub fn borrow_env<T>(&mut self, f: impl FnOnce(&mut dyn Env) -> T) -> Result<T, EnvError> {
+        let out = f(self.env.as_mut());
+        self.restart()?;
+        Ok(out)
     }
 
     /// The observation the next action answers.
@@ -65,7 +83,7 @@ impl Collector {
         let transition = Transition { obs, action: action.to_vec(), reward: reward as f32, next_obs, terminated, truncated };
         let end = if terminated || truncated {
             let end = EpisodeEnd { episode_return: self.episode_return, length: self.episode_len };
-            self.obs = self.env.reset(None).iter().map(|&v| v as f32).collect();
+            self.obs = self.env.reset(None)?.iter().map(|&v| v as f32).collect();
             self.episode_return = 0.0;
             self.episode_len = 0;
             self.episodes += 1;

@@ -11,7 +11,7 @@ use crate::env::Env;
 pub fn evaluate(env: &mut dyn Env, policy: &Policy, episodes: u32, seed: u64) -> anyhow::Result<Vec<f64>> {
     let mut returns = Vec::with_capacity(episodes as usize);
     for i in 0..episodes {
-        let mut obs: Vec<f32> = env.reset(Some(seed + i as u64)).iter().map(|&v| v as f32).collect();
+        let mut obs: Vec<f32> = env.reset(Some(seed + i as u64))?.iter().map(|&v| v as f32).collect();
         let mut total = 0.0;
         loop {
             let input = Tensor::from_slice(&obs, (1, obs.len()), &Device::Cpu)?;
@@ -46,7 +46,7 @@ pub fn record(env: &mut dyn Env, driver: Driver, episodes: u32, seed: u64) -> an
     for i in 0..episodes {
         let s = seed + i as u64;
         let mut ep = crate::dataset::Episode {
-            observations: env.reset(Some(s)).to_vec(),
+            observations: env.reset(Some(s))?.to_vec(),
             actions: Vec::new(),
             rewards: Vec::new(),
             terminations: Vec::new(),

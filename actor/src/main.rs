@@ -15,9 +15,12 @@ struct Cli {
 
 #[derive(clap::Args)]
 struct ServeArgs {
-    /// Environment (hopper-v3, halfcheetah-v3, walker2d-v3, ant-v3, reacher-v2, pendulum-v1).
+    /// Environment (hopper-v3, halfcheetah-v3, walker2d-v3, ant-v3, reacher-v2, pendulum-v1,
+    /// lane-change-v0, lgsvl-shalun-v0).
     #[arg(long, required = true)]
     env: Option<String>,
+    #[command(flatten)]
+    env_config: EnvConfigArg,
     /// Zenoh endpoint of the learner (or of a zenohd router), e.g. tcp/127.0.0.1:7447; repeatable.
     #[arg(long, required = true)]
     connect: Vec<String>,
@@ -73,6 +76,22 @@ struct ServeArgs {
     stats_out: Option<PathBuf>,
 }
 
+/// `--env-config KEY=VALUE`, repeatable: options of the env. lgsvl-shalun-v0 takes url
+/// (ws://HOST:8181/), scene, scene_seed, vehicle, spawn, goal (FORWARD,LEFT metres from the
+/// spawn point), observation (vector|camera), camera, camera_folder, sim_camera_folder,
+/// image_size, time_step, max_steps, timeout and reconnect; the other envs take none.
+#[derive(clap::Args, Clone)]
+struct EnvConfigArg {
+    #[arg(long = "env-config", value_name = "KEY=VALUE")]
+    env_config: Vec<actor::env::EnvOption>,
+}
+
+impl EnvConfigArg {
+    fn config(&self) -> anyhow::Result<actor::env::EnvConfig> {
+        actor::env::EnvConfig::from_options(&self.env_config).map_err(anyhow::Error::msg)
+    }
+}
+
 fn parse_run_id(s: &str) -> anyhow::Result<proto::wire::RunId> {
     s.parse().map_err(|e| anyhow::anyhow!("--run-id: {e}"))
 }
@@ -81,13 +100,15 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
     let env = a.env.ok_or_else(|| anyhow::anyhow!("--env is required"))?;
     anyhow::ensure!(!a.connect.is_empty(), "--connect ENDPOINT is required (e.g. tcp/127.0.0.1:7447)");
     // Fail on a bad env name before touching the network.
-    actor::env::make(&env)?;
+    let env_config = a.env_config.config()?;
+    actor::env::check(&env, &env_config)?;
     let finite = |v: f64, flag: &str| -> anyhow::Result<std::time::Duration> {
         anyhow::ensure!(v.is_finite() && v > 0.0, "{flag} must be a positive number of seconds, got {v}");
         Ok(std::time::Duration::from_secs_f64(v))
     };
     let opts = actor::remote::ActorOptions {
         env,
+        env_config,
         link: proto::bus::Link::Connect(a.connect),
         zenoh_config: a.zenoh_config,
         envs: a.envs,
@@ -118,9 +139,11 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
 enum Command {
     /// Replay an episode: start from STATE.json, apply each action, print one JSON object a step.
     Replay {
-        /// Environment name (hopper-v3, halfcheetah-v3, walker2d-v3, ant-v3, reacher-v2, pendulum-v1).
+        /// Environment name (as for the actor).
         #[arg(long)]
         env: String,
+        #[command(flatten)]
+        env_config: EnvConfigArg,
         /// `{"qpos": [...], "qvel": [...]}`
         #[arg(long)]
         init: PathBuf,
@@ -147,10 +170,11 @@ fn main() -> anyhow::Result<()> {
     let cli = Cli::parse();
     let Some(command) = cli.command else { return serve(cli.serve) };
     match command {
-        Command::Replay { env, init, actions } => {
+        Command::Replay { env, env_config, init, actions } => {
             let state = actor::replay::read_state(&init)?;
             let stdout = std::io::stdout().lock();
-            actor::replay::replay(&env, &state, &actions, &mut std::io::BufWriter::new(stdout))?;
+            let env = actor::env::make_with(&env, &env_config.config()?)?;
+            actor::replay::replay(env, &state, &actions, &mut std::io::BufWriter::new(stdout))?;
         }
         Command::BenchEnv { env, steps, seed, repeats } => {
             let result = actor::bench::bench_env(&env, steps, seed, repeats)?;

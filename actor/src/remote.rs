@@ -28,6 +28,7 @@ use crate::select::{Exploration, SelectConfig, choose};
 #[derive(Clone, Debug)]
 pub struct ActorOptions {
     pub env: String,
+    pub env_config: env::EnvConfig,
     pub link: Link,
     pub zenoh_config: Option<PathBuf>,
     pub envs: usize,
@@ -192,7 +193,10 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
     let mut collectors = Vec::with_capacity(opts.envs);
     for i in 0..opts.envs {
         let seed = opts.seed.wrapping_add(7919 * opts.id as u64 + i as u64);
-        collectors.push(Collector::new(env::make(&opts.env)?, seed));
+        collectors.push(
+            Collector::new(env::make_with(&opts.env, &opts.env_config)?, seed)
+                .with_context(|| format!("starting {}", opts.env))?,
+        );
     }
     let spec = NetSpec::for_env(collectors[0].env().spec(), Vec::new(), Default::default());
     let (obs_dim, act_dim) = (spec.obs_dim, spec.act_dim);
@@ -322,7 +326,18 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             }
         };
         for (c, a) in collectors.iter_mut().zip(actions.chunks_exact(act_dim)) {
-            let (t, end) = c.step(a).with_context(|| format!("stepping {}", opts.env))?;
+            let (t, end) = match c.step(a) {
+                Ok(out) => out,
+                // The simulator went away: the episode is lost, the run goes on once it is back
+                // (the reset reconnects with backoff and fails for good only after its retries).
+                Err(e) if e.is_transient() => {
+                    tracing::warn!(env = %opts.env, error = %e, "episode lost; reconnecting");
+                    metrics::counter!(tm::ACTOR_ENV_RESTARTS).increment(1);
+                    c.restart().with_context(|| format!("restarting {} after: {e}", opts.env))?;
+                    continue;
+                }
+                Err(e) => return Err(anyhow::Error::new(e).context(format!("stepping {}", opts.env))),
+            };
             batch.push(t);
             if let Some(end) = end {
                 last_return = Some(end.episode_return);

@@ -6,7 +6,7 @@ use std::path::Path;
 use anyhow::{Context, bail};
 use serde::Serialize;
 
-use crate::env::{self, PhysicsState};
+use crate::env::{Env, PhysicsState};
 
 #[derive(Serialize)]
 struct StepRecord<'a> {
@@ -26,10 +26,9 @@ pub fn read_state(path: &Path) -> anyhow::Result<PhysicsState> {
     })
 }
 
-/// Steps `env_name` from `state` through every action in `actions` (one JSON array a line),
+/// Steps `env` from `state` through every action in `actions` (one JSON array a line),
 /// writing one JSON object per step. Stops at the last action; never resets.
-pub fn replay(env_name: &str, state: &PhysicsState, actions: &Path, out: &mut impl Write) -> anyhow::Result<u64> {
-    let mut env = env::make(env_name)?;
+pub fn replay(mut env: Box<dyn Env>, state: &PhysicsState, actions: &Path, out: &mut impl Write) -> anyhow::Result<u64> {
     env.set_state(state).with_context(|| "invalid start state")?;
     let file = std::fs::File::open(actions).with_context(|| format!("cannot open {}", actions.display()))?;
     let mut steps = 0;
@@ -89,25 +88,25 @@ mod tests {
         let state = PhysicsState { qpos: vec![0.5], qvel: vec![0.0] };
         let actions = write(&d, "a.jsonl", "[0.1]\n[0.2]\n[0.1, 0.2]\n");
         let mut out = Vec::new();
-        let err = format!("{:#}", replay("pendulum-v1", &state, &actions, &mut out).unwrap_err());
+        let err = format!("{:#}", replay(crate::env::make("pendulum-v1").unwrap(), &state, &actions, &mut out).unwrap_err());
         assert!(err.contains("line 3") && err.contains("2 values, expected 1"), "{err}");
         // The two good steps were written before the error.
         assert_eq!(String::from_utf8(out).unwrap().lines().count(), 2);
         let actions = write(&d, "b.jsonl", "[NaN]\n");
-        assert!(replay("pendulum-v1", &state, &actions, &mut Vec::new()).is_err());
+        assert!(replay(crate::env::make("pendulum-v1").unwrap(), &state, &actions, &mut Vec::new()).is_err());
     }
 
     #[test]
     fn replay_matches_direct_stepping() {
         let d = tempdir();
-        let mut env = env::make("hopper-v3").unwrap();
-        env.reset(Some(11));
+        let mut env = crate::env::make("hopper-v3").unwrap();
+        env.reset(Some(11)).unwrap();
         let state = env.state();
         let actions = [[0.5, -0.5, 0.2], [1.5, -2.0, 0.0], [0.0, 0.0, 0.0]];
         let text: String = actions.iter().map(|a| format!("{}\n", serde_json::to_string(a).unwrap())).collect();
         let path = write(&d, "a.jsonl", &text);
         let mut out = Vec::new();
-        assert_eq!(replay("hopper-v3", &state, &path, &mut out).unwrap(), 3);
+        assert_eq!(replay(crate::env::make("hopper-v3").unwrap(), &state, &path, &mut out).unwrap(), 3);
         let lines: Vec<serde_json::Value> =
             String::from_utf8(out).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
         for (a, line) in actions.iter().zip(&lines) {

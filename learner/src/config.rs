@@ -121,6 +121,10 @@ pub struct TrainConfig {
     /// data, the rest from the replay (RLPD uses 0.5); 0 disables it.
     #[serde(default)]
     pub expert_mix: f64,
+    /// The env's options (`--env-config KEY=VALUE`; a `[env_config]` table here), e.g. the SVL
+    /// Simulator's `url`.
+    #[serde(default, skip_serializing_if = "actor::env::EnvConfig::is_empty")]
+    pub env_config: actor::env::EnvConfig,
 }
 
 /// η(x) for a clustering-buffer member.
@@ -264,6 +268,7 @@ impl TrainConfig {
             expert_dataset: None,
             sacfd: false,
             expert_mix: 0.0,
+            env_config: Default::default(),
         };
         match preset {
             Preset::Cleanrl => cleanrl,
@@ -300,6 +305,15 @@ impl TrainConfig {
                 }
             }
             merged.extend(table);
+        }
+        let mut flags = flags;
+        // `--env-config` keys override the file's one by one, not the whole table.
+        if let (Some(toml::Value::Table(from_flags)), Some(toml::Value::Table(from_file))) =
+            (flags.get_mut("env_config"), merged.get("env_config"))
+        {
+            let mut both = from_file.clone();
+            both.extend(std::mem::take(from_flags));
+            *from_flags = both;
         }
         merged.extend(flags);
         let config: TrainConfig = merged.try_into().map_err(|e: toml::de::Error| {
@@ -342,7 +356,7 @@ impl TrainConfig {
         if !(self.alpha > 0.0 && self.alpha.is_finite()) {
             bail!("alpha must be positive and finite, got {}", self.alpha);
         }
-        actor::env::make(&self.env)?;
+        actor::env::check(&self.env, &self.env_config)?;
         self.cluster_config()?;
         if self.exploration != Exploration::Sac {
             for (name, v) in [("candidates", self.candidates), ("groups", self.groups), ("cluster_size", self.cluster_size)] {

@@ -82,7 +82,8 @@ enum Command {
 
 #[derive(Args)]
 struct TrainArgs {
-    /// Environment: hopper-v3, halfcheetah-v3, walker2d-v3, ant-v3, reacher-v2, pendulum-v1.
+    /// Environment: hopper-v3, halfcheetah-v3, walker2d-v3, ant-v3, reacher-v2, pendulum-v1,
+    /// lane-change-v0, lgsvl-shalun-v0.
     #[arg(long)]
     env: Option<String>,
     /// Results folder (eval.csv, episodes.csv, train.csv, tb/, curve.png, checkpoint/).
@@ -97,6 +98,10 @@ struct TrainArgs {
     /// Continue the run saved in DIR (or in --out); its config.toml applies, flags here override it.
     #[arg(long, value_name = "DIR", num_args = 0..=1)]
     resume: Option<Option<PathBuf>>,
+    /// An option of the env, KEY=VALUE, repeatable (lgsvl-shalun-v0: url, scene, goal,
+    /// observation, camera_folder, time_step, … as `actor --help` lists them); over the file's.
+    #[arg(long = "env-config", value_name = "KEY=VALUE")]
+    env_config: Vec<actor::env::EnvOption>,
     #[command(flatten)]
     hyper: HyperFlags,
     #[command(flatten)]
@@ -324,6 +329,10 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
     let mut flags = toml::Table::try_from(&args.hyper).context("reading flags")?;
     if let Some(p) = args.preset {
         flags.insert("preset".into(), toml::Value::try_from(p)?);
+    }
+    if !args.env_config.is_empty() {
+        let options = actor::env::EnvConfig::from_options(&args.env_config).map_err(anyhow::Error::msg)?;
+        flags.insert("env_config".into(), toml::Value::try_from(options).context("--env-config")?);
     }
     let config_file = if resume {
         let saved = out.join("config.toml");

@@ -108,7 +108,8 @@ pub struct Trainer {
     sac: Sac,
     replay: ReplayBuffer,
     collector: Collector,
-    eval_env: Box<dyn env::Env>,
+    /// None where the env is exclusive: evaluation then borrows the collector's.
+    eval_env: Option<Box<dyn env::Env>>,
     explore_rng: Rng64,
     sample_rng: Rng64,
     update_rng: Rng64,
@@ -168,12 +169,12 @@ impl Trainer {
         // Before anything in `out` is read or truncated.
         let lock = crate::lock::RunLock::acquire(out)?;
         crate::fastnet::init_threads(cfg.threads);
-        let train_env = env::make(&cfg.env)?;
+        let train_env = env::make_with(&cfg.env, &cfg.env_config)?;
         let spec = NetSpec::for_env(train_env.spec(), cfg.hidden.clone(), cfg.log_std);
         let hyper = cfg.sac_hyper();
         let mut sac = Sac::new(spec.clone(), hyper, &mut stream(cfg.seed, STREAM_INIT));
         let mut replay = ReplayBuffer::new(spec.obs_dim, spec.act_dim, cfg.buffer_size);
-        let mut collector = Collector::new(train_env, cfg.seed);
+        let mut collector = Collector::new(train_env, cfg.seed).with_context(|| format!("starting {}", cfg.env))?;
         let mut state = None;
         if resume {
             let s = checkpoint::load(out, &mut sac, &mut replay)?;
@@ -243,7 +244,10 @@ impl Trainer {
             remote: None,
             expert_replay,
             _lock: lock,
-            eval_env: env::make(&cfg.env)?,
+            eval_env: match collector.env().exclusive() {
+                true => None,
+                false => Some(env::make_with(&cfg.env, &cfg.env_config)?),
+            },
             explore_rng: stream(cfg.seed, STREAM_EXPLORE),
             sample_rng: stream(cfg.seed, STREAM_SAMPLE),
             update_rng: stream(cfg.seed, STREAM_UPDATE),
@@ -507,8 +511,11 @@ impl Trainer {
 
     fn evaluate(&mut self, wall_s: f64) -> anyhow::Result<(f64, f64)> {
         let policy = self.sac.policy()?;
-        let returns =
-            actor::eval::evaluate(self.eval_env.as_mut(), &policy, self.cfg.eval_episodes, self.cfg.seed + EVAL_SEED_OFFSET)?;
+        let (episodes, seed) = (self.cfg.eval_episodes, self.cfg.seed + EVAL_SEED_OFFSET);
+        let returns = match self.eval_env.as_mut() {
+            Some(env) => actor::eval::evaluate(env.as_mut(), &policy, episodes, seed)?,
+            None => self.collector.borrow_env(|env| actor::eval::evaluate(env, &policy, episodes, seed))??,
+        };
         let (mean, std) = mean_std(&returns);
         let min = returns.iter().copied().fold(f64::INFINITY, f64::min);
         let max = returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
@@ -578,7 +585,17 @@ impl Trainer {
         } else {
             self.explore()
         };
-        let (transition, end) = self.collector.step(&action)?;
+        let (transition, end) = match self.collector.step(&action) {
+            Ok(out) => out,
+            // The simulator went away: that episode is lost and its step not counted; the
+            // reset reconnects (with backoff, failing for good only after its retries).
+            Err(e) if e.is_transient() => {
+                tracing::warn!(env = %self.cfg.env, error = %e, "episode lost; reconnecting");
+                self.collector.restart().with_context(|| format!("restarting {} after: {e}", self.cfg.env))?;
+                return Ok(Incoming { actor_id: 0, seq: 0, transitions: Vec::new(), episodes: Vec::new() });
+            }
+            Err(e) => return Err(anyhow::Error::new(e).context(format!("stepping {}", self.cfg.env))),
+        };
         if let Some(sel) = self.selective.as_mut() {
             sel.returns.reward(transition.reward as f64, end.is_some());
             sel.margins.reward(transition.reward as f64, end.is_some());

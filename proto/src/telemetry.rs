@@ -22,6 +22,7 @@ pub const LEARNER_ACTORS: &str = "ss_learner_live_actors";
 pub const LEARNER_EVAL: &str = "ss_learner_eval_return";
 
 pub const ACTOR_ENV_STEPS: &str = "ss_actor_env_steps_total";
+pub const ACTOR_ENV_RESTARTS: &str = "ss_actor_env_restarts_total";
 pub const ACTOR_BATCHES: &str = "ss_actor_batches_sent_total";
 pub const ACTOR_WEIGHTS_LATENCY: &str = "ss_actor_weights_latency_seconds";
 pub const ACTOR_VERSION: &str = "ss_actor_policy_version";
@@ -59,6 +60,7 @@ fn describe() {
     describe_gauge!(LEARNER_ACTORS, "Actors heard from in the last 5 s");
     describe_gauge!(LEARNER_EVAL, "Mean return of the latest evaluation");
     describe_counter!(ACTOR_ENV_STEPS, "Env steps taken by this actor");
+    describe_counter!(ACTOR_ENV_RESTARTS, "Episodes lost to a simulator that went away (reconnected after)");
     describe_counter!(ACTOR_BATCHES, "Transition batches sent");
     describe_histogram!(
         ACTOR_WEIGHTS_LATENCY,

@@ -6,19 +6,8 @@
 //! a slow car and must reach a goal in the left lane of the curve: change lanes, then follow
 //! the curve. The ego is a kinematic bicycle; the action is the simulator's (steering −1 full
 //! left … +1 full right; accel (0, 1] throttle, [−1, 0) brake). Rewards and ends follow
-//! Table 3:
-//! - collision (the slow car, or the kerb on the right) → −30 and end;
-//! - the ego's centre across the double yellow line → −30 and end;
-//! - otherwise −1.4 × the distance (m) to the nearest lane centre plus 2.4 × the distance (m)
-//!   travelled this step;
-//! - within 5 m of the goal, that is replaced by 400 / (d + 1), times 1.0 when d decreased and
-//!   −0.5 when it grew, for at most 10 steps, then the episode ends;
-//! - within 2 m, the goal is reached: 400 / (d + 1) once, and the episode ends.
-//!
-//! Two choices Table 3 leaves open: an unchanged distance within 5 m earns nothing (the table
-//! has factors only for "decrease" and "expand"), and driving more than 5 m past the goal ends
-//! the episode (no penalty beyond the lost goal reward); without that end, the road going on
-//! past the curve would pay 2.4 per metre for speeding past the goal more than the goal pays.
+//! Table 3 ([`super::table3`]); a collision is with the slow car or the kerb on the right, and
+//! the opposite lane begins at the ego's centre across the double yellow line.
 //!
 //! Coordinates: x along the straight, y to the left (metres), heading counter-clockwise. The
 //! road's reference line is the right lane's centre; (s, d) are arc length along it and the
@@ -29,6 +18,8 @@ use std::f64::consts::PI;
 use proto::{BoxSpace, EnvSpec};
 use rand::{Rng, SeedableRng};
 
+pub use super::table3::Ending;
+use super::table3::{GoalCounter, NEAR_GOAL, NEAR_GOAL_STEPS, Outcome};
 use super::{Env, EnvError, EnvRng, EnvSnapshot, PhysicsState, Step, check_action, check_state_field};
 
 const ID: &str = "lane-change-v0";
@@ -52,9 +43,6 @@ const CAR_WIDTH: f64 = 1.9;
 /// The kerb on the right, and the double yellow line on the left, as offsets from the reference.
 const KERB: f64 = -LANE_WIDTH / 2.0;
 const YELLOW: f64 = 1.5 * LANE_WIDTH;
-const NEAR_GOAL: f64 = 5.0;
-const AT_GOAL: f64 = 2.0;
-const NEAR_GOAL_STEPS: u32 = 10;
 const MAX_STEPS: u32 = 400;
 pub const OBS_DIM: usize = 13;
 
@@ -111,9 +99,7 @@ struct World {
     speed: f64,
     lead_s: f64,
     lead_speed: f64,
-    near_steps: u32,
-    /// Distance to the goal after the last step.
-    goal_dist: f64,
+    goal: GoalCounter,
 }
 
 pub struct LaneChange {
@@ -131,18 +117,6 @@ impl Default for LaneChange {
     }
 }
 
-/// Why a step ended the episode, if it did.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Ending {
-    Collision,
-    OppositeLane,
-    Goal,
-    /// Ten steps within 5 m of the goal without reaching 2 m.
-    NearGoalLimit,
-    /// More than 5 m past the goal along the road.
-    MissedGoal,
-}
-
 impl LaneChange {
     pub fn new() -> Self {
         let action = BoxSpace::new(vec![-1.0, -1.0], vec![1.0, 1.0]).expect("constant bounds are ordered");
@@ -156,8 +130,7 @@ impl LaneChange {
             speed: 5.0,
             lead_s: 30.0,
             lead_speed: 3.0,
-            near_steps: 0,
-            goal_dist: gx.hypot(gy),
+            goal: GoalCounter::new(gx.hypot(gy)),
         };
         let mut env = Self {
             spec,
@@ -227,7 +200,7 @@ impl Env for LaneChange {
         &self.spec
     }
 
-    fn reset(&mut self, seed: Option<u64>) -> &[f64] {
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         if let Some(seed) = seed {
             self.rng = EnvRng::seed_from_u64(seed);
         }
@@ -239,13 +212,12 @@ impl Env for LaneChange {
             speed: r.random_range(4.0..6.0),
             lead_s: r.random_range(25.0..35.0),
             lead_speed: r.random_range(2.0..4.0),
-            near_steps: 0,
-            goal_dist: 0.0,
+            goal: GoalCounter::new(0.0),
         };
-        self.w.goal_dist = self.goal_distance();
+        self.w.goal = GoalCounter::new(self.goal_distance());
         self.elapsed = 0;
         self.observe();
-        &self.obs
+        Ok(&self.obs)
     }
 
     fn step(&mut self, action: &[f64]) -> Result<Step<'_>, EnvError> {
@@ -267,31 +239,20 @@ impl Env for LaneChange {
 
         let (s, d, _) = project(self.w.x, self.w.y);
         let goal = self.goal_distance();
-        let (reward, ending) = if self.collided() {
-            (-30.0, Some(Ending::Collision))
-        } else if d > YELLOW {
-            (-30.0, Some(Ending::OppositeLane))
-        } else if goal <= AT_GOAL {
-            (400.0 / (goal + 1.0), Some(Ending::Goal))
-        } else if goal <= NEAR_GOAL {
-            self.w.near_steps += 1;
-            let sign = match goal.partial_cmp(&self.w.goal_dist) {
-                Some(std::cmp::Ordering::Less) => 1.0,
-                Some(std::cmp::Ordering::Greater) => -0.5,
-                _ => 0.0,
-            };
-            let end = (self.w.near_steps >= NEAR_GOAL_STEPS).then_some(Ending::NearGoalLimit);
-            (sign * 400.0 / (goal + 1.0), end)
-        } else {
-            let missed = (s > GOAL_S + NEAR_GOAL).then_some(Ending::MissedGoal);
-            (-1.4 * lane_distance(d) + 2.4 * travelled, missed)
+        let outcome = Outcome {
+            collided: self.collided(),
+            opposite_lane: d > YELLOW,
+            lane_distance: lane_distance(d),
+            travelled,
+            goal_distance: goal,
+            past_goal: s > GOAL_S + NEAR_GOAL,
         };
-        self.w.goal_dist = goal;
+        let (reward, ending) = self.w.goal.reward(&outcome);
         self.info = [
             ("lane_distance", lane_distance(d)),
             ("travelled", travelled),
             ("goal_distance", goal),
-            ("ending", ending.map_or(0.0, |e| e as u8 as f64 + 1.0)),
+            ("ending", Ending::info_value(ending)),
         ];
         self.observe();
         Ok(Step {
@@ -309,7 +270,7 @@ impl Env for LaneChange {
     fn state(&self) -> PhysicsState {
         let w = &self.w;
         PhysicsState {
-            qpos: vec![w.x, w.y, w.heading, w.lead_s, w.near_steps as f64, w.goal_dist],
+            qpos: vec![w.x, w.y, w.heading, w.lead_s, w.goal.near_steps as f64, w.goal.last_distance],
             qvel: vec![w.speed, w.lead_speed],
         }
     }
@@ -323,8 +284,7 @@ impl Env for LaneChange {
             y: p[1],
             heading: p[2],
             lead_s: p[3],
-            near_steps: p[4].clamp(0.0, NEAR_GOAL_STEPS as f64) as u32,
-            goal_dist: p[5],
+            goal: GoalCounter { near_steps: p[4].clamp(0.0, NEAR_GOAL_STEPS as f64) as u32, last_distance: p[5] },
             speed: v[0].clamp(0.0, MAX_SPEED),
             lead_speed: v[1],
         };
@@ -362,7 +322,7 @@ mod tests {
         let far = 1e6;
         let goal = env.goal_distance();
         env.set_state(&PhysicsState { qpos: vec![x, y, heading, far, 0.0, goal], qvel: vec![speed, 0.0] }).unwrap();
-        env.w.goal_dist = env.goal_distance();
+        env.w.goal.last_distance = env.goal_distance();
         env
     }
 
@@ -461,7 +421,7 @@ mod tests {
     fn the_scripted_driver_reaches_the_goal_on_every_seed() {
         let mut env = LaneChange::new();
         for seed in 0..20 {
-            env.reset(Some(seed));
+            env.reset(Some(seed)).unwrap();
             let (mut ret, mut end) = (0.0, None);
             for _ in 0..MAX_STEPS {
                 let a = env.scripted_action();
@@ -480,7 +440,7 @@ mod tests {
     #[test]
     fn the_time_limit_truncates_a_car_that_stands_still() {
         let mut env = LaneChange::new();
-        env.reset(Some(1));
+        env.reset(Some(1)).unwrap();
         env.w.lead_s = 1e6;
         for t in 1..=MAX_STEPS {
             let step = env.step(&[0.0, -1.0]).unwrap();

@@ -10,20 +10,24 @@ mod hopper;
 pub mod lane_change;
 pub(crate) mod mujoco;
 mod numpy;
+pub mod options;
 mod pendulum;
 mod planar;
 mod reacher;
+pub mod svl;
+pub mod table3;
 mod walker2d;
 
 use proto::{BoxSpace, EnvSpec};
 use rand::SeedableRng;
 use serde::{Deserialize, Serialize};
 
+pub use options::{EnvConfig, EnvOption};
 pub use pendulum::Pendulum;
 
 /// The names accepted on the command line.
-pub const ENV_NAMES: [&str; 7] =
-    ["hopper-v3", "halfcheetah-v3", "walker2d-v3", "ant-v3", "reacher-v2", "pendulum-v1", "lane-change-v0"];
+pub const ENV_NAMES: [&str; 8] =
+    ["hopper-v3", "halfcheetah-v3", "walker2d-v3", "ant-v3", "reacher-v2", "pendulum-v1", "lane-change-v0", svl::ID];
 
 /// The RNG behind reset noise. Pcg64 is small, fast, and its state serialises for checkpoints.
 pub type EnvRng = rand_pcg::Pcg64;
@@ -44,6 +48,18 @@ pub enum EnvError {
     MujocoVersion { got: u32, expected: u32 },
     #[error("{env}: MuJoCo could not load the model: {message}")]
     Model { env: &'static str, message: String },
+    #[error("{env}: --env-config {key}: {message}")]
+    Option { env: &'static str, key: String, message: String },
+    #[error(transparent)]
+    Simulator(#[from] svl::SvlError),
+}
+
+impl EnvError {
+    /// The env's simulator went away or stopped answering: resetting (which reconnects) may
+    /// continue the run, where every other error would only repeat.
+    pub fn is_transient(&self) -> bool {
+        matches!(self, EnvError::Simulator(e) if e.is_transient())
+    }
 }
 
 /// The full physics state that determines the future: joint positions and velocities.
@@ -88,8 +104,8 @@ pub trait Env: Send {
     fn spec(&self) -> &EnvSpec;
 
     /// Starts an episode. `Some(seed)` reseeds the reset-noise RNG (as gymnasium's `reset(seed=)`),
-    /// `None` continues it.
-    fn reset(&mut self, seed: Option<u64>) -> &[f64];
+    /// `None` continues it. Only an env behind a simulator process can fail here.
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError>;
 
     /// Advances one step. Actions outside the bounds are accepted (MuJoCo clamps controls,
     /// the cost uses the raw action, as gymnasium does); wrong length or non-finite values are errors.
@@ -117,10 +133,35 @@ pub trait Env: Send {
     fn scripted_action(&self) -> Option<Vec<f64>> {
         None
     }
+
+    /// Its simulator serves one client, so no second instance (for evaluation) can run beside
+    /// this one: evaluation then borrows this instance.
+    fn exclusive(&self) -> bool {
+        false
+    }
 }
 
-/// Builds an environment by its command-line name.
+/// Builds an environment by its command-line name, with no options.
 pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
+    make_with(name, &EnvConfig::default())
+}
+
+/// Checks the name and the options without building the env, which for the SVL Simulator
+/// would connect to it.
+pub fn check(name: &str, config: &EnvConfig) -> Result<(), EnvError> {
+    match name {
+        svl::ID => svl::SvlOptions::parse(config).map(drop),
+        _ => make_with(name, config).map(drop),
+    }
+}
+
+/// Builds an environment by its command-line name with its `--env-config` options.
+pub fn make_with(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
+    if name == svl::ID {
+        return Ok(Box::new(svl::SvlEnv::new(svl::SvlOptions::parse(config)?)));
+    }
+    let known = ENV_NAMES.iter().find(|&&n| n == name).ok_or_else(|| EnvError::UnknownEnv { name: name.to_string() })?;
+    config.expect_none(known)?;
     Ok(match name {
         "hopper-v3" => Box::new(mujoco::MujocoEnv::<hopper::Hopper>::new()?),
         "halfcheetah-v3" => Box::new(mujoco::MujocoEnv::<half_cheetah::HalfCheetah>::new()?),
@@ -145,7 +186,7 @@ pub(crate) fn raw_sim(name: &str) -> Result<Option<(mujoco::Sim, usize)>, EnvErr
         "walker2d-v3" => load::<walker2d::Walker2d>(),
         "ant-v3" => load::<ant::Ant>(),
         "reacher-v2" => load::<reacher::Reacher>(),
-        "pendulum-v1" | "lane-change-v0" => Ok(None),
+        "pendulum-v1" | "lane-change-v0" | svl::ID => Ok(None),
         _ => Err(EnvError::UnknownEnv { name: name.to_string() }),
     }
 }
@@ -182,6 +223,11 @@ pub(crate) fn spec(id: &str, obs_dim: usize, action: BoxSpace, max_episode_steps
 mod tests {
     use super::*;
 
+    /// The envs that run in-process (the SVL one needs a simulator: `actor/tests/svl.rs`).
+    fn native() -> impl Iterator<Item = &'static str> {
+        ENV_NAMES.into_iter().filter(|&n| n != svl::ID)
+    }
+
     #[test]
     fn unknown_name_lists_valid_names() {
         let err = make("hopper-v9").err().expect("must fail").to_string();
@@ -199,7 +245,7 @@ mod tests {
             let mut env = make(name).expect(name);
             assert_eq!(env.spec().observation.dim(), obs, "{name}");
             assert_eq!(env.spec().action.dim(), act, "{name}");
-            assert_eq!(env.reset(Some(1)).len(), obs, "{name}");
+            assert_eq!(env.reset(Some(1)).unwrap().len(), obs, "{name}");
             let zero = vec![0.0; act];
             let step = env.step(&zero).expect(name);
             assert_eq!(step.obs.len(), obs);
@@ -208,11 +254,21 @@ mod tests {
     }
 
     #[test]
+    fn env_options_are_checked_by_name_without_connecting() {
+        let c = EnvConfig::from_options(&["url=ws://127.0.0.1:9/".parse().unwrap()]).unwrap();
+        check(svl::ID, &c).unwrap();
+        let err = check("hopper-v3", &c).unwrap_err().to_string();
+        assert!(err.contains("hopper-v3") && err.contains("url") && err.contains("takes no"), "{err}");
+        let err = check("hoper-v3", &EnvConfig::default()).unwrap_err().to_string();
+        assert!(err.contains("lgsvl-shalun-v0"), "{err}");
+    }
+
+    #[test]
     fn bad_actions_are_errors_not_panics() {
-        for name in ENV_NAMES {
+        for name in native() {
             let mut env = make(name).unwrap();
             let n = env.spec().action.dim();
-            env.reset(Some(0));
+            env.reset(Some(0)).unwrap();
             let err = env.step(&vec![0.0; n + 1]).err().expect("wrong length must fail");
             assert!(matches!(err, EnvError::ActionLength { got, expected, .. } if got == n + 1 && expected == n));
             let mut a = vec![0.0; n];
@@ -227,10 +283,10 @@ mod tests {
 
     #[test]
     fn same_seed_same_episode_and_set_state_round_trips() {
-        for name in ENV_NAMES {
+        for name in native() {
             let mut a = make(name).unwrap();
             let mut b = make(name).unwrap();
-            assert_eq!(a.reset(Some(7)), b.reset(Some(7)), "{name}");
+            assert_eq!(a.reset(Some(7)).unwrap(), b.reset(Some(7)).unwrap(), "{name}");
             let s = a.state();
             let act = vec![0.3; a.spec().action.dim()];
             let ra: Vec<f64> = a.step(&act).unwrap().obs.to_vec();
@@ -239,8 +295,8 @@ mod tests {
             let rb: Vec<f64> = b.step(&act).unwrap().obs.to_vec();
             assert_eq!(ra, rb, "{name}");
             // A different seed gives a different start.
-            let s7 = a.reset(Some(7)).to_vec();
-            assert_ne!(s7, a.reset(Some(8)).to_vec(), "{name}");
+            let s7 = a.reset(Some(7)).unwrap().to_vec();
+            assert_ne!(s7, a.reset(Some(8)).unwrap().to_vec(), "{name}");
         }
     }
 
@@ -260,7 +316,7 @@ mod tests {
     fn restore_continues_the_episode() {
         for name in ["hopper-v3", "pendulum-v1", "lane-change-v0"] {
             let mut a = make(name).unwrap();
-            a.reset(Some(5));
+            a.reset(Some(5)).unwrap();
             let act = vec![0.2; a.spec().action.dim()];
             for _ in 0..10 {
                 a.step(&act).unwrap();
@@ -275,14 +331,14 @@ mod tests {
                 let sb = b.step(&act).unwrap();
                 assert_eq!((oa.as_slice(), ra), (sb.obs, sb.reward), "{name}");
             }
-            assert_eq!(a.reset(None), b.reset(None), "{name}: reset RNG restored");
+            assert_eq!(a.reset(None).unwrap(), b.reset(None).unwrap(), "{name}: reset RNG restored");
         }
     }
 
     #[test]
     fn time_limit_truncates() {
         let mut env = make("reacher-v2").unwrap();
-        env.reset(Some(3));
+        env.reset(Some(3)).unwrap();
         for t in 1..=50 {
             let step = env.step(&[0.0, 0.0]).unwrap();
             assert_eq!(step.truncated, t == 50, "step {t}");

@@ -183,7 +183,7 @@ impl<T: Task> Env for MujocoEnv<T> {
         &self.spec
     }
 
-    fn reset(&mut self, seed: Option<u64>) -> &[f64] {
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         if let Some(seed) = seed {
             self.rng = EnvRng::seed_from_u64(seed);
         }
@@ -192,7 +192,7 @@ impl<T: Task> Env for MujocoEnv<T> {
         self.sim.set_state(&start.qpos, &start.qvel);
         self.elapsed = 0;
         self.task.observe(&self.sim, &mut self.obs);
-        &self.obs
+        Ok(&self.obs)
     }
 
     fn step(&mut self, action: &[f64]) -> Result<Step<'_>, EnvError> {

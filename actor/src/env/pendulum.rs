@@ -59,7 +59,7 @@ impl Env for Pendulum {
         &self.spec
     }
 
-    fn reset(&mut self, seed: Option<u64>) -> &[f64] {
+    fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         if let Some(seed) = seed {
             self.rng = EnvRng::seed_from_u64(seed);
         }
@@ -67,7 +67,7 @@ impl Env for Pendulum {
         self.theta_dot = -1.0 + 2.0 * self.rng.random::<f64>();
         self.elapsed = 0;
         self.observe();
-        &self.obs
+        Ok(&self.obs)
     }
 
     fn step(&mut self, action: &[f64]) -> Result<Step<'_>, EnvError> {
