@@ -23,8 +23,8 @@ pub struct EnvBench {
 /// Runs `steps` uniform random actions through `name`, resetting at episode ends, and the same
 /// episodes as bare physics. Actions and the episode schedule are fixed before either
 /// clock starts, so only stepping is timed.
-pub fn bench_env(name: &str, steps: u64, seed: u64, repeats: usize) -> anyhow::Result<EnvBench> {
-    let mut env = env::make(name)?;
+pub fn bench_env(name: &str, config: &env::EnvConfig, steps: u64, seed: u64, repeats: usize) -> anyhow::Result<EnvBench> {
+    let mut env = env::make_with(name, config)?;
     let space = env.spec().action.clone();
     let dim = space.dim();
     let mut rng = rand_pcg::Pcg64::seed_from_u64(seed);

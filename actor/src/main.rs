@@ -155,6 +155,8 @@ enum Command {
     BenchEnv {
         #[arg(long)]
         env: String,
+        #[command(flatten)]
+        env_config: EnvConfigArg,
         #[arg(long, default_value_t = 100_000)]
         steps: u64,
         #[arg(long, default_value_t = 0)]
@@ -176,8 +178,8 @@ fn main() -> anyhow::Result<()> {
             let env = actor::env::make_with(&env, &env_config.config()?)?;
             actor::replay::replay(env, &state, &actions, &mut std::io::BufWriter::new(stdout))?;
         }
-        Command::BenchEnv { env, steps, seed, repeats } => {
-            let result = actor::bench::bench_env(&env, steps, seed, repeats)?;
+        Command::BenchEnv { env, env_config, steps, seed, repeats } => {
+            let result = actor::bench::bench_env(&env, &env_config.config()?, steps, seed, repeats)?;
             println!("{}", serde_json::to_string(&result)?);
         }
     }

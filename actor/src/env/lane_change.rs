@@ -13,6 +13,8 @@
 //! road's reference line is the right lane's centre; (s, d) are arc length along it and the
 //! offset to its left.
 
+mod render;
+
 use std::f64::consts::PI;
 
 use proto::{BoxSpace, EnvSpec};
@@ -20,6 +22,7 @@ use rand::{Rng, SeedableRng};
 
 pub use super::table3::Ending;
 use super::table3::{GoalCounter, NEAR_GOAL, NEAR_GOAL_STEPS, Outcome};
+use super::options::EnvConfig;
 use super::{Env, EnvError, EnvRng, EnvSnapshot, PhysicsState, Step, check_action, check_state_field};
 
 const ID: &str = "lane-change-v0";
@@ -102,11 +105,39 @@ struct World {
     goal: GoalCounter,
 }
 
+/// What the agent sees (`--env-config observation=vector|image`).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Observation {
+    /// The 13 values of [`LaneChange::observe`].
+    Vector,
+    /// An egocentric bird's-eye picture, `size`² RGB values 0..255 (row-major HWC, ahead up).
+    Image { size: u32 },
+}
+
+impl LaneChange {
+    /// `observation` (vector or image) and `image_size` (64 by default, 128 as in the paper).
+    pub fn from_config(config: &EnvConfig) -> Result<Self, EnvError> {
+        let mut r = config.reader(ID, &["observation", "image_size"]);
+        let kind: String = r.get("observation", "vector".to_string())?;
+        let size: u32 = r.get("image_size", 64)?;
+        r.finish()?;
+        let bad = |key: &str, message: String| EnvError::Option { env: ID, key: key.into(), message };
+        let observation = match kind.as_str() {
+            "vector" => Observation::Vector,
+            "image" if (8..=512).contains(&size) => Observation::Image { size },
+            "image" => return Err(bad("image_size", format!("{size}: must be 8 to 512 pixels"))),
+            other => return Err(bad("observation", format!("'{other}': expected 'vector' or 'image'"))),
+        };
+        Ok(Self::with_observation(observation))
+    }
+}
+
 pub struct LaneChange {
     spec: EnvSpec,
     rng: EnvRng,
     w: World,
-    obs: [f64; OBS_DIM],
+    observation: Observation,
+    obs: Vec<f64>,
     info: [(&'static str, f64); 4],
     elapsed: u32,
 }
@@ -119,9 +150,19 @@ impl Default for LaneChange {
 
 impl LaneChange {
     pub fn new() -> Self {
+        Self::with_observation(Observation::Vector)
+    }
+
+    pub fn with_observation(observation: Observation) -> Self {
         let action = BoxSpace::new(vec![-1.0, -1.0], vec![1.0, 1.0]).expect("constant bounds are ordered");
-        let spec =
-            EnvSpec { id: ID.to_string(), observation: BoxSpace::unbounded(OBS_DIM), action, max_episode_steps: MAX_STEPS };
+        let space = match observation {
+            Observation::Vector => BoxSpace::unbounded(OBS_DIM),
+            Observation::Image { size } => {
+                let n = (size * size * 3) as usize;
+                BoxSpace::new(vec![0.0; n], vec![255.0; n]).expect("constant bounds are ordered")
+            }
+        };
+        let spec = EnvSpec { id: ID.to_string(), observation: space, action, max_episode_steps: MAX_STEPS };
         let (gx, gy, _) = road_point(GOAL_S, GOAL_D);
         let w = World {
             x: 0.0,
@@ -136,7 +177,8 @@ impl LaneChange {
             spec,
             rng: super::new_rng(),
             w,
-            obs: [0.0; OBS_DIM],
+            observation,
+            obs: Vec::new(),
             info: [("lane_distance", 0.0), ("travelled", 0.0), ("goal_distance", 0.0), ("ending", 0.0)],
             elapsed: 0,
         };
@@ -152,11 +194,15 @@ impl LaneChange {
     /// The vector observation: pose relative to the road, speed, room to the kerb and the
     /// yellow line, the goal, the curve ahead and the slow car (13 values, each about unit scale).
     fn observe(&mut self) {
+        if let Observation::Image { size } = self.observation {
+            return render::draw(&self.w, size, &mut self.obs);
+        }
         let w = &self.w;
         let (s, d, h) = project(w.x, w.y);
         let err = wrap(w.heading - h);
         let gap = ((w.lead_s - s) / 50.0).clamp(-1.0, 1.0);
-        self.obs = [
+        self.obs.clear();
+        self.obs.extend([
             d / LANE_WIDTH,
             err.sin(),
             err.cos(),
@@ -171,7 +217,7 @@ impl LaneChange {
             // How much of the slow car (on the right lane's centre) is in the ego's path.
             ((CAR_WIDTH - d.abs()) / CAR_WIDTH).clamp(0.0, 1.0),
             (w.lead_speed - w.speed) / MAX_SPEED,
-        ];
+        ]);
     }
 
     fn collided(&self) -> bool {

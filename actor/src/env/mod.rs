@@ -161,7 +161,9 @@ pub fn make_with(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvErro
         return Ok(Box::new(svl::SvlEnv::new(svl::SvlOptions::parse(config)?)));
     }
     let known = ENV_NAMES.iter().find(|&&n| n == name).ok_or_else(|| EnvError::UnknownEnv { name: name.to_string() })?;
-    config.expect_none(known)?;
+    if *known != "lane-change-v0" {
+        config.expect_none(known)?;
+    }
     Ok(match name {
         "hopper-v3" => Box::new(mujoco::MujocoEnv::<hopper::Hopper>::new()?),
         "halfcheetah-v3" => Box::new(mujoco::MujocoEnv::<half_cheetah::HalfCheetah>::new()?),
@@ -169,7 +171,7 @@ pub fn make_with(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvErro
         "ant-v3" => Box::new(mujoco::MujocoEnv::<ant::Ant>::new()?),
         "reacher-v2" => Box::new(mujoco::MujocoEnv::<reacher::Reacher>::new()?),
         "pendulum-v1" => Box::new(Pendulum::new()),
-        "lane-change-v0" => Box::new(lane_change::LaneChange::new()),
+        "lane-change-v0" => Box::new(lane_change::LaneChange::from_config(config)?),
         _ => return Err(EnvError::UnknownEnv { name: name.to_string() }),
     })
 }
