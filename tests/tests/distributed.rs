@@ -10,6 +10,9 @@ use std::time::{Duration, Instant};
 
 use system_tests::{Proc, bin, eval_rows, free_port, metric, scrape, scratch, strings, wait_until};
 
+#[path = "../../actor/tests/svl_standin/mod.rs"]
+mod svl_standin;
+
 static TURN: Mutex<()> = Mutex::new(());
 
 fn turn() -> std::sync::MutexGuard<'static, ()> {
@@ -214,6 +217,38 @@ fn an_actor_of_another_env_that_speaks_first_does_not_lock_out_the_real_ones() {
     if !wait_until(Duration::from_secs(90), || a.log_count("selective sampling with the clusterer's model") >= 1) {
         fail("the pendulum actor never got a cluster model", &[&l, &c, &stranger, &a]);
     }
+}
+
+/// The other env families behind a distributed run: an actor driving on an SVL Simulator (the
+/// stand-in; the learner evaluates on its own) and one stepping gymnasium through the bridge.
+#[test]
+fn actors_on_the_svl_simulator_and_on_the_gym_bridge_feed_their_learners() {
+    let _t = turn();
+    let python = format!("python={}", Path::new(env!("CARGO_MANIFEST_DIR")).join("../.deps/venv/bin/python").display());
+    let (learner_sim, actor_sim) = (svl_standin::StandIn::start(), svl_standin::StandIn::start());
+    let svl = |sim: &svl_standin::StandIn| {
+        strings(&["--env", "lgsvl-shalun-v0", "--env-config", &format!("url={}", sim.url()), "--env-config", "max_steps=50"])
+    };
+    let gym = strings(&["--env", "gym:Pendulum-v1", "--env-config", &python]);
+    for (name, learner_env, actor_env) in [("svl", svl(&learner_sim), svl(&actor_sim)), ("gym", gym.clone(), gym)] {
+        let dir = scratch(&format!("family-{name}"));
+        let net = Net::new();
+        let out = dir.join("run").display().to_string();
+        let mut args = strings(&["--listen", &net.endpoint, "--out", &out, "--metrics", &net.learner_metrics, "--steps", "1500"]);
+        args.extend(learner_env);
+        args.extend(strings(&["--hidden", "32,32", "--learning-starts", "500", "--eval-every", "750", "--eval-episodes", "1"]));
+        let mut l = Proc::start(&dir, "learner", &bin("learner"), &args);
+        let mut a_args = strings(&["--connect", &net.endpoint, "--id", "1"]);
+        a_args.extend(actor_env);
+        let a = Proc::start(&dir, "actor", &bin("actor"), &a_args);
+        let status = l.wait_exit(Duration::from_secs(180));
+        if !status.is_some_and(|s| s.success()) {
+            fail(&format!("{name}: the learner did not finish: {status:?}"), &[&l, &a]);
+        }
+        let steps: Vec<u64> = eval_rows(Path::new(&out)).iter().map(|r| r.0).collect();
+        assert_eq!(steps, [750, 1500], "{name}: evaluations on the learner's own env");
+    }
+    assert!(actor_sim.commands().iter().filter(|c| *c == "simulator/run").count() >= 1000, "the actor drove on its simulator");
 }
 
 /// Frames an attacker or a confused process could send.

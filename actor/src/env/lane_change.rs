@@ -20,9 +20,9 @@ use std::f64::consts::PI;
 use proto::{BoxSpace, EnvSpec};
 use rand::{Rng, SeedableRng};
 
+use super::options::EnvConfig;
 pub use super::table3::Ending;
 use super::table3::{GoalCounter, NEAR_GOAL, NEAR_GOAL_STEPS, Outcome};
-use super::options::EnvConfig;
 use super::{Env, EnvError, EnvRng, EnvSnapshot, PhysicsState, Step, check_action, check_state_field};
 
 const ID: &str = "lane-change-v0";

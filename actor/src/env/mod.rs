@@ -5,6 +5,7 @@
 //! states and actions give identical observations and rewards. The parity tests hold them to it.
 
 mod ant;
+pub mod gym;
 mod half_cheetah;
 mod hopper;
 pub mod lane_change;
@@ -34,7 +35,7 @@ pub type EnvRng = rand_pcg::Pcg64;
 
 #[derive(Debug, thiserror::Error)]
 pub enum EnvError {
-    #[error("unknown environment '{name}'; valid names: {}", ENV_NAMES.join(", "))]
+    #[error("unknown environment '{name}'; valid names: {}, or gym:ID for a Python gymnasium env", ENV_NAMES.join(", "))]
     UnknownEnv { name: String },
     #[error("{env}: action has {got} values, expected {expected}")]
     ActionLength { env: &'static str, got: usize, expected: usize },
@@ -52,13 +53,19 @@ pub enum EnvError {
     Option { env: &'static str, key: String, message: String },
     #[error(transparent)]
     Simulator(#[from] svl::SvlError),
+    #[error("{env}: {message}")]
+    Bridge { env: String, message: String, transient: bool },
 }
 
 impl EnvError {
     /// The env's simulator went away or stopped answering: resetting (which reconnects) may
     /// continue the run, where every other error would only repeat.
     pub fn is_transient(&self) -> bool {
-        matches!(self, EnvError::Simulator(e) if e.is_transient())
+        match self {
+            EnvError::Simulator(e) => e.is_transient(),
+            EnvError::Bridge { transient, .. } => *transient,
+            _ => false,
+        }
     }
 }
 
@@ -151,6 +158,7 @@ pub fn make(name: &str) -> Result<Box<dyn Env>, EnvError> {
 pub fn check(name: &str, config: &EnvConfig) -> Result<(), EnvError> {
     match name {
         svl::ID => svl::SvlOptions::parse(config).map(drop),
+        _ if name.starts_with(gym::PREFIX) => gym::GymOptions::parse(name, config).map(drop),
         _ => make_with(name, config).map(drop),
     }
 }
@@ -159,6 +167,9 @@ pub fn check(name: &str, config: &EnvConfig) -> Result<(), EnvError> {
 pub fn make_with(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
     if name == svl::ID {
         return Ok(Box::new(svl::SvlEnv::new(svl::SvlOptions::parse(config)?)));
+    }
+    if name.starts_with(gym::PREFIX) {
+        return Ok(Box::new(gym::GymEnv::new(gym::GymOptions::parse(name, config)?)?));
     }
     let known = ENV_NAMES.iter().find(|&&n| n == name).ok_or_else(|| EnvError::UnknownEnv { name: name.to_string() })?;
     if *known != "lane-change-v0" {
@@ -189,6 +200,7 @@ pub(crate) fn raw_sim(name: &str) -> Result<Option<(mujoco::Sim, usize)>, EnvErr
         "ant-v3" => load::<ant::Ant>(),
         "reacher-v2" => load::<reacher::Reacher>(),
         "pendulum-v1" | "lane-change-v0" | svl::ID => Ok(None),
+        _ if name.starts_with(gym::PREFIX) => Ok(None),
         _ => Err(EnvError::UnknownEnv { name: name.to_string() }),
     }
 }

@@ -86,14 +86,21 @@ mod tests {
 
     #[test]
     fn the_picture_shows_the_ego_the_lines_the_slow_car_and_later_the_goal() {
-        let opts: Vec<crate::env::EnvOption> = ["observation=image", "image_size=64"].iter().map(|s| s.parse().unwrap()).collect();
+        let opts: Vec<crate::env::EnvOption> =
+            ["observation=image", "image_size=64"].iter().map(|s| s.parse().unwrap()).collect();
         let mut env = LaneChange::from_config(&EnvConfig::from_options(&opts).unwrap()).unwrap();
         assert_eq!(env.spec().observation.dim(), 64 * 64 * 3);
         let obs = env.reset(Some(0)).unwrap().to_vec();
         assert_eq!(obs.len(), 64 * 64 * 3);
         assert_eq!(pixel(&obs, 64, 56, 32), EGO, "the ego at the bottom centre");
         let seen = colours(&obs);
-        for (what, c) in [("yellow line", YELLOW_LINE), ("kerb", KERB_STONE), ("dashes", DASH), ("slow car", SLOW_CAR), ("oncoming lanes", ONCOMING)] {
+        for (what, c) in [
+            ("yellow line", YELLOW_LINE),
+            ("kerb", KERB_STONE),
+            ("dashes", DASH),
+            ("slow car", SLOW_CAR),
+            ("oncoming lanes", ONCOMING),
+        ] {
             assert!(seen.contains(&c), "{what} missing");
         }
         assert!(!seen.contains(&GOAL), "the goal is 90 m away");
