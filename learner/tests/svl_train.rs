@@ -69,6 +69,20 @@ fn training_on_the_simulator_runs_evaluates_and_resumes() {
     let eval = std::fs::read_to_string(out.join("eval.csv")).unwrap();
     assert!(eval.lines().last().unwrap().starts_with("450,"), "{eval}");
 
+    // Selective sampling drives on it too: the clusters are rebuilt from its transitions.
+    let ss = out.join("ss");
+    let o = Command::new(LEARNER)
+        .args(["train", "--env", "lgsvl-shalun-v0", "--env-config", &url, "--env-config", "max_steps=40"])
+        .args(quick)
+        .args(["--steps", "300", "--exploration", "softmax", "--ratio", "110", "--cluster-every", "100", "--cluster-size", "128"])
+        .args(["--on-policy-degree", "64", "--out"])
+        .arg(&ss)
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let selection = std::fs::read_to_string(ss.join("selection.csv")).unwrap();
+    assert!(selection.lines().count() >= 3, "{selection}");
+
     // A bad option is named before anything connects.
     let o = Command::new(LEARNER)
         .args(["train", "--env", "lgsvl-shalun-v0", "--env-config", "time_step=-1", "--out"])
