@@ -24,9 +24,11 @@ impl Linkage {
     }
 }
 
-/// How the dendrogram is cut into `N_c` clusters.
+/// How the dendrogram is cut into `N_c` clusters. Written and read in its flag form
+/// (`largest-gap:8:64`) everywhere, so a config file, a flag and a checkpoint say it alike and
+/// a bad one is refused where it is read, not at the first rebuild.
 #[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(rename_all = "kebab-case", tag = "rule")]
+#[serde(try_from = "String", into = "String")]
 pub enum ClusterCount {
     /// At the largest gap between successive merge heights, with `N_c` in `[min, max]`.
     LargestGap {
@@ -275,6 +277,29 @@ mod tests {
                 assert_eq!(got[1], 0.0, "a duplicate row is at distance 0");
             }
         }
+    }
+}
+
+impl std::fmt::Display for ClusterCount {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ClusterCount::LargestGap { min, max } => write!(f, "largest-gap:{min}:{max}"),
+            ClusterCount::Threshold { height } => write!(f, "threshold:{height}"),
+            ClusterCount::Fixed { n } => write!(f, "fixed:{n}"),
+        }
+    }
+}
+
+impl TryFrom<String> for ClusterCount {
+    type Error = String;
+    fn try_from(s: String) -> Result<Self, String> {
+        s.parse()
+    }
+}
+
+impl From<ClusterCount> for String {
+    fn from(c: ClusterCount) -> String {
+        c.to_string()
     }
 }
 

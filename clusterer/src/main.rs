@@ -41,8 +41,8 @@ struct ServeArgs {
     #[arg(long, value_enum, default_value = "ward")]
     linkage: Linkage,
     /// largest-gap:MIN:MAX, threshold:HEIGHT or fixed:N.
-    #[arg(long, default_value = "largest-gap:8:64")]
-    cluster_count: String,
+    #[arg(long, default_value_t = ClusterCount::default())]
+    cluster_count: ClusterCount,
     /// Z-score the buffer before clustering (true/false).
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     standardize: bool,
@@ -75,7 +75,7 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
     for (flag, v) in [("--size", a.size as u64), ("--cluster-every", a.cluster_every), ("--capacity", a.capacity as u64)] {
         anyhow::ensure!(v > 0, "{flag} must be at least 1");
     }
-    let count = a.cluster_count.parse().map_err(|e| anyhow::anyhow!("--cluster-count: {e}"))?;
+    let count = a.cluster_count;
     let run = match &a.run_id {
         Some(s) => Some(s.parse::<proto::wire::RunId>().map_err(|e| anyhow::anyhow!("--run-id: {e}"))?),
         None => None,

@@ -143,6 +143,20 @@ fn to_threshold(run: &Run, threshold: f64, horizon: f64) -> Option<Reach> {
     run.rows.last().filter(|l| l.0 >= horizon).map(|l| Reach::Never(l.0, l.1))
 }
 
+/// Evaluations whose mean must stay at the threshold for [`to_threshold_held`].
+const HELD: usize = 3;
+
+/// Like [`to_threshold`], at the first evaluation from which it and the next `HELD − 1` average
+/// at least the threshold: with a few noisy evaluation episodes, one lucky evaluation is not
+/// learning (on lane-change-v0 a first crossing at 5k fell back to 30 at 6k).
+fn to_threshold_held(run: &Run, threshold: f64, horizon: f64) -> Option<Reach> {
+    let held = run.rows.windows(HELD).find(|w| w.iter().map(|r| r.2).sum::<f64>() / HELD as f64 >= threshold);
+    if let Some(w) = held {
+        return Some(Reach::At(w[0].0, w[0].1));
+    }
+    run.rows.last().filter(|l| l.0 >= horizon).map(|l| Reach::Never(l.0, l.1))
+}
+
 /// Steps and wall seconds to a threshold over seeds. A seed that never got there counts at the
 /// end of its run, so the mean becomes a lower bound ("≥"): averaging only the seeds that did
 /// would rank a config that fails in one seed of three ahead of one that always succeeds.
@@ -213,8 +227,8 @@ pub fn aggregate(
         }
         let threshold = thresholds.get(env);
         if let Some(t) = threshold {
-            write!(head, " steps to {t} | wall s to {t} |")?;
-            rule.push_str("---|---|");
+            write!(head, " steps to {t} | wall s to {t} | steps to {t}, held |")?;
+            rule.push_str("---|---|---|");
         }
         writeln!(md, "{head}\n{rule}")?;
         let mut curves = Vec::new();
@@ -245,7 +259,9 @@ pub fn aggregate(
             if let Some(&t) = threshold {
                 let reaches: Vec<Reach> = runs.iter().filter_map(|r| to_threshold(r, t, horizon.unwrap_or(last))).collect();
                 let (steps, wall) = threshold_cells(&reaches, runs.len());
-                write!(line, " {steps} | {wall} |")?;
+                let held: Vec<Reach> = runs.iter().filter_map(|r| to_threshold_held(r, t, horizon.unwrap_or(last))).collect();
+                let (held, _) = threshold_cells(&held, runs.len());
+                write!(line, " {steps} | {wall} | {held} |")?;
             }
             writeln!(md, "{line}")?;
             curves.push((label.clone(), mean_curve(runs)));
@@ -254,6 +270,7 @@ pub fn aggregate(
         let mut notes = vec!["Mean ± sample std (n − 1) over seeds.".to_string()];
         if threshold.is_some() {
             notes.push("≥: a seed that never reached the threshold counts at the end of its run.".into());
+            notes.push(format!("Held: the first evaluation from which {HELD} in a row average at least the threshold."));
         }
         writeln!(md, "{}\n", notes.join(" "))?;
         let curves: Vec<Curve> = curves.iter().map(|(l, p)| Curve { label: l, points: p.clone() }).collect();
@@ -330,6 +347,16 @@ mod tests {
         assert_eq!(cells(&[&fast, &never]), ("≥ 75000 (1/2)".to_string(), "≥ 750".to_string()));
         assert_eq!(cells(&[&never, &going]).0, "not reached (0/2)");
         assert_eq!(cells(&[&fast, &going]).0, "50000 (1/2, 1 still going)");
+    }
+
+    #[test]
+    fn a_held_threshold_ignores_one_lucky_evaluation() {
+        let rows = [600.0, 30.0, 100.0, 550.0, 500.0, 520.0, 700.0];
+        let run = Run { rows: rows.iter().enumerate().map(|(i, &r)| (1000.0 * (i + 1) as f64, i as f64, r)).collect() };
+        assert_eq!(to_threshold(&run, 506.0, 7000.0), Some(Reach::At(1000.0, 0.0)));
+        // 550, 500, 520 average 523: held from the fourth evaluation on.
+        assert_eq!(to_threshold_held(&run, 506.0, 7000.0), Some(Reach::At(4000.0, 3.0)));
+        assert_eq!(to_threshold_held(&run, 600.0, 7000.0), Some(Reach::Never(7000.0, 6.0)));
     }
 
     #[test]

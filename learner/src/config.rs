@@ -93,8 +93,8 @@ pub struct TrainConfig {
     #[serde(default = "defaults::linkage")]
     pub linkage: Linkage,
     /// `largest-gap:MIN:MAX`, `threshold:HEIGHT` or `fixed:N`.
-    #[serde(default = "defaults::cluster_count")]
-    pub cluster_count: String,
+    #[serde(default)]
+    pub cluster_count: ClusterCount,
     /// Z-score the buffer before clustering.
     #[serde(default = "defaults::yes")]
     pub standardize: bool,
@@ -172,17 +172,9 @@ mod defaults {
     pub fn linkage() -> Linkage {
         Linkage::Ward
     }
-    pub fn cluster_count() -> String {
-        "largest-gap:8:64".into()
-    }
     pub fn yes() -> bool {
         true
     }
-}
-
-/// Parses `largest-gap:MIN:MAX`, `threshold:HEIGHT` or `fixed:N`.
-pub fn parse_cluster_count(s: &str) -> anyhow::Result<ClusterCount> {
-    s.parse::<ClusterCount>().map_err(|e| anyhow::anyhow!(e))
 }
 
 impl TrainConfig {
@@ -192,7 +184,7 @@ impl TrainConfig {
             ratio: self.ratio,
             on_policy_degree: self.on_policy_degree,
             linkage: self.linkage,
-            count: parse_cluster_count(&self.cluster_count)?,
+            count: self.cluster_count,
             standardize: self.standardize,
             kmeans_iters: 100,
             action_weight: self.action_weight,
@@ -260,7 +252,7 @@ impl TrainConfig {
             ratio: defaults::ratio(),
             on_policy_degree: defaults::on_policy_degree(),
             linkage: defaults::linkage(),
-            cluster_count: defaults::cluster_count(),
+            cluster_count: ClusterCount::default(),
             standardize: true,
             eta: Eta::Reward,
             action_weight: None,
@@ -429,5 +421,13 @@ mod tests {
         assert!(err.to_string().contains("gamma"), "{err}");
         let err = TrainConfig::resolve(Preset::Cleanrl, "pendulum-v0", None, toml::Table::new()).unwrap_err();
         assert!(err.to_string().contains("pendulum-v1"), "lists valid names: {err}");
+        // Typed where it is read, not at the first rebuild.
+        std::fs::write(&path, "cluster_count = \"largest-gap:9:3\"\n").unwrap();
+        let err = TrainConfig::resolve(Preset::Cleanrl, "pendulum-v1", Some(&path), toml::Table::new()).unwrap_err();
+        assert!(format!("{err:#}").contains("largest-gap:9:3"), "{err:#}");
+        std::fs::write(&path, "cluster_count = \"fixed:12\"\n").unwrap();
+        let cfg = TrainConfig::resolve(Preset::Cleanrl, "pendulum-v1", Some(&path), toml::Table::new()).unwrap();
+        assert_eq!(cfg.cluster_count, ClusterCount::Fixed { n: 12 });
+        assert!(cfg.to_toml().unwrap().contains("cluster_count = \"fixed:12\""), "saved in its flag form");
     }
 }
