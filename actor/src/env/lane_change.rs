@@ -14,6 +14,7 @@
 //! offset to its left.
 
 mod render;
+mod traffic;
 
 use std::f64::consts::PI;
 
@@ -116,10 +117,12 @@ pub enum Observation {
 
 impl LaneChange {
     /// `observation` (vector or image) and `image_size` (64 by default, 128 as in the paper).
+    /// and `traffic` (cars in the left lane, 0 by default, at most 8).
     pub fn from_config(config: &EnvConfig) -> Result<Self, EnvError> {
-        let mut r = config.reader(ID, &["observation", "image_size"]);
+        let mut r = config.reader(ID, &["observation", "image_size", "traffic"]);
         let kind: String = r.get("observation", "vector".to_string())?;
         let size: u32 = r.get("image_size", 64)?;
+        let cars: usize = r.get("traffic", 0)?;
         r.finish()?;
         let bad = |key: &str, message: String| EnvError::Option { env: ID, key: key.into(), message };
         let observation = match kind.as_str() {
@@ -128,7 +131,16 @@ impl LaneChange {
             "image" => return Err(bad("image_size", format!("{size}: must be 8 to 512 pixels"))),
             other => return Err(bad("observation", format!("'{other}': expected 'vector' or 'image'"))),
         };
-        Ok(Self::with_observation(observation))
+        if cars > traffic::MAX_CARS {
+            return Err(bad("traffic", format!("{cars}: at most {} cars", traffic::MAX_CARS)));
+        }
+        let mut env = Self::with_observation(observation);
+        env.cars = cars;
+        if cars > 0 && observation == Observation::Vector {
+            env.spec.observation = BoxSpace::unbounded(OBS_DIM + 4);
+        }
+        env.observe();
+        Ok(env)
     }
 }
 
@@ -137,6 +149,9 @@ pub struct LaneChange {
     rng: EnvRng,
     w: World,
     observation: Observation,
+    /// Cars in the left lane per episode, and their state now.
+    cars: usize,
+    traffic: Vec<traffic::Car>,
     obs: Vec<f64>,
     info: [(&'static str, f64); 4],
     elapsed: u32,
@@ -178,6 +193,8 @@ impl LaneChange {
             rng: super::new_rng(),
             w,
             observation,
+            cars: 0,
+            traffic: Vec::new(),
             obs: Vec::new(),
             info: [("lane_distance", 0.0), ("travelled", 0.0), ("goal_distance", 0.0), ("ending", 0.0)],
             elapsed: 0,
@@ -195,7 +212,7 @@ impl LaneChange {
     /// yellow line, the goal, the curve ahead and the slow car (13 values, each about unit scale).
     fn observe(&mut self) {
         if let Observation::Image { size } = self.observation {
-            return render::draw(&self.w, size, &mut self.obs);
+            return render::draw(&self.w, &self.traffic, size, &mut self.obs);
         }
         let w = &self.w;
         let (s, d, h) = project(w.x, w.y);
@@ -218,12 +235,15 @@ impl LaneChange {
             ((CAR_WIDTH - d.abs()) / CAR_WIDTH).clamp(0.0, 1.0),
             (w.lead_speed - w.speed) / MAX_SPEED,
         ]);
+        if self.cars > 0 {
+            self.obs.extend(traffic::features(&self.traffic, s, w.speed, MAX_SPEED));
+        }
     }
 
     fn collided(&self) -> bool {
         let (s, d, _) = project(self.w.x, self.w.y);
         let hit_car = (s - self.w.lead_s).abs() < CAR_LENGTH && d.abs() < CAR_WIDTH;
-        hit_car || d - CAR_WIDTH / 2.0 < KERB
+        hit_car || d - CAR_WIDTH / 2.0 < KERB || traffic::hits(&self.traffic, s, d)
     }
 
     /// A pure-pursuit driver that changes to the left lane, passes the slow car and slows for
@@ -261,6 +281,8 @@ impl Env for LaneChange {
             goal: GoalCounter::new(0.0),
         };
         self.w.goal = GoalCounter::new(self.goal_distance());
+        // Drawn after the rest, so that a run without traffic sees the same episodes as before.
+        self.traffic = traffic::spawn(self.cars, &mut self.rng);
         self.elapsed = 0;
         self.observe();
         Ok(&self.obs)
@@ -273,6 +295,11 @@ impl Env for LaneChange {
         let a = if accel >= 0.0 { accel * MAX_THROTTLE } else { accel * MAX_BRAKE };
         // Positive steering turns right, which is clockwise here.
         let delta = -steer * MAX_STEER;
+        if !self.traffic.is_empty() {
+            // Everyone moves from the same moment: the traffic sees the ego where it was.
+            let (s, d, _) = project(self.w.x, self.w.y);
+            traffic::step(&mut self.traffic, traffic::in_left_lane(d).then_some((s, self.w.speed)), DT);
+        }
         let w = &mut self.w;
         let (x0, y0) = (w.x, w.y);
         w.x += w.speed * w.heading.cos() * DT;
@@ -311,19 +338,22 @@ impl Env for LaneChange {
     }
 
     /// `qpos` = [x, y, heading, slow car's s, steps within 5 m of the goal, last goal distance],
-    /// `qvel` = [speed, slow car's speed]: the goal counters decide future rewards, so they are
-    /// state too.
+    /// then each traffic car's s and desired speed; `qvel` = [speed, slow car's speed], then each
+    /// traffic car's speed. The goal counters decide future rewards, so they are state too.
     fn state(&self) -> PhysicsState {
         let w = &self.w;
-        PhysicsState {
-            qpos: vec![w.x, w.y, w.heading, w.lead_s, w.goal.near_steps as f64, w.goal.last_distance],
-            qvel: vec![w.speed, w.lead_speed],
+        let mut qpos = vec![w.x, w.y, w.heading, w.lead_s, w.goal.near_steps as f64, w.goal.last_distance];
+        let mut qvel = vec![w.speed, w.lead_speed];
+        for c in &self.traffic {
+            qpos.extend([c.s, c.desired]);
+            qvel.push(c.speed);
         }
+        PhysicsState { qpos, qvel }
     }
 
     fn set_state(&mut self, state: &PhysicsState) -> Result<&[f64], EnvError> {
-        check_state_field(ID, "qpos", &state.qpos, 6)?;
-        check_state_field(ID, "qvel", &state.qvel, 2)?;
+        check_state_field(ID, "qpos", &state.qpos, 6 + 2 * self.cars)?;
+        check_state_field(ID, "qvel", &state.qvel, 2 + self.cars)?;
         let (p, v) = (&state.qpos, &state.qvel);
         self.w = World {
             x: p[0],
@@ -334,6 +364,9 @@ impl Env for LaneChange {
             speed: v[0].clamp(0.0, MAX_SPEED),
             lead_speed: v[1],
         };
+        self.traffic = (0..self.cars)
+            .map(|i| traffic::Car { s: p[6 + 2 * i], desired: p[7 + 2 * i].max(0.1), speed: v[2 + i].max(0.0) })
+            .collect();
         self.elapsed = 0;
         self.observe();
         Ok(&self.obs)
@@ -481,6 +514,42 @@ mod tests {
             assert_eq!(end, Some(Ending::Goal as u8 as f64 + 1.0), "seed {seed}: return {ret}");
             assert!(ret > 900.0, "seed {seed}: return {ret}");
         }
+    }
+
+    #[test]
+    fn traffic_in_the_left_lane_follows_the_ego_and_can_be_hit() {
+        let opts: Vec<crate::env::EnvOption> = ["traffic=3".parse().unwrap()].to_vec();
+        let config = EnvConfig::from_options(&opts).unwrap();
+        let mut env = LaneChange::from_config(&config).unwrap();
+        assert_eq!(env.spec().observation.dim(), OBS_DIM + 4);
+        assert_eq!(env.reset(Some(4)).unwrap().len(), OBS_DIM + 4);
+        let state = env.state();
+        assert_eq!((state.qpos.len(), state.qvel.len()), (12, 5));
+        // The state is the whole future: a copy set to it steps the same.
+        let mut twin = LaneChange::from_config(&config).unwrap();
+        twin.set_state(&state).unwrap();
+        for _ in 0..30 {
+            let a = env.step(&[-0.1, 0.5]).unwrap().obs.to_vec();
+            assert_eq!(a, twin.step(&[-0.1, 0.5]).unwrap().obs.to_vec());
+        }
+        // The ego slow in the left lane, 15 m ahead of a car at 9 m/s: the car brakes behind it.
+        let (lx, ly, h) = road_point(30.0, GOAL_D);
+        let place = |env: &mut LaneChange, car_s: f64| {
+            let p = vec![lx, ly, h, 1e6, 0.0, 50.0, car_s, 9.0, -500.0, 9.0, -600.0, 9.0];
+            env.set_state(&PhysicsState { qpos: p, qvel: vec![2.0, 0.0, 9.0, 9.0, 9.0] }).unwrap();
+        };
+        place(&mut env, 15.0);
+        for _ in 0..10 {
+            env.step(&[0.0, 0.0]).unwrap();
+        }
+        assert!(env.traffic[0].speed < 7.0, "it braked: {:?}", env.traffic[0]);
+        assert!(env.traffic[0].s < 30.0 - CAR_LENGTH, "and did not drive into the ego");
+        // A car right beside the ego is a collision.
+        place(&mut env, 29.0);
+        let step = env.step(&[0.0, 0.0]).unwrap();
+        assert_eq!((step.reward, step.info[3].1), (-30.0, Ending::info_value(Some(Ending::Collision))));
+        let too_many = EnvConfig::from_options(&["traffic=9".parse().unwrap()]).unwrap();
+        assert!(LaneChange::from_config(&too_many).err().unwrap().to_string().contains("traffic"));
     }
 
     #[test]

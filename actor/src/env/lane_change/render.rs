@@ -3,6 +3,7 @@
 //! 3-d renderer for the same information (where the road, the lines, the slow car and the goal
 //! are); this costs one road projection per pixel.
 
+use super::traffic::Car;
 use super::{CAR_LENGTH, CAR_WIDTH, GOAL_D, GOAL_S, KERB, LANE_WIDTH, World, YELLOW, project, road_point};
 
 /// Metres the picture spans, side to side and bottom to top.
@@ -19,9 +20,10 @@ const YELLOW_LINE: [u8; 3] = [230, 200, 40];
 const EGO: [u8; 3] = [220, 40, 40];
 const SLOW_CAR: [u8; 3] = [40, 80, 220];
 const GOAL: [u8; 3] = [40, 230, 80];
+const TRAFFIC: [u8; 3] = [240, 140, 20];
 
 /// Fills `out` with `size`² RGB values (0..255, row-major HWC).
-pub(super) fn draw(w: &World, size: u32, out: &mut Vec<f64>) {
+pub(super) fn draw(w: &World, traffic: &[Car], size: u32, out: &mut Vec<f64>) {
     let n = size as usize;
     out.clear();
     out.reserve(n * n * 3);
@@ -37,7 +39,7 @@ pub(super) fn draw(w: &World, size: u32, out: &mut Vec<f64>) {
             } else {
                 let x = w.x + ahead * cos - left * sin;
                 let y = w.y + ahead * sin + left * cos;
-                ground(w, x, y, gx, gy, m)
+                ground(w, traffic, x, y, gx, gy, m)
             };
             out.extend(colour.map(f64::from));
         }
@@ -46,7 +48,7 @@ pub(super) fn draw(w: &World, size: u32, out: &mut Vec<f64>) {
 
 /// `m`: metres per pixel; the lines are drawn at least a pixel wide so that a small picture
 /// cannot miss them between two pixel centres.
-fn ground(w: &World, x: f64, y: f64, gx: f64, gy: f64, m: f64) -> [u8; 3] {
+fn ground(w: &World, traffic: &[Car], x: f64, y: f64, gx: f64, gy: f64, m: f64) -> [u8; 3] {
     let line = (m / 2.0).max(0.15);
     if (x - gx).hypot(y - gy) < 1.2 {
         return GOAL;
@@ -54,6 +56,8 @@ fn ground(w: &World, x: f64, y: f64, gx: f64, gy: f64, m: f64) -> [u8; 3] {
     let (s, d, _) = project(x, y);
     if (s - w.lead_s).abs() < CAR_LENGTH / 2.0 && d.abs() < CAR_WIDTH / 2.0 {
         SLOW_CAR
+    } else if traffic.iter().any(|c| (s - c.s).abs() < CAR_LENGTH / 2.0 && (d - LANE_WIDTH).abs() < CAR_WIDTH / 2.0) {
+        TRAFFIC
     } else if d < KERB - 2.0 * line || d > YELLOW + 2.0 * LANE_WIDTH {
         GRASS
     } else if d < KERB {
