@@ -44,6 +44,30 @@ pub enum BusError {
     Put { key: String, msg: String },
     #[error("no learner answered on {key} within {waited_s:.0} s")]
     NoRun { key: String, waited_s: f64 },
+    #[error(
+        "{path} holds the placeholder password from the repository; run deploy/zenoh/gen-credentials.sh and use the files it writes"
+    )]
+    Placeholder { path: String },
+}
+
+/// What the committed deploy/zenoh/client.json5 holds instead of a password.
+pub const PLACEHOLDER_PASSWORD: &str = "GENERATE-ME-WITH-gen-credentials.sh";
+
+/// Refuses a config, or the router's credential file it names, that still holds the
+/// repository's placeholder: a committed password is no password.
+fn refuse_placeholder(cfg: &zenoh::Config, path: &Path) -> Result<(), BusError> {
+    let placeholder = |text: &str| text.contains(PLACEHOLDER_PASSWORD);
+    if cfg.get_json("transport/auth/usrpwd/password").is_ok_and(|p| placeholder(&p)) {
+        return Err(BusError::Placeholder { path: path.display().to_string() });
+    }
+    if let Ok(file) = cfg.get_json("transport/auth/usrpwd/dictionary_file") {
+        // A JSON string; a path needs no escapes worth decoding here.
+        let file = file.trim().trim_matches('"');
+        if std::fs::read_to_string(file).is_ok_and(|t| placeholder(&t)) {
+            return Err(BusError::Placeholder { path: file.to_string() });
+        }
+    }
+    Ok(())
 }
 
 fn set(cfg: &mut zenoh::Config, key: &'static str, value: String) -> Result<(), BusError> {
@@ -61,7 +85,8 @@ fn json_list(items: &[String]) -> String {
 pub fn open(link: &Link, config_file: Option<&Path>) -> Result<Session, BusError> {
     let mut cfg = match config_file {
         Some(path) => zenoh::Config::from_file(path)
-            .map_err(|e| BusError::ConfigFile { path: path.display().to_string(), msg: e.to_string() })?,
+            .map_err(|e| BusError::ConfigFile { path: path.display().to_string(), msg: e.to_string() })
+            .and_then(|cfg| refuse_placeholder(&cfg, path).map(|_| cfg))?,
         None => zenoh::Config::default(),
     };
     // Processes find each other through the endpoints they are given, never by multicast:

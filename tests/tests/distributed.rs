@@ -361,12 +361,33 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let zdir = dir.join("zenoh");
     std::fs::create_dir_all(&zdir).expect("zenoh folder");
-    for f in ["router.json5", "client.json5", "credentials.txt", "gen-certs.sh"] {
+    for f in ["router.json5", "client.json5", "gen-certs.sh", "gen-credentials.sh"] {
         let text = std::fs::read_to_string(repo.join("deploy/zenoh").join(f)).expect("deploy/zenoh file");
         std::fs::write(zdir.join(f), text.replace("/etc/zenoh", &zdir.display().to_string())).expect("copy");
     }
     assert!(sh(&format!("bash {}/gen-certs.sh localhost 127.0.0.1", zdir.display())), "gen-certs.sh failed (needs openssl)");
-    let bad = std::fs::read_to_string(zdir.join("client.json5")).expect("client config").replace("change-me", "wrong-password");
+    // No password comes from the repository: the committed client config is refused as it is.
+    let placeholder = Proc::start(
+        &dir,
+        "placeholder",
+        &bin("actor"),
+        &strings(&[
+            "--env",
+            "pendulum-v1",
+            "--connect",
+            "tls/localhost:1",
+            "--zenoh-config",
+            &zdir.join("client.json5").display().to_string(),
+        ]),
+    );
+    let mut placeholder = placeholder;
+    let refused = placeholder.wait_exit(Duration::from_secs(20)).is_some_and(|s| !s.success());
+    assert!(refused && placeholder.log_text().contains("gen-credentials.sh"), "{}", placeholder.tail());
+    assert!(sh(&format!("bash {}/gen-credentials.sh learner actor", zdir.display())), "gen-credentials.sh failed");
+    let good_config = std::fs::read_to_string(zdir.join("client-actor.json5")).expect("generated client config");
+    let password = good_config.split("password: \"").nth(1).and_then(|r| r.split('"').next()).expect("a password").to_string();
+    assert!(password.len() >= 32 && !good_config.contains(proto::bus::PLACEHOLDER_PASSWORD), "{good_config}");
+    let bad = good_config.replace(&password, "wrong-password");
     std::fs::write(zdir.join("bad.json5"), bad).expect("bad config");
     let port = free_port();
     let m = format!("127.0.0.1:{}", free_port());
@@ -403,7 +424,7 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
         let done = p.wait_exit(Duration::from_secs(wait_s)).is_some_and(|s| s.success()) && stats.is_file();
         (done, p)
     };
-    let (ok, good) = join("good", format!("tls/localhost:{port}"), Some("client.json5"), 30);
+    let (ok, good) = join("good", format!("tls/localhost:{port}"), Some("client-actor.json5"), 30);
     if !ok {
         fail("an actor with the right certificate authority and password could not train", &[&l, &good]);
     }
