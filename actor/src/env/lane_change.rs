@@ -24,7 +24,7 @@ use rand::{Rng, SeedableRng};
 use super::options::EnvConfig;
 pub use super::table3::Ending;
 use super::table3::{GoalCounter, NEAR_GOAL, NEAR_GOAL_STEPS, Outcome};
-use super::{Env, EnvError, EnvRng, EnvSnapshot, PhysicsState, Step, check_action, check_state_field};
+use super::{Env, EnvError, EnvRng, PhysicsState, Step, check_action, check_state_field};
 
 const ID: &str = "lane-change-v0";
 /// Control period (s).
@@ -376,16 +376,7 @@ impl Env for LaneChange {
         self.elapsed
     }
 
-    fn snapshot(&self) -> EnvSnapshot {
-        EnvSnapshot { state: self.state(), warmstart: Vec::new(), elapsed: self.elapsed, rng: self.rng.clone() }
-    }
-
-    fn restore(&mut self, s: &EnvSnapshot) -> Result<(), EnvError> {
-        self.set_state(&s.state)?;
-        self.elapsed = s.elapsed;
-        self.rng = s.rng.clone();
-        Ok(())
-    }
+    snapshot_by_state!();
 
     fn scripted_action(&self) -> Option<Vec<f64>> {
         Some(LaneChange::scripted_action(self).to_vec())

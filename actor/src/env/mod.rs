@@ -4,6 +4,23 @@
 //! `Ant-v4` with `use_contact_forces=True`) on the same MuJoCo build and model XML, so identical
 //! states and actions give identical observations and rewards. The parity tests hold them to it.
 
+/// `snapshot` and `restore` for an env whose whole future is its `state()`, its `elapsed`
+/// counter and its reset `rng` (fields of those names; no solver warm start to keep).
+macro_rules! snapshot_by_state {
+    () => {
+        fn snapshot(&self) -> $crate::env::EnvSnapshot {
+            $crate::env::EnvSnapshot { state: self.state(), warmstart: Vec::new(), elapsed: self.elapsed, rng: self.rng.clone() }
+        }
+
+        fn restore(&mut self, s: &$crate::env::EnvSnapshot) -> Result<(), $crate::env::EnvError> {
+            self.set_state(&s.state)?;
+            self.elapsed = s.elapsed;
+            self.rng = s.rng.clone();
+            Ok(())
+        }
+    };
+}
+
 mod ant;
 pub mod gym;
 mod half_cheetah;

@@ -5,7 +5,7 @@ use std::f64::consts::PI;
 use proto::{BoxSpace, EnvSpec};
 use rand::{Rng, SeedableRng};
 
-use super::{Env, EnvError, EnvRng, EnvSnapshot, PhysicsState, Step, check_action, check_state_field};
+use super::{Env, EnvError, EnvRng, PhysicsState, Step, check_action, check_state_field};
 
 const ID: &str = "pendulum-v1";
 const MAX_SPEED: f64 = 8.0;
@@ -110,16 +110,7 @@ impl Env for Pendulum {
         self.elapsed
     }
 
-    fn snapshot(&self) -> EnvSnapshot {
-        EnvSnapshot { state: self.state(), warmstart: Vec::new(), elapsed: self.elapsed, rng: self.rng.clone() }
-    }
-
-    fn restore(&mut self, s: &EnvSnapshot) -> Result<(), EnvError> {
-        self.set_state(&s.state)?;
-        self.elapsed = s.elapsed;
-        self.rng = s.rng.clone();
-        Ok(())
-    }
+    snapshot_by_state!();
 }
 
 #[cfg(test)]

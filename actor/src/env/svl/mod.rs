@@ -25,7 +25,7 @@ use protocol::{AgentState, Control, Event, Sensor, Transform, Vec3};
 
 use super::options::EnvConfig;
 use super::table3::{Ending, GoalCounter, NEAR_GOAL, NEAR_GOAL_STEPS, Outcome};
-use super::{Env, EnvError, EnvRng, EnvSnapshot, PhysicsState, Step, check_action, check_state_field};
+use super::{Env, EnvError, EnvRng, PhysicsState, Step, check_action, check_state_field};
 
 pub const ID: &str = "lgsvl-shalun-v0";
 /// The lane width the vector observation is scaled by (Shalun's lanes are about 3.5 m).
@@ -542,16 +542,7 @@ impl Env for SvlEnv {
         self.elapsed
     }
 
-    fn snapshot(&self) -> EnvSnapshot {
-        EnvSnapshot { state: self.state(), warmstart: Vec::new(), elapsed: self.elapsed, rng: self.rng.clone() }
-    }
-
-    fn restore(&mut self, s: &EnvSnapshot) -> Result<(), EnvError> {
-        self.set_state(&s.state)?;
-        self.elapsed = s.elapsed;
-        self.rng = s.rng.clone();
-        Ok(())
-    }
+    snapshot_by_state!();
 
     fn exclusive(&self) -> bool {
         true
