@@ -383,7 +383,7 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     let mut placeholder = placeholder;
     let refused = placeholder.wait_exit(Duration::from_secs(20)).is_some_and(|s| !s.success());
     assert!(refused && placeholder.log_text().contains("gen-credentials.sh"), "{}", placeholder.tail());
-    assert!(sh(&format!("bash {}/gen-credentials.sh learner actor", zdir.display())), "gen-credentials.sh failed");
+    assert!(sh(&format!("bash {}/gen-credentials.sh learner clusterer actor", zdir.display())), "gen-credentials.sh failed");
     let good_config = std::fs::read_to_string(zdir.join("client-actor.json5")).expect("generated client config");
     let password = good_config.split("password: \"").nth(1).and_then(|r| r.split('"').next()).expect("a password").to_string();
     assert!(password.len() >= 32 && !good_config.contains(proto::bus::PLACEHOLDER_PASSWORD), "{good_config}");
@@ -432,6 +432,73 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     assert!(!joined, "an actor with a wrong password was admitted\n{}", wrong.tail());
     let (joined, plain) = join("plain-tcp", format!("tcp/127.0.0.1:{port}"), None, 8);
     assert!(!joined, "an actor without TLS was admitted\n{}", plain.tail());
+
+    // The clusterer, logged in as itself, reads transitions and serves a model that an actor uses.
+    let tls = format!("tls/localhost:{port}");
+    let c = Proc::start(
+        &dir,
+        "clusterer",
+        &bin("clusterer"),
+        &strings(&[
+            "--connect",
+            &tls,
+            "--zenoh-config",
+            &zdir.join("client-clusterer.json5").display().to_string(),
+            "--ratio",
+            "110",
+            "--cluster-every",
+            "300",
+            "--size",
+            "512",
+            "--on-policy-degree",
+            "256",
+        ]),
+    );
+    let a = Proc::start(
+        &dir,
+        "softmax-actor",
+        &bin("actor"),
+        &strings(&[
+            "--env",
+            "pendulum-v1",
+            "--connect",
+            &tls,
+            "--exploration",
+            "softmax",
+            "--zenoh-config",
+            &zdir.join("client-actor.json5").display().to_string(),
+        ]),
+    );
+    if !wait_until(Duration::from_secs(90), || a.log_count("selective sampling with the clusterer's model") >= 1) {
+        fail("under access control the actor never used the clusterer's model", &[&l, &c, &a]);
+    }
+    drop((a, c));
+
+    // Access control: an actor's credentials cannot get weights to the other actors; the
+    // learner's can.
+    let id = std::fs::read_to_string(dir.join("run/run_id")).expect("run_id written");
+    let run: proto::wire::RunId = id.parse().expect("run_id holds a run id");
+    let link = proto::bus::Link::Connect(vec![format!("tls/localhost:{port}")]);
+    let as_user = |user: &str| proto::bus::open(&link, Some(&zdir.join(format!("client-{user}.json5")))).expect("session");
+    let (listener, rogue, learner_user) = (as_user("actor"), as_user("actor"), as_user("learner"));
+    let got: std::sync::Arc<Mutex<Vec<Vec<u8>>>> = Default::default();
+    let sink = got.clone();
+    let key = proto::keys::weights(run);
+    use zenoh::Wait;
+    let _sub = listener
+        .declare_subscriber(&key)
+        .callback(move |s| sink.lock().unwrap_or_else(|p| p.into_inner()).push(s.payload().to_bytes().to_vec()))
+        .wait()
+        .expect("subscriber");
+    std::thread::sleep(Duration::from_millis(500));
+    for _ in 0..5 {
+        rogue.put(&key, b"rogue".to_vec()).wait().expect("put is sent; the router drops it");
+        learner_user.put(&key, b"learner".to_vec()).wait().expect("put");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let arrived = |what: &[u8]| wait_until(Duration::from_secs(5), || got.lock().unwrap().iter().any(|p| p == what));
+    assert!(arrived(b"learner"), "the learner's weights did not arrive");
+    assert!(!got.lock().unwrap().iter().any(|p| p == b"rogue"), "an actor's credentials got weights to another actor");
 }
 
 #[test]
