@@ -56,11 +56,11 @@ struct ServeArgs {
     /// sac, softmax (the paper), argmax-group (the authors' code).
     #[arg(long, value_enum, default_value = "sac")]
     exploration: actor::select::Exploration,
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = actor::select::SelectConfig::default().candidates)]
     candidates: usize,
-    #[arg(long, default_value_t = 3)]
+    #[arg(long, default_value_t = actor::select::SelectConfig::default().groups)]
     groups: usize,
-    #[arg(long, default_value_t = 1.0)]
+    #[arg(long, default_value_t = actor::select::SelectConfig::default().temperature)]
     temperature: f32,
     /// When all candidates fall into one cluster: uniform (a uniform group) or policy (its own sample).
     #[arg(long, value_enum, default_value = "uniform")]

@@ -40,6 +40,12 @@ pub struct ClusterConfig {
     pub valuation: Valuation,
 }
 
+/// Env steps between cluster rebuilds (the paper's MuJoCo setting), for the learner's
+/// synchronous loop and the clusterer service alike.
+pub const DEFAULT_CLUSTER_EVERY: u64 = 1000;
+
+/// The paper's MuJoCo buffer; every default of the learner's config and the clusterer's flags
+/// comes from here.
 impl Default for ClusterConfig {
     fn default() -> Self {
         Self {

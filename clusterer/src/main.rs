@@ -3,6 +3,7 @@ use std::time::Instant;
 
 use anyhow::Context;
 use clap::{Parser, Subcommand};
+use clusterer::build::ClusterConfig;
 use clusterer::linkage::{ClusterCount, Linkage, cluster_count, merge_heights};
 use proto::cluster::kmeans::kmeans;
 use rand::SeedableRng;
@@ -30,15 +31,15 @@ struct ServeArgs {
     #[arg(long)]
     run_id: Option<String>,
     /// on:off:expert mix of the clustering buffer, e.g. 112, 211, 110.
-    #[arg(long, default_value = "112")]
+    #[arg(long, default_value_t = ClusterConfig::default().ratio.to_string())]
     ratio: String,
     /// Members of the clustering buffer.
-    #[arg(long, default_value_t = 4096)]
+    #[arg(long, default_value_t = ClusterConfig::default().size)]
     size: usize,
     /// The on-policy part is drawn from this many latest transitions.
-    #[arg(long, default_value_t = 2048)]
+    #[arg(long, default_value_t = ClusterConfig::default().on_policy_degree)]
     on_policy_degree: usize,
-    #[arg(long, value_enum, default_value = "ward")]
+    #[arg(long, value_enum, default_value_t = ClusterConfig::default().linkage)]
     linkage: Linkage,
     /// largest-gap:MIN:MAX, threshold:HEIGHT or fixed:N.
     #[arg(long, default_value_t = ClusterCount::default())]
@@ -54,7 +55,7 @@ struct ServeArgs {
     #[arg(long, default_value = "cluster")]
     valuation: clusterer::valuation::Valuation,
     /// Global env steps between rebuilds.
-    #[arg(long, default_value_t = 1000)]
+    #[arg(long, default_value_t = clusterer::build::DEFAULT_CLUSTER_EVERY)]
     cluster_every: u64,
     /// Newest transitions kept for drawing the buffer.
     #[arg(long, default_value_t = 200_000)]

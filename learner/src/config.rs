@@ -146,31 +146,34 @@ pub enum Eta {
     Expert,
 }
 
+/// Each default is the one the actor's and the clusterer's own types define.
 mod defaults {
     use super::*;
+    use actor::select::SelectConfig;
+    use clusterer::build::ClusterConfig;
     pub fn candidates() -> usize {
-        30
+        SelectConfig::default().candidates
     }
     pub fn groups() -> usize {
-        3
+        SelectConfig::default().groups
     }
     pub fn temperature() -> f32 {
-        1.0
+        SelectConfig::default().temperature
     }
     pub fn cluster_every() -> u64 {
-        1000
+        clusterer::build::DEFAULT_CLUSTER_EVERY
     }
     pub fn cluster_size() -> usize {
-        4096
+        ClusterConfig::default().size
     }
     pub fn ratio() -> Ratio {
-        Ratio { on: 1, off: 1, expert: 2 }
+        ClusterConfig::default().ratio
     }
     pub fn on_policy_degree() -> usize {
-        2048
+        ClusterConfig::default().on_policy_degree
     }
     pub fn linkage() -> Linkage {
-        Linkage::Ward
+        ClusterConfig::default().linkage
     }
     pub fn yes() -> bool {
         true
