@@ -4,7 +4,8 @@
 
 pub mod bench;
 pub mod collect;
-pub mod dataset;
+/// Expert datasets: their own crate (the clusterer reads them without the envs).
+pub use dataset;
 pub mod env;
 pub mod eval;
 pub mod informed;

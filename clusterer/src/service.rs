@@ -93,7 +93,7 @@ impl Pool for Expert {
 }
 
 fn load_expert(path: &std::path::Path) -> anyhow::Result<(usize, usize, Expert)> {
-    let data = actor::dataset::Dataset::load(path)?;
+    let data = dataset::Dataset::load(path)?;
     let transitions = data.transitions();
     let first = transitions.first().with_context(|| format!("{}: the dataset holds no transitions", path.display()))?;
     let (o, a) = (first.obs.len(), first.action.len());
