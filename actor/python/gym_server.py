@@ -98,9 +98,10 @@ def main():
 
     was_reset = False
     while True:
-        op = read_exact(1)
-        (n,) = struct.unpack("<I", read_exact(4))
-        payload = read_exact(n)
+        # One read for the header: each Python call here costs about as much as the pipe.
+        head = read_exact(5)
+        op, (n,) = head[:1], struct.unpack_from("<I", head, 1)
+        payload = read_exact(n) if n else b""
         try:
             if op == b"s":
                 action = np.frombuffer(payload, dtype="<f8").reshape(act_shape)
