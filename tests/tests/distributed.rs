@@ -220,9 +220,10 @@ fn an_actor_of_another_env_that_speaks_first_does_not_lock_out_the_real_ones() {
 }
 
 /// The other env families behind a distributed run: an actor driving on an SVL Simulator (the
-/// stand-in; the learner evaluates on its own) and one stepping gymnasium through the bridge.
+/// stand-in; the learner evaluates on its own), one stepping gymnasium through the bridge, and
+/// one on the native driving task.
 #[test]
-fn actors_on_the_svl_simulator_and_on_the_gym_bridge_feed_their_learners() {
+fn actors_on_the_svl_simulator_the_gym_bridge_and_the_native_driving_task_feed_their_learners() {
     let _t = turn();
     let python = format!("python={}", Path::new(env!("CARGO_MANIFEST_DIR")).join("../.deps/venv/bin/python").display());
     let (learner_sim, actor_sim) = (svl_standin::StandIn::start(), svl_standin::StandIn::start());
@@ -230,7 +231,9 @@ fn actors_on_the_svl_simulator_and_on_the_gym_bridge_feed_their_learners() {
         strings(&["--env", "lgsvl-shalun-v0", "--env-config", &format!("url={}", sim.url()), "--env-config", "max_steps=50"])
     };
     let gym = strings(&["--env", "gym:Pendulum-v1", "--env-config", &python]);
-    for (name, learner_env, actor_env) in [("svl", svl(&learner_sim), svl(&actor_sim)), ("gym", gym.clone(), gym)] {
+    let lane = strings(&["--env", "lane-change-v0"]);
+    let families = [("svl", svl(&learner_sim), svl(&actor_sim)), ("gym", gym.clone(), gym), ("lane-change", lane.clone(), lane)];
+    for (name, learner_env, actor_env) in families {
         let dir = scratch(&format!("family-{name}"));
         let net = Net::new();
         let out = dir.join("run").display().to_string();
