@@ -364,7 +364,7 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let zdir = dir.join("zenoh");
     std::fs::create_dir_all(&zdir).expect("zenoh folder");
-    for f in ["router.json5", "client.json5", "gen-certs.sh", "gen-credentials.sh"] {
+    for f in ["router.template.json5", "client.json5", "gen-certs.sh", "gen-credentials.sh"] {
         let text = std::fs::read_to_string(repo.join("deploy/zenoh").join(f)).expect("deploy/zenoh file");
         std::fs::write(zdir.join(f), text.replace("/etc/zenoh", &zdir.display().to_string())).expect("copy");
     }
@@ -386,8 +386,8 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     let mut placeholder = placeholder;
     let refused = placeholder.wait_exit(Duration::from_secs(20)).is_some_and(|s| !s.success());
     assert!(refused && placeholder.log_text().contains("gen-credentials.sh"), "{}", placeholder.tail());
-    assert!(sh(&format!("bash {}/gen-credentials.sh learner clusterer actor", zdir.display())), "gen-credentials.sh failed");
-    let good_config = std::fs::read_to_string(zdir.join("client-actor.json5")).expect("generated client config");
+    assert!(sh(&format!("bash {}/gen-credentials.sh --actors 2", zdir.display())), "gen-credentials.sh failed");
+    let good_config = std::fs::read_to_string(zdir.join("client-actor-1.json5")).expect("generated client config");
     let password = good_config.split("password: \"").nth(1).and_then(|r| r.split('"').next()).expect("a password").to_string();
     assert!(password.len() >= 32 && !good_config.contains(proto::bus::PLACEHOLDER_PASSWORD), "{good_config}");
     let bad = good_config.replace(&password, "wrong-password");
@@ -411,6 +411,8 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     let join = |name: &str, endpoint: String, config: Option<&str>, wait_s: u64| {
         let stats = dir.join(format!("{name}.json"));
         let mut a = strings(&[
+            "--id",
+            "1",
             "--env",
             "pendulum-v1",
             "--connect",
@@ -427,7 +429,7 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
         let done = p.wait_exit(Duration::from_secs(wait_s)).is_some_and(|s| s.success()) && stats.is_file();
         (done, p)
     };
-    let (ok, good) = join("good", format!("tls/localhost:{port}"), Some("client-actor.json5"), 30);
+    let (ok, good) = join("good", format!("tls/localhost:{port}"), Some("client-actor-1.json5"), 30);
     if !ok {
         fail("an actor with the right certificate authority and password could not train", &[&l, &good]);
     }
@@ -468,8 +470,10 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
             &tls,
             "--exploration",
             "softmax",
+            "--id",
+            "2",
             "--zenoh-config",
-            &zdir.join("client-actor.json5").display().to_string(),
+            &zdir.join("client-actor-2.json5").display().to_string(),
         ]),
     );
     if !wait_until(Duration::from_secs(90), || a.log_count("selective sampling with the clusterer's model") >= 1) {
@@ -477,13 +481,13 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     }
     drop((a, c));
 
-    // Access control: an actor's credentials cannot get weights to the other actors; the
-    // learner's can.
+    // Access control: an actor's credentials cannot get weights to the other actors, nor put
+    // transitions under another actor's id; the learner's and the owner's can.
     let id = std::fs::read_to_string(dir.join("run/run_id")).expect("run_id written");
     let run: proto::wire::RunId = id.parse().expect("run_id holds a run id");
     let link = proto::bus::Link::Connect(vec![format!("tls/localhost:{port}")]);
     let as_user = |user: &str| proto::bus::open(&link, Some(&zdir.join(format!("client-{user}.json5")))).expect("session");
-    let (listener, rogue, learner_user) = (as_user("actor"), as_user("actor"), as_user("learner"));
+    let (listener, rogue, learner_user) = (as_user("actor-2"), as_user("actor-1"), as_user("learner"));
     let got: std::sync::Arc<Mutex<Vec<Vec<u8>>>> = Default::default();
     let sink = got.clone();
     let key = proto::keys::weights(run);
@@ -502,6 +506,26 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     let arrived = |what: &[u8]| wait_until(Duration::from_secs(5), || got.lock().unwrap().iter().any(|p| p == what));
     assert!(arrived(b"learner"), "the learner's weights did not arrive");
     assert!(!got.lock().unwrap().iter().any(|p| p == b"rogue"), "an actor's credentials got weights to another actor");
+
+    let seen: std::sync::Arc<Mutex<Vec<Vec<u8>>>> = Default::default();
+    let sink = seen.clone();
+    let key = proto::keys::transitions(run, 2);
+    let _sub = learner_user
+        .declare_subscriber(&key)
+        .callback(move |s| sink.lock().unwrap_or_else(|p| p.into_inner()).push(s.payload().to_bytes().to_vec()))
+        .wait()
+        .expect("subscriber");
+    std::thread::sleep(Duration::from_millis(500));
+    for _ in 0..5 {
+        rogue.put(&key, b"impostor".to_vec()).wait().expect("put is sent; the router drops it");
+        listener.put(&key, b"owner".to_vec()).wait().expect("put");
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    assert!(
+        wait_until(Duration::from_secs(5), || seen.lock().unwrap().iter().any(|p| p == b"owner")),
+        "actor 2's own transitions did not arrive"
+    );
+    assert!(!seen.lock().unwrap().iter().any(|p| p == b"impostor"), "actor 1's credentials put transitions as actor 2");
 }
 
 #[test]
