@@ -51,7 +51,8 @@ services:
       --exploration ${EXPLORATION:-softmax} --envs ${ENVS_PER_ACTOR:-1} --metrics 0.0.0.0:9101
     depends_on: [learner]
 
-  # Optional: a zenohd router for actors on other hosts (see deploy/zenoh/).
+  # Optional: a zenohd router for actors on other hosts; its router.json5, certificates and
+  # credentials come from deploy/zenoh/gen-certs.sh and gen-credentials.sh (see docs/distributed.md).
   zenohd:
     image: eclipse/zenoh:1.10.2
     profiles: [router]
