@@ -96,24 +96,35 @@ mod tests {
         assert!(replay(crate::env::make("pendulum-v1").unwrap(), &state, &actions, &mut Vec::new()).is_err());
     }
 
+    /// hopper-v3, and lane-change-v0 with its traffic (options travel with the env).
     #[test]
     fn replay_matches_direct_stepping() {
         let d = tempdir();
-        let mut env = crate::env::make("hopper-v3").unwrap();
-        env.reset(Some(11)).unwrap();
-        let state = env.state();
-        let actions = [[0.5, -0.5, 0.2], [1.5, -2.0, 0.0], [0.0, 0.0, 0.0]];
-        let text: String = actions.iter().map(|a| format!("{}\n", serde_json::to_string(a).unwrap())).collect();
-        let path = write(&d, "a.jsonl", &text);
-        let mut out = Vec::new();
-        assert_eq!(replay(crate::env::make("hopper-v3").unwrap(), &state, &path, &mut out).unwrap(), 3);
-        let lines: Vec<serde_json::Value> =
-            String::from_utf8(out).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
-        for (a, line) in actions.iter().zip(&lines) {
-            let step = env.step(a).unwrap();
-            let obs: Vec<f64> = serde_json::from_value(line["obs"].clone()).unwrap();
-            assert_eq!(obs, step.obs, "full f64 precision must survive the JSON");
-            assert_eq!(line["reward"].as_f64().unwrap(), step.reward);
+        let traffic = crate::env::EnvConfig::from_options(&["traffic=2".parse().unwrap()]).unwrap();
+        let cases: [(&str, &crate::env::EnvConfig, Vec<Vec<f64>>); 2] = [
+            (
+                "hopper-v3",
+                &crate::env::EnvConfig::default(),
+                vec![vec![0.5, -0.5, 0.2], vec![1.5, -2.0, 0.0], vec![0.0, 0.0, 0.0]],
+            ),
+            ("lane-change-v0", &traffic, vec![vec![-0.3, 1.0], vec![0.1, -0.5], vec![2.0, 0.0]]),
+        ];
+        for (name, config, actions) in cases {
+            let mut env = crate::env::make_with(name, config).unwrap();
+            env.reset(Some(11)).unwrap();
+            let state = env.state();
+            let text: String = actions.iter().map(|a| format!("{}\n", serde_json::to_string(a).unwrap())).collect();
+            let path = write(&d, "a.jsonl", &text);
+            let mut out = Vec::new();
+            assert_eq!(replay(crate::env::make_with(name, config).unwrap(), &state, &path, &mut out).unwrap(), 3);
+            let lines: Vec<serde_json::Value> =
+                String::from_utf8(out).unwrap().lines().map(|l| serde_json::from_str(l).unwrap()).collect();
+            for (a, line) in actions.iter().zip(&lines) {
+                let step = env.step(a).unwrap();
+                let obs: Vec<f64> = serde_json::from_value(line["obs"].clone()).unwrap();
+                assert_eq!(obs, step.obs, "{name}: full f64 precision must survive the JSON");
+                assert_eq!(line["reward"].as_f64().unwrap(), step.reward, "{name}");
+            }
         }
     }
 }
