@@ -6,8 +6,11 @@
 //! and one read per step; floats go as bytes, so nothing is rounded on the way (the Hopper-v4
 //! parity test depends on it). `--env-config` keys are passed to `gymnasium.make` as keyword
 //! arguments (a value that parses as JSON is passed as that JSON: `config={"action": …}`),
-//! except `python` (the interpreter; default `$SS_PYTHON`, else `python3`) and `modules`
-//! (comma-separated modules to import first, e.g. `highway_env`, which registers its envs).
+//! except `python` (the interpreter; default `$SS_PYTHON`, else `python3`), `modules`
+//! (comma-separated modules to import first, e.g. `highway_env`, which registers its envs) and
+//! `pin` (true by default: the server and the thread that steps it share one core; on this
+//! project's 2-core VM a wake-up across cores cost about 200 µs a step, so Hopper-v4 ran at
+//! 3.4k steps/s unpinned and 9.9k pinned, against 11.1k in Python directly).
 //!
 //! The time limit is kept here, where `set_state` and checkpoints see it; the server lifts
 //! gymnasium's TimeLimit. A server that dies is a transient error: the next reset starts a
@@ -37,6 +40,7 @@ pub struct GymOptions {
     pub id: String,
     pub python: PathBuf,
     pub modules: Vec<String>,
+    pub pin: bool,
     pub kwargs: serde_json::Map<String, serde_json::Value>,
 }
 
@@ -49,12 +53,20 @@ impl GymOptions {
             id: id.to_string(),
             python: std::env::var_os("SS_PYTHON").map_or_else(|| PathBuf::from("python3"), PathBuf::from),
             modules: Vec::new(),
+            pin: true,
             kwargs: Default::default(),
         };
         for (key, value) in config.iter() {
             match key {
                 "python" => o.python = PathBuf::from(value),
                 "modules" => o.modules = value.split(',').map(str::trim).filter(|m| !m.is_empty()).map(String::from).collect(),
+                "pin" => {
+                    o.pin = value.parse().map_err(|_| EnvError::Option {
+                        env: "gym",
+                        key: "pin".into(),
+                        message: format!("'{value}': expected true or false"),
+                    })?
+                }
                 _ => {
                     let v = serde_json::from_str(value).unwrap_or_else(|_| serde_json::Value::String(value.to_string()));
                     o.kwargs.insert(key.to_string(), v);
@@ -106,6 +118,28 @@ pub struct GymEnv {
 
 fn err(env: &str, message: impl Into<String>) -> EnvError {
     EnvError::Bridge { env: env.to_string(), message: message.into(), transient: false }
+}
+
+/// Puts the server on the core this thread runs on, and keeps this thread there: every step is
+/// a ping-pong between the two, and on a VM an idle core wakes slowly. Best effort: where the
+/// calls fail (another OS, a restricted container) both just run unpinned.
+fn pin_next_to_this_thread(child: u32) {
+    #[cfg(target_os = "linux")]
+    // SAFETY: plain system calls on a zeroed cpu_set_t that lives across them; no pointers kept.
+    unsafe {
+        let cpu = libc::sched_getcpu();
+        if cpu < 0 {
+            return;
+        }
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu as usize, &mut set);
+        let size = std::mem::size_of::<libc::cpu_set_t>();
+        if libc::sched_setaffinity(0, size, &set) == 0 {
+            libc::sched_setaffinity(child as libc::pid_t, size, &set);
+        }
+    }
+    #[cfg(not(target_os = "linux"))]
+    let _ = child;
 }
 
 /// The server script on disk, written once per content (the binary carries it).
@@ -178,6 +212,9 @@ impl GymEnv {
             .map_err(|e| {
                 err(&self.name, format!("cannot start {} ({e}); set --env-config python=PATH", self.opts.python.display()))
             })?;
+        if self.opts.pin {
+            pin_next_to_this_thread(child.id());
+        }
         let stderr = Arc::new(Mutex::new(VecDeque::new()));
         if let Some(pipe) = child.stderr.take() {
             let tail = stderr.clone();
