@@ -487,45 +487,33 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     let run: proto::wire::RunId = id.parse().expect("run_id holds a run id");
     let link = proto::bus::Link::Connect(vec![format!("tls/localhost:{port}")]);
     let as_user = |user: &str| proto::bus::open(&link, Some(&zdir.join(format!("client-{user}.json5")))).expect("session");
-    let (listener, rogue, learner_user) = (as_user("actor-2"), as_user("actor-1"), as_user("learner"));
-    let got: std::sync::Arc<Mutex<Vec<Vec<u8>>>> = Default::default();
-    let sink = got.clone();
-    let key = proto::keys::weights(run);
+    let (actor1, actor2, learner_user) = (as_user("actor-1"), as_user("actor-2"), as_user("learner"));
     use zenoh::Wait;
-    let _sub = listener
-        .declare_subscriber(&key)
-        .callback(move |s| sink.lock().unwrap_or_else(|p| p.into_inner()).push(s.payload().to_bytes().to_vec()))
-        .wait()
-        .expect("subscriber");
-    std::thread::sleep(Duration::from_millis(500));
-    for _ in 0..5 {
-        rogue.put(&key, b"rogue".to_vec()).wait().expect("put is sent; the router drops it");
-        learner_user.put(&key, b"learner".to_vec()).wait().expect("put");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    let arrived = |what: &[u8]| wait_until(Duration::from_secs(5), || got.lock().unwrap().iter().any(|p| p == what));
-    assert!(arrived(b"learner"), "the learner's weights did not arrive");
-    assert!(!got.lock().unwrap().iter().any(|p| p == b"rogue"), "an actor's credentials got weights to another actor");
-
-    let seen: std::sync::Arc<Mutex<Vec<Vec<u8>>>> = Default::default();
-    let sink = seen.clone();
-    let key = proto::keys::transitions(run, 2);
-    let _sub = learner_user
-        .declare_subscriber(&key)
-        .callback(move |s| sink.lock().unwrap_or_else(|p| p.into_inner()).push(s.payload().to_bytes().to_vec()))
-        .wait()
-        .expect("subscriber");
-    std::thread::sleep(Duration::from_millis(500));
-    for _ in 0..5 {
-        rogue.put(&key, b"impostor".to_vec()).wait().expect("put is sent; the router drops it");
-        listener.put(&key, b"owner".to_vec()).wait().expect("put");
-        std::thread::sleep(Duration::from_millis(100));
-    }
-    assert!(
-        wait_until(Duration::from_secs(5), || seen.lock().unwrap().iter().any(|p| p == b"owner")),
-        "actor 2's own transitions did not arrive"
-    );
-    assert!(!seen.lock().unwrap().iter().any(|p| p == b"impostor"), "actor 1's credentials put transitions as actor 2");
+    // What `listener` hears on `key` after `allowed` and `denied` each put their name there.
+    let hears = |listener: &zenoh::Session, key: String, allowed: (&zenoh::Session, &[u8]), denied: (&zenoh::Session, &[u8])| {
+        let got: std::sync::Arc<Mutex<Vec<Vec<u8>>>> = Default::default();
+        let sink = got.clone();
+        let _sub = listener
+            .declare_subscriber(&key)
+            .callback(move |s| sink.lock().unwrap_or_else(|p| p.into_inner()).push(s.payload().to_bytes().to_vec()))
+            .wait()
+            .expect("subscriber");
+        std::thread::sleep(Duration::from_millis(500));
+        for _ in 0..5 {
+            denied.0.put(&key, denied.1.to_vec()).wait().expect("put is sent; the router drops it");
+            allowed.0.put(&key, allowed.1.to_vec()).wait().expect("put");
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        let arrived = wait_until(Duration::from_secs(5), || got.lock().unwrap().iter().any(|p| p == allowed.1));
+        let leaked = got.lock().unwrap().iter().any(|p| p == denied.1);
+        (arrived, leaked)
+    };
+    let (arrived, leaked) = hears(&actor2, proto::keys::weights(run), (&learner_user, b"learner"), (&actor1, b"rogue"));
+    assert!(arrived, "the learner's weights did not arrive");
+    assert!(!leaked, "an actor's credentials got weights to another actor");
+    let (arrived, leaked) = hears(&learner_user, proto::keys::transitions(run, 2), (&actor2, b"owner"), (&actor1, b"impostor"));
+    assert!(arrived, "actor 2's own transitions did not arrive");
+    assert!(!leaked, "actor 1's credentials put transitions as actor 2");
 }
 
 #[test]
