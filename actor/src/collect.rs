@@ -39,9 +39,23 @@ impl Collector {
         Ok(Self { env, obs, episode_return: 0.0, episode_len: 0, episodes: 0 })
     }
 
-    /// After a transient env error ([`EnvError::is_transient`]: its simulator went away):
-    /// drops the episode in progress and starts a new one, which reconnects. The transitions
-    /// already handed out stay valid; the lost episode is not counted.
+    /// [`Collector::step`], except that a transient env error ([`EnvError::is_transient`]: its
+    /// simulator went away) loses the episode in progress instead of the run: `None`, and a new
+    /// episode has started (its reset reconnects with backoff and fails for good only after its
+    /// retries). The transitions already handed out stay valid; the lost episode is not counted.
+    pub fn step_or_restart(&mut self, action: &[f32]) -> Result<Option<(Transition, Option<EpisodeEnd>)>, EnvError> {
+        match self.step(action) {
+            Ok(out) => Ok(Some(out)),
+            Err(e) if e.is_transient() => {
+                tracing::warn!(env = %self.env.spec().id, error = %e, "episode lost; reconnecting");
+                self.restart()?;
+                Ok(None)
+            }
+            Err(e) => Err(e),
+        }
+    }
+
+    /// Drops the episode in progress and starts a new one.
     pub fn restart(&mut self) -> Result<(), EnvError> {
         self.obs = self.env.reset(None)?.iter().map(|&v| v as f32).collect();
         self.episode_return = 0.0;

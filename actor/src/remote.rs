@@ -326,17 +326,9 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             }
         };
         for (c, a) in collectors.iter_mut().zip(actions.chunks_exact(act_dim)) {
-            let (t, end) = match c.step(a) {
-                Ok(out) => out,
-                // The simulator went away: the episode is lost, the run goes on once it is back
-                // (the reset reconnects with backoff and fails for good only after its retries).
-                Err(e) if e.is_transient() => {
-                    tracing::warn!(env = %opts.env, error = %e, "episode lost; reconnecting");
-                    metrics::counter!(tm::ACTOR_ENV_RESTARTS).increment(1);
-                    c.restart().with_context(|| format!("restarting {} after: {e}", opts.env))?;
-                    continue;
-                }
-                Err(e) => return Err(anyhow::Error::new(e).context(format!("stepping {}", opts.env))),
+            let Some((t, end)) = c.step_or_restart(a).with_context(|| format!("stepping {}", opts.env))? else {
+                metrics::counter!(tm::ACTOR_ENV_RESTARTS).increment(1);
+                continue;
             };
             batch.push(t);
             if let Some(end) = end {

@@ -101,6 +101,11 @@ fn a_lost_simulator_is_named_and_the_run_goes_on_once_it_answers_again() {
     c.restart().unwrap();
     let (t, _) = c.step(&[0.0, 0.5]).unwrap();
     assert_eq!(t.obs.len(), 7);
+    // The loops use step_or_restart: the loss is one lost episode, and the next step drives on.
+    sim.knobs.lock().unwrap().drop_at = Some(sim.requests() + 2);
+    let lost = c.step_or_restart(&[0.0, 0.5]);
+    assert!(matches!(lost, Ok(None)), "{:?}", lost.map(|o| o.is_some()));
+    assert!(c.step_or_restart(&[0.0, 0.5]).unwrap().is_some());
 
     // Nobody listening at all: the reset retries with backoff, then names the address.
     let mut gone = env(&sim, &["url=ws://127.0.0.1:9/", "reconnect=1", "timeout=1"]);

@@ -585,16 +585,11 @@ impl Trainer {
         } else {
             self.explore()
         };
-        let (transition, end) = match self.collector.step(&action) {
-            Ok(out) => out,
-            // The simulator went away: that episode is lost and its step not counted; the
-            // reset reconnects (with backoff, failing for good only after its retries).
-            Err(e) if e.is_transient() => {
-                tracing::warn!(env = %self.cfg.env, error = %e, "episode lost; reconnecting");
-                self.collector.restart().with_context(|| format!("restarting {} after: {e}", self.cfg.env))?;
-                return Ok(Incoming { actor_id: 0, seq: 0, transitions: Vec::new(), episodes: Vec::new() });
-            }
-            Err(e) => return Err(anyhow::Error::new(e).context(format!("stepping {}", self.cfg.env))),
+        // A lost simulator loses its episode, and this step is not counted.
+        let Some((transition, end)) =
+            self.collector.step_or_restart(&action).with_context(|| format!("stepping {}", self.cfg.env))?
+        else {
+            return Ok(Incoming { actor_id: 0, seq: 0, transitions: Vec::new(), episodes: Vec::new() });
         };
         if let Some(sel) = self.selective.as_mut() {
             sel.returns.reward(transition.reward as f64, end.is_some());

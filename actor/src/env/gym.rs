@@ -293,15 +293,18 @@ impl GymEnv {
     /// Reads obs and (where the env has one) the MuJoCo state from `bytes`.
     fn take_obs(&mut self, bytes: &[u8]) -> Result<(), EnvError> {
         let n = self.spec.observation.dim();
-        let floats =
-            |b: &[u8]| -> Vec<f64> { b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))).collect() };
+        // Refilled in place: this runs every step.
+        let refill = |out: &mut Vec<f64>, b: &[u8]| {
+            out.clear();
+            out.extend(b.chunks_exact(8).map(|c| f64::from_le_bytes(c.try_into().expect("8 bytes"))));
+        };
         if bytes.len() < 8 * n {
             return Err(err(
                 &self.name,
                 format!("a reply of {} bytes, expected at least {} for the observation", bytes.len(), 8 * n),
             ));
         }
-        self.obs = floats(&bytes[..8 * n]);
+        refill(&mut self.obs, &bytes[..8 * n]);
         if self.has_state {
             let rest = &bytes[8 * n..];
             let count = |b: &[u8]| b.get(..4).map(|c| u32::from_le_bytes(c.try_into().expect("4 bytes")) as usize);
@@ -310,7 +313,8 @@ impl GymEnv {
             if rest.len() != 8 + 8 * (nq + nv) {
                 return Err(err(&self.name, "a reply whose state does not match its length"));
             }
-            self.state = PhysicsState { qpos: floats(&rest[4..4 + 8 * nq]), qvel: floats(&rest[8 + 8 * nq..]) };
+            refill(&mut self.state.qpos, &rest[4..4 + 8 * nq]);
+            refill(&mut self.state.qvel, &rest[8 + 8 * nq..]);
         }
         Ok(())
     }

@@ -21,7 +21,7 @@ pub const NPC_Z: f64 = 30.0;
 /// What a test can make the stand-in do wrong.
 #[derive(Default)]
 pub struct Knobs {
-    /// Drop the connection, unanswered, when the request count reaches this.
+    /// Drop the connection, unanswered, when the request count reaches this (once).
     pub drop_at: Option<usize>,
     /// Answer this command with text that is not JSON.
     pub garbage_for: Option<String>,
@@ -119,8 +119,10 @@ fn serve(stream: TcpStream, knobs: &Mutex<Knobs>, log: &Mutex<Vec<String>>, worl
             log.push(command.clone());
             log.len()
         };
-        let k = knobs.lock().unwrap();
+        let mut k = knobs.lock().unwrap();
         if k.drop_at.is_some_and(|d| n >= d) {
+            // Once: the simulator is back for the next connection.
+            k.drop_at = None;
             return;
         }
         let reply = if k.garbage_for.as_deref() == Some(command.as_str()) {

@@ -4,6 +4,7 @@
 use std::net::{TcpStream, ToSocketAddrs};
 use std::time::Duration;
 
+use serde::Deserialize;
 use serde_json::{Value, json};
 use tungstenite::{Message, WebSocket};
 
@@ -103,8 +104,7 @@ impl Client {
             if result.is_null() {
                 return Ok(events);
             }
-            let batch: Events =
-                serde_json::from_value(result.clone()).map_err(|e| self.malformed("simulator/run", &result.to_string(), e))?;
+            let batch = Events::deserialize(&result).map_err(|e| self.malformed("simulator/run", &result.to_string(), e))?;
             events.extend(batch.events);
             // `simulator/continue` is answered by the next batch or the final null.
             result = self.request("simulator/continue", json!({}))?;

@@ -226,25 +226,10 @@ impl SvlEnv {
         }
     }
 
-    /// A connection, made with backoff if there is none.
+    /// The connection, made if there is none (a reset retries with backoff).
     fn client(&mut self) -> Result<&mut Client, SvlError> {
         if self.client.is_none() {
-            let timeout = Duration::from_secs_f64(self.opts.timeout);
-            let mut wait = Duration::from_millis(500);
-            let mut attempt = 0;
-            let client = loop {
-                match Client::connect(&self.opts.url, timeout) {
-                    Ok(c) => break c,
-                    Err(e) if e.is_transient() && attempt < self.opts.reconnect => {
-                        tracing::warn!(url = %self.opts.url, attempt, error = %e, "simulator unavailable; retrying");
-                        std::thread::sleep(wait);
-                        wait = (wait * 2).min(Duration::from_secs(8));
-                        attempt += 1;
-                    }
-                    Err(e) => return Err(e),
-                }
-            };
-            self.client = Some(client);
+            self.client = Some(Client::connect(&self.opts.url, Duration::from_secs_f64(self.opts.timeout))?);
             self.ego = None;
             self.camera = None;
             self.scene_loaded = false;
@@ -266,8 +251,8 @@ impl SvlEnv {
         self.client()?.request(command, arguments)
     }
 
-    fn parse<T: serde::de::DeserializeOwned>(&self, command: &str, v: Value) -> Result<T, SvlError> {
-        serde_json::from_value(v.clone()).map_err(|e| self.setup_malformed(command, &v, e))
+    fn parse<T: serde::de::DeserializeOwned>(&self, command: &str, v: &Value) -> Result<T, SvlError> {
+        T::deserialize(v).map_err(|e| self.setup_malformed(command, v, e))
     }
 
     fn setup_malformed(&self, command: &str, v: &Value, why: impl std::fmt::Display) -> SvlError {
@@ -290,7 +275,7 @@ impl SvlEnv {
         self.request("simulator/reset", json!({}))?;
         let spawns: Vec<Transform> = {
             let v = self.request("map/spawn/get", json!({}))?;
-            self.parse("map/spawn/get", v)?
+            self.parse("map/spawn/get", &v)?
         };
         let spawn = *spawns.get(self.opts.spawn).ok_or_else(|| SvlError::Setup {
             url: self.opts.url.clone(),
@@ -327,7 +312,7 @@ impl SvlEnv {
         if self.opts.observation == Observation::Camera {
             let sensors: Vec<Sensor> = {
                 let v = self.request("vehicle/sensors/get", json!({"uid": uid}))?;
-                self.parse("vehicle/sensors/get", v)?
+                self.parse("vehicle/sensors/get", &v)?
             };
             let cam = sensors.iter().find(|s| s.name == self.opts.camera && s.kind.contains("camera"));
             let Some(cam) = cam else {
@@ -363,12 +348,12 @@ impl SvlEnv {
     fn observe(&mut self) -> Result<(), SvlError> {
         let uid = self.ego()?;
         let v = self.request("agent/state/get", json!({"uid": uid}))?;
-        let state: AgentState = self.parse("agent/state/get", v.clone())?;
+        let state: AgentState = self.parse("agent/state/get", &v)?;
         if !state.is_finite() {
             return Err(self.setup_malformed("agent/state/get", &v, "a state that is not finite"));
         }
         let v = self.request("map/point_on_lane", json!({"point": state.transform.position}))?;
-        self.lane = self.parse("map/point_on_lane", v)?;
+        self.lane = self.parse("map/point_on_lane", &v)?;
         self.state = state;
         match self.opts.observation {
             Observation::Vector => self.vector_obs(),
@@ -472,20 +457,26 @@ impl Env for SvlEnv {
         &self.spec
     }
 
-    /// Reconnects first if the connection was lost; one lost connection during the reset
-    /// itself is retried on a new one.
+    /// Reconnects first if the connection was lost. A transient failure anywhere in the reset
+    /// (no simulator yet, its previous client not yet let go, a drop mid-reset) is retried on
+    /// a new connection with backoff from 0.5 s, doubling to 8 s, `reconnect` times.
     fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         if let Some(seed) = seed {
             self.rng = EnvRng::seed_from_u64(seed);
         }
         let rng = self.rng.clone();
-        if let Err(e) = self.with_client(Self::start_episode) {
-            if !e.is_transient() {
-                return Err(e);
+        let mut wait = Duration::from_millis(500);
+        for attempt in 0.. {
+            self.rng = rng.clone();
+            match self.with_client(Self::start_episode) {
+                Ok(()) => break,
+                Err(e) if e.is_transient() && attempt < self.opts.reconnect => {
+                    tracing::warn!(url = %self.opts.url, attempt, error = %e, "simulator unavailable; retrying");
+                    std::thread::sleep(wait);
+                    wait = (wait * 2).min(Duration::from_secs(8));
+                }
+                Err(e) => return Err(e),
             }
-            tracing::warn!(error = %e, "reset failed; starting again on a new connection");
-            self.rng = rng;
-            self.with_client(Self::start_episode)?;
         }
         Ok(&self.obs)
     }
