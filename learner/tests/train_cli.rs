@@ -432,18 +432,19 @@ fn a_grid_refuses_a_bad_configuration_before_it_starts_any_run() {
 fn a_stopped_grid_stops_its_runs_with_a_checkpoint_and_resumes_them() {
     let d = tempdir("grid-stop");
     let grid = format!(
-        "out = \"{}\"\nsteps = 6000\nenvs = [\"pendulum-v1\"]\nseeds = [1]\n[configs.sac]\nhidden = [32, 32]\nbatch_size = 32\nlearning_starts = 300\neval_every = 0\neval_episodes = 1\nlog_every = 250\n",
+        "out = \"{}\"\nsteps = 30000\nenvs = [\"pendulum-v1\"]\nseeds = [1]\n[configs.sac]\nhidden = [32, 32]\nbatch_size = 32\nlearning_starts = 300\neval_every = 0\neval_episodes = 1\nlog_every = 250\n",
         d.join("out").display()
     );
     let file = d.join("grid.toml");
     std::fs::write(&file, grid).unwrap();
     let run = d.join("out/sac/pendulum-v1/seed-1");
     let mut grid = Command::new(BIN).arg("grid").arg(&file).stderr(std::process::Stdio::piped()).spawn().unwrap();
-    // Wait until the run is training, then stop the grid as `kill` would.
+    // Wait until the run is training, then stop the grid as `kill` would. 30k steps and a
+    // quick poll: with 6000 the run once finished before the signal came (the suite, 2026-12-15).
     let t0 = Instant::now();
     while !std::fs::read_to_string(run.join("train.csv")).is_ok_and(|t| t.lines().count() > 2) {
         assert!(t0.elapsed() < Duration::from_secs(60), "the run never started");
-        std::thread::sleep(Duration::from_millis(100));
+        std::thread::sleep(Duration::from_millis(5));
     }
     unsafe {
         libc::kill(grid.id() as libc::pid_t, libc::SIGTERM);
@@ -459,7 +460,7 @@ fn a_stopped_grid_stops_its_runs_with_a_checkpoint_and_resumes_them() {
     let again = ok(Command::new(BIN).arg("grid").arg(&file).output().unwrap());
     assert!(String::from_utf8_lossy(&again.stderr).contains("1 runs, 1 to do"));
     let eval = std::fs::read_to_string(run.join("eval.csv")).unwrap();
-    assert!(eval.lines().last().unwrap().starts_with("6000,"), "{eval}");
+    assert!(eval.lines().last().unwrap().starts_with("30000,"), "{eval}");
     assert!(
         std::fs::read_to_string(run.join("log.txt")).unwrap().contains("resuming from the checkpoint"),
         "it resumed rather than restarted"
