@@ -1,6 +1,10 @@
 # One image for all three processes (learner, actor, clusterer); compose picks the command.
-# Build from the repository root: docker build -f deploy/Dockerfile -t selective-sampling .
-FROM rust:1.95-bookworm AS build
+# With a registry, from the repository root: docker build -f deploy/Dockerfile -t selective-sampling .
+# (--build-arg BUILD_IMAGE=… / BASE_IMAGE=… pick other bases, e.g. a mirror's). Without one,
+# deploy/build-images.sh assembles the same image from this machine's binaries and libraries.
+ARG BUILD_IMAGE=rust:1.95-bookworm
+ARG BASE_IMAGE=debian:bookworm-slim
+FROM ${BUILD_IMAGE} AS build
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libhdf5-dev python3 python3-pip \
  && rm -rf /var/lib/apt/lists/*
@@ -9,7 +13,7 @@ COPY . .
 # MuJoCo from the pinned PyPI wheel and the gymnasium XMLs, exactly as on a workstation.
 RUN scripts/setup-deps.sh && cargo build --release --locked -p learner -p actor -p clusterer
 
-FROM debian:bookworm-slim
+FROM ${BASE_IMAGE}
 RUN apt-get update \
  && DEBIAN_FRONTEND=noninteractive apt-get install -y --no-install-recommends libhdf5-103-1 ca-certificates \
  && rm -rf /var/lib/apt/lists/*

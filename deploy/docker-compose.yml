@@ -1,10 +1,12 @@
-# A local cluster in containers: learner (the router), clusterer, actors, Prometheus, Grafana.
+# A local cluster in containers: learner (the router), clusterer, actors, Prometheus, and
+# optionally Grafana and a zenohd router. What a user runs is scripts/compose-up.sh, which builds
+# the images (without a registry: deploy/build-images.sh) and adds docker-compose.ports.yml:
 #
-#   docker compose -f deploy/docker-compose.yml up --build --scale actor=4
-#   ENV=halfcheetah-v3 RATIO=211 docker compose -f deploy/docker-compose.yml up --scale actor=2
-#   docker compose -f deploy/docker-compose.yml --profile router up   # actors via a zenohd router
+#   scripts/compose-up.sh --actors 4
+#   ENV=halfcheetah-v3 RATIO=211 scripts/compose-up.sh --actors 2
+#   scripts/compose-up.sh --registry --grafana   # images from deploy/Dockerfile, Grafana pulled
 #
-# Grafana: http://localhost:3000 (dashboard "Selective Sampling"), Prometheus: http://localhost:9090.
+# This file publishes no port, so several copies (the suite's compose test) can run side by side.
 # The learner resumes from its checkpoint in the learner-data volume whenever it restarts.
 version: "3.8"
 
@@ -13,6 +15,8 @@ x-image: &image
   build:
     context: ..
     dockerfile: deploy/Dockerfile
+  # A crashed or OOM-killed process comes back. Docker (20.10, Debian's) counts `docker kill` as
+  # a manual stop, which no policy undoes: `docker start` it.
   restart: unless-stopped
   environment:
     RUST_LOG: ${RUST_LOG:-info}
@@ -28,12 +32,11 @@ services:
         exec learner --resume /data/run --listen tcp/0.0.0.0:7447 --metrics 0.0.0.0:9100;
         else
         exec learner --listen tcp/0.0.0.0:7447 --env ${ENV:-hopper-v3} --steps ${STEPS:-1000000}
-        --out /data/run --metrics 0.0.0.0:9100 --checkpoint-every 25000;
+        --out /data/run --metrics 0.0.0.0:9100 --checkpoint-every ${CHECKPOINT_EVERY:-25000}
+        --eval-every ${EVAL_EVERY:-5000};
         fi
     volumes:
       - learner-data:/data
-    ports:
-      - "7447:7447"
     stop_grace_period: 2m
 
   clusterer:
@@ -59,19 +62,20 @@ services:
     command: ["-c", "/etc/zenoh/router.json5"]
     volumes:
       - ./zenoh:/etc/zenoh:ro
-    ports:
-      - "7448:7447"
 
+  # build-images.sh makes selective-sampling-prometheus from Debian's package; with a registry,
+  # PROMETHEUS_IMAGE=prom/prometheus:v3.5.0 (same flags).
   prometheus:
-    image: prom/prometheus:v3.5.0
-    command: ["--config.file=/etc/prometheus/prometheus.yml"]
+    image: ${PROMETHEUS_IMAGE:-selective-sampling-prometheus:latest}
+    command: ["--config.file=/etc/prometheus/prometheus.yml", "--storage.tsdb.path=/prometheus"]
     volumes:
       - ./prometheus/prometheus.yml:/etc/prometheus/prometheus.yml:ro
-    ports:
-      - "9090:9090"
+    restart: unless-stopped
 
+  # Needs a registry (no Debian package exists): scripts/compose-up.sh --grafana.
   grafana:
     image: grafana/grafana:12.1.0
+    profiles: [grafana]
     environment:
       GF_AUTH_ANONYMOUS_ENABLED: "true"
       GF_AUTH_ANONYMOUS_ORG_ROLE: Viewer
@@ -79,8 +83,6 @@ services:
     volumes:
       - ./grafana/provisioning:/etc/grafana/provisioning:ro
       - ./grafana/dashboards:/var/lib/grafana/dashboards:ro
-    ports:
-      - "3000:3000"
     depends_on: [prometheus]
 
 volumes:

@@ -1,7 +1,9 @@
 #!/usr/bin/env bash
 # Training speed in the learning phase (env steps/s at UTD 1, preset cleanrl) on hopper-v3:
 # this project (2 threads and 1 thread) vs CleanRL's sac_continuous_action.py (PyTorch, CPU),
-# one after the other on this machine. Needs CLEANRL_DIR: a CleanRL checkout (the script and
+# one after the other on this machine; then the update's GFLOP/s (`learner bench-update`, presets
+# cleanrl and paper) against torch's matmul GFLOP/s on the same matmul list and against the
+# project's own 1024^3 ceiling. Needs CLEANRL_DIR: a CleanRL checkout (the script and
 # cleanrl_utils/), and BENCH_PY: a Python with torch, gymnasium[mujoco]==1.4.0, tyro, tensorboard.
 # Usage: CLEANRL_DIR=... BENCH_PY=... scripts/bench-speed.sh [STEPS_AFTER_WARMUP]
 set -euo pipefail
@@ -31,10 +33,29 @@ i = next(k for k, s in enumerate(steps) if s > 6000)
 print(f"{(steps[-1] - steps[i]) / (el[-1] - el[i]):.1f}")
 PY
 }
+echo "CPU: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores; flags: $(grep -o -w 'avx512f\|avx2\|amx_tile' /proc/cpuinfo | sort -u | tr '\n' ' ')"
+echo
 o2=$(ours 2); o1=$(ours 1); c=$(cleanrl)
 echo "| implementation | env steps/s (learning phase, hopper-v3, UTD 1) |"
 echo "|---|---|"
 echo "| this project, 2 threads | $o2 |"
 echo "| this project, 1 thread | $o1 |"
 echo "| CleanRL sac_continuous_action.py (torch $("$BENCH_PY" -c 'import torch; print(torch.__version__)'), $("$BENCH_PY" -c 'import torch; print(torch.get_num_threads())') threads) | $c |"
+echo
+echo "| preset | threads | update pair ms | update GFLOP/s | torch matmul GFLOP/s, same matmuls | vs torch | own 1024³ ceiling | vs ceiling |"
+echo "|---|---|---|---|---|---|---|---|"
+for preset in cleanrl paper; do
+  for t in 2 1; do
+    j=$(target/release/learner bench-update --preset "$preset" --threads "$t" --iters 100)
+    "$BENCH_PY" - "$j" "$preset" "$t" "$root/scripts/bench-matmul-torch.py" <<'PY'
+import json, subprocess, sys
+ours, preset, t, script = json.loads(sys.argv[1]), sys.argv[2], sys.argv[3], sys.argv[4]
+# hopper-v3: 11-d observation, 3-d action.
+cmd = [sys.executable, script, "11", "3", str(ours["batch_size"]), *map(str, ours["hidden"]), "--threads", t]
+torch = json.loads(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout)
+u, tm, peak = ours["update_gflops"], torch["update_matmul_gflops"], ours["matmul_peak_gflops"]
+print(f"| {preset} | {t} | {ours['update_pair_ms']:.2f} | {u:.0f} | {tm:.0f} | {100 * u / tm:.0f} % | {peak:.0f} | {100 * u / peak:.0f} % |")
+PY
+  done
+done
 rm -rf "$tmp"

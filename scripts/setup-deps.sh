@@ -109,13 +109,14 @@ install_hdf5() {
     || die "apt-get install libhdf5-dev failed"
 }
 
-# The system tests check /metrics with promtool (Debian's prometheus package), validate the
-# compose file (docker-compose; no Docker engine is needed for `config`) and build TLS
-# certificates with openssl; they cut networks with iproute2 (`ip netns`).
+# The system tests check /metrics with promtool and run Prometheus in the compose cluster
+# (Debian's prometheus package), run that cluster (docker.io's engine and docker-compose) and
+# build TLS certificates with openssl; they cut networks with iproute2 (`ip netns`).
 install_test_tools() {
   local missing=()
   command -v promtool >/dev/null || missing+=(prometheus)
   command -v docker-compose >/dev/null || docker compose version >/dev/null 2>&1 || missing+=(docker-compose)
+  command -v dockerd >/dev/null || missing+=(docker.io)
   command -v openssl >/dev/null || missing+=(openssl)
   command -v ip >/dev/null || missing+=(iproute2)
   [ ${#missing[@]} = 0 ] && return 0

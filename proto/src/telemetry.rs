@@ -108,6 +108,9 @@ pub fn serve(addr: Option<SocketAddr>) -> Result<(), TelemetryError> {
         .install()
         .map_err(|e| err(&e))?;
     describe();
+    // A counter that was never incremented does not exist for Prometheus, so "nothing refused"
+    // would read as "no data": every process exports its refusals at 0 from the start.
+    metrics::counter!(REJECTED).absolute(0);
     Ok(())
 }
 

@@ -520,6 +520,7 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
 fn the_compose_file_validates() {
     let repo = Path::new(env!("CARGO_MANIFEST_DIR")).join("..");
     let file = repo.join("deploy/docker-compose.yml");
+    let ports = repo.join("deploy/docker-compose.ports.yml");
     // `docker compose` (v2) where the plugin exists, else Debian's docker-compose (v1).
     let v2 = std::process::Command::new("docker").args(["compose", "version"]).output().is_ok_and(|o| o.status.success());
     let mut cmd = if v2 {
@@ -532,10 +533,18 @@ fn the_compose_file_validates() {
     let out = cmd
         .arg("-f")
         .arg(&file)
+        .arg("-f")
+        .arg(&ports)
         .args(["config", "-q"])
         .output()
         .expect("docker compose or docker-compose is installed by scripts/setup-deps.sh --oracle");
-    assert!(out.status.success(), "{} does not validate: {}", file.display(), String::from_utf8_lossy(&out.stderr));
+    assert!(
+        out.status.success(),
+        "{} with {} does not validate: {}",
+        file.display(),
+        ports.display(),
+        String::from_utf8_lossy(&out.stderr)
+    );
 }
 
 fn sh(cmd: &str) -> bool {
