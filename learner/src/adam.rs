@@ -47,15 +47,49 @@ impl Adam {
 
     /// Updates `param` in place from `grad`. `index` is the tensor's position in `sizes`.
     pub fn update(&mut self, index: usize, param: &mut [f32], grad: &[f32]) {
+        let k = self.kernel();
+        k.run(param, grad, &mut self.m[index], &mut self.v[index]);
+    }
+
+    /// [`Adam::update`] for every tensor, the tensors spread over the thread pool (each one's
+    /// arithmetic is unchanged, so the result is the same on any number of threads).
+    pub fn update_all(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
+        use rayon::prelude::*;
+        let k = self.kernel();
+        params.par_iter_mut().zip(grads.par_iter()).zip(self.m.par_iter_mut()).zip(self.v.par_iter_mut()).for_each(
+            |(((p, g), m), v)| k.run(p, g, m, v),
+        );
+    }
+
+    fn kernel(&self) -> Kernel {
         let c = &self.config;
         let t = self.step as i32;
         let bias1 = 1.0 - c.beta1.powi(t);
         let bias2 = 1.0 - c.beta2.powi(t);
+        Kernel {
+            step_size: (c.lr / bias1) as f32,
+            bias2_sqrt: bias2.sqrt() as f32,
+            b1: c.beta1 as f32,
+            b2: c.beta2 as f32,
+            eps: c.eps as f32,
+        }
+    }
+}
+
+/// One step's constants.
+#[derive(Clone, Copy)]
+struct Kernel {
+    step_size: f32,
+    bias2_sqrt: f32,
+    b1: f32,
+    b2: f32,
+    eps: f32,
+}
+
+impl Kernel {
+    fn run(self, param: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32]) {
+        let Kernel { step_size, bias2_sqrt, b1, b2, eps } = self;
         // PyTorch: p -= lr / bias1 * m / (sqrt(v) / sqrt(bias2) + eps)
-        let step_size = (c.lr / bias1) as f32;
-        let bias2_sqrt = bias2.sqrt() as f32;
-        let (b1, b2, eps) = (c.beta1 as f32, c.beta2 as f32, c.eps as f32);
-        let (m, v) = (&mut self.m[index], &mut self.v[index]);
         for (((p, &g), m), v) in param.iter_mut().zip(grad).zip(m.iter_mut()).zip(v.iter_mut()) {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;

@@ -31,6 +31,9 @@ pub struct UpdateBench {
     pub selective_overhead: f64,
     /// GFLOP/s of one 1024³ f32 matmul on the same pool: the practical ceiling of this machine.
     pub matmul_peak_gflops: f64,
+    /// GFLOP/s of gemm alone over the update pair's matmuls at their sizes (the list
+    /// `scripts/bench-matmul-torch.py` times in torch): the ceiling at these shapes.
+    pub update_matmul_gflops: f64,
     /// The update pair's useful FLOPs (forward + backward as in `fastnet`) per second.
     pub update_gflops: f64,
 }
@@ -50,6 +53,38 @@ fn update_flops(spec: &NetSpec, batch: usize) -> f64 {
     // Policy: policy forward + backward (3×), 2 Qs forward + input-gradient backward (2×).
     let actor = 3.0 * p + 2.0 * 2.0 * q;
     2.0 * batch as f64 * (critic + actor)
+}
+
+/// `(m, k, n)` of every matmul of one update pair, counted as [`update_flops`] counts them.
+fn update_matmuls(spec: &NetSpec, batch: usize) -> Vec<(usize, usize, usize)> {
+    let layers = |dims: &[usize]| dims.windows(2).map(|w| (batch, w[0], w[1])).collect::<Vec<_>>();
+    let mut q = vec![spec.obs_dim + spec.act_dim];
+    q.extend(&spec.hidden);
+    q.push(1);
+    let mut p = vec![spec.obs_dim];
+    p.extend(&spec.hidden);
+    let h = *spec.hidden.last().unwrap_or(&spec.obs_dim);
+    let (fq, mut fp) = (layers(&q), layers(&p));
+    fp.extend([(batch, h, spec.act_dim); 2]);
+    let dw = |l: &[(usize, usize, usize)]| l.iter().map(|&(m, i, o)| (o, m, i)).collect::<Vec<_>>();
+    let dx = |l: &[(usize, usize, usize)]| l.iter().map(|&(m, i, o)| (m, o, i)).collect::<Vec<_>>();
+    let mut out = fp.clone();
+    for _ in 0..2 {
+        out.extend(&fq); // target Q
+    }
+    for _ in 0..2 {
+        out.extend(&fq);
+        out.extend(dw(&fq));
+        out.extend(dx(&fq));
+    }
+    out.extend(&fp);
+    out.extend(dw(&fp));
+    out.extend(dx(&fp));
+    for _ in 0..2 {
+        out.extend(&fq);
+        out.extend(dx(&fq));
+    }
+    out
 }
 
 pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench> {
@@ -118,11 +153,25 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         crate::fastnet::matmul(&mut c, crate::fastnet::View::rows(&a, n, n), crate::fastnet::View::rows(&a, n, n), false);
         Ok(())
     })? / 1e3;
+    let shapes = update_matmuls(&spec, cfg.batch_size);
+    let mats: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = shapes
+        .iter()
+        .map(|&(m, k, n)| (standard_normal(&mut rng, m * k), standard_normal(&mut rng, k * n), vec![0.0; m * n]))
+        .collect();
+    let mut mats = mats;
+    let list_s = time(&mut || {
+        for (&(m, k, n), (a, b, c)) in shapes.iter().zip(mats.iter_mut()) {
+            crate::fastnet::matmul(c, crate::fastnet::View::rows(a, m, k), crate::fastnet::View::rows(b, k, n), false);
+        }
+        Ok(())
+    })? / 1e3;
+    let list_flops: f64 = shapes.iter().map(|&(m, k, n)| 2.0 * (m * k * n) as f64).sum();
     let update_pair_ms = critic_ms + actor_ms + target_ms;
     Ok(UpdateBench {
         selective_choice_ms,
         selective_overhead: selective_choice_ms / (update_pair_ms + sample_action_ms),
         matmul_peak_gflops: 2.0 * (n * n * n) as f64 / peak_s / 1e9,
+        update_matmul_gflops: list_flops / list_s / 1e9,
         update_gflops: update_flops(&spec, cfg.batch_size) / (update_pair_ms / 1e3) / 1e9,
         env: cfg.env.clone(),
         hidden: cfg.hidden.clone(),

@@ -31,6 +31,9 @@ pub enum UpdateError {
     /// The update was not applied; the weights are those before it.
     #[error("{what} update rejected: {reason}")]
     Rejected { what: &'static str, reason: String },
+    /// The update left a non-finite weight: the run cannot go on from these weights.
+    #[error("{what} update made {name} non-finite; stopping (the last checkpoint is intact)")]
+    Diverged { what: &'static str, name: String },
     #[error(transparent)]
     Candle(#[from] candle_core::Error),
     #[error(transparent)]
@@ -84,23 +87,27 @@ impl Params {
     }
 }
 
-/// One Adam step on `params` from `grads`, or nothing (and the reason) if a gradient or a
-/// resulting weight is not finite.
+/// The largest gradient entry an update takes. Below it Adam's moments stay finite
+/// (v ≤ G_MAX² < f32::MAX) and a step moves a weight by at most 10·lr·G_MAX/eps, so checking the
+/// gradient first lets the step run in place, with nothing to copy for a rollback.
+const G_MAX: f32 = 1e18;
+
+/// One Adam step on `params` from `grads`, or nothing (and the reason) if a gradient is not
+/// finite or too large.
 fn apply(what: &'static str, params: &mut Params, grads: &[Vec<f32>], opt: &mut Adam) -> Result<(), UpdateError> {
-    if let Some(i) = grads.iter().position(|g| g.iter().any(|x| !x.is_finite())) {
-        return Err(UpdateError::Rejected { what, reason: format!("gradient of {} is not finite", params.names[i]) });
+    if let Some(i) = grads.iter().position(|g| g.iter().any(|x| !(x.abs() <= G_MAX))) {
+        return Err(UpdateError::Rejected {
+            what,
+            reason: format!("gradient of {} is not finite or above {G_MAX:e}", params.names[i]),
+        });
     }
-    let mut next = params.values.clone();
-    let saved = (opt.step, opt.m.clone(), opt.v.clone());
     opt.begin_step();
-    for (i, (v, g)) in next.iter_mut().zip(grads).enumerate() {
-        opt.update(i, v, g);
+    opt.update_all(&mut params.values, grads);
+    // Unreachable with sane learning rates (see G_MAX); if it happens the weights are gone, so
+    // the run stops here and keeps its last checkpoint rather than training on garbage.
+    if let Some(i) = params.values.iter().position(|v| v.iter().any(|x| !x.is_finite())) {
+        return Err(UpdateError::Diverged { what, name: params.names[i].clone() });
     }
-    if let Some(i) = next.iter().position(|v| v.iter().any(|x| !x.is_finite())) {
-        (opt.step, opt.m, opt.v) = saved;
-        return Err(UpdateError::Rejected { what, reason: format!("{} would become non-finite", params.names[i]) });
-    }
-    params.values = next;
     Ok(())
 }
 
