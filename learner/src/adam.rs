@@ -52,13 +52,18 @@ impl Adam {
     }
 
     /// [`Adam::update`] for every tensor, the tensors spread over the thread pool (each one's
-    /// arithmetic is unchanged, so the result is the same on any number of threads).
-    pub fn update_all(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) {
+    /// arithmetic is unchanged, so the result is the same on any number of threads). Returns,
+    /// per tensor, whether all its new values are finite.
+    pub fn update_all(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) -> Vec<bool> {
         use rayon::prelude::*;
         let k = self.kernel();
-        params.par_iter_mut().zip(grads.par_iter()).zip(self.m.par_iter_mut()).zip(self.v.par_iter_mut()).for_each(
-            |(((p, g), m), v)| k.run(p, g, m, v),
-        );
+        params
+            .par_iter_mut()
+            .zip(grads.par_iter())
+            .zip(self.m.par_iter_mut())
+            .zip(self.v.par_iter_mut())
+            .map(|(((p, g), m), v)| k.run(p, g, m, v))
+            .collect()
     }
 
     fn kernel(&self) -> Kernel {
@@ -87,14 +92,18 @@ struct Kernel {
 }
 
 impl Kernel {
-    fn run(self, param: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32]) {
+    /// Whether every new value is finite (checked in the same pass).
+    fn run(self, param: &mut [f32], grad: &[f32], m: &mut [f32], v: &mut [f32]) -> bool {
         let Kernel { step_size, bias2_sqrt, b1, b2, eps } = self;
+        let mut finite = true;
         // PyTorch: p -= lr / bias1 * m / (sqrt(v) / sqrt(bias2) + eps)
         for (((p, &g), m), v) in param.iter_mut().zip(grad).zip(m.iter_mut()).zip(v.iter_mut()) {
             *m = b1 * *m + (1.0 - b1) * g;
             *v = b2 * *v + (1.0 - b2) * g * g;
             *p -= step_size * *m / (v.sqrt() / bias2_sqrt + eps);
+            finite &= p.is_finite();
         }
+        finite
     }
 }
 

@@ -95,17 +95,19 @@ const G_MAX: f32 = 1e18;
 /// One Adam step on `params` from `grads`, or nothing (and the reason) if a gradient is not
 /// finite or too large.
 fn apply(what: &'static str, params: &mut Params, grads: &[Vec<f32>], opt: &mut Adam) -> Result<(), UpdateError> {
-    if let Some(i) = grads.iter().position(|g| g.iter().any(|x| !(x.abs() <= G_MAX))) {
+    // Folds rather than `any`: branch-free, so the scan vectorizes (it reads every gradient).
+    let bounded = |g: &Vec<f32>| g.iter().fold(true, |ok, x| ok & (x.abs() <= G_MAX));
+    if let Some(i) = grads.iter().position(|g| !bounded(g)) {
         return Err(UpdateError::Rejected {
             what,
             reason: format!("gradient of {} is not finite or above {G_MAX:e}", params.names[i]),
         });
     }
     opt.begin_step();
-    opt.update_all(&mut params.values, grads);
+    let finite = opt.update_all(&mut params.values, grads);
     // Unreachable with sane learning rates (see G_MAX); if it happens the weights are gone, so
     // the run stops here and keeps its last checkpoint rather than training on garbage.
-    if let Some(i) = params.values.iter().position(|v| v.iter().any(|x| !x.is_finite())) {
+    if let Some(i) = finite.iter().position(|ok| !ok) {
         return Err(UpdateError::Diverged { what, name: params.names[i].clone() });
     }
     Ok(())
