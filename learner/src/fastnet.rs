@@ -60,11 +60,37 @@ pub fn init_threads(threads: usize) {
     let _ = builder.build_global();
 }
 
+thread_local! {
+    /// Set while this thread runs one side of a [`join`]: the cores are already busy.
+    static IN_JOIN: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+}
+
+/// `rayon::join`, marking both sides so that their matmuls stay on one thread each.
+pub fn join<A: Send, B: Send>(a: impl FnOnce() -> A + Send, b: impl FnOnce() -> B + Send) -> (A, B) {
+    fn marked<T>(f: impl FnOnce() -> T) -> T {
+        let outer = IN_JOIN.with(|c| c.replace(true));
+        let out = f();
+        IN_JOIN.with(|c| c.set(outer));
+        out
+    }
+    rayon::join(|| marked(a), || marked(b))
+}
+
+/// Runs `f` on a worker of the pool. Every `join` and parallel matmul entered from outside
+/// the pool parks the calling thread and wakes a worker (a futex round trip, ~10 per update);
+/// entered once per update, the ones inside are worker-to-worker hand-offs.
+pub fn on_pool<R: Send>(f: impl FnOnce() -> R + Send) -> R {
+    if rayon::current_num_threads() == 1 || rayon::current_thread_index().is_some() {
+        return f();
+    }
+    rayon::join(f, || ()).0
+}
+
 fn parallelism(m: usize, n: usize, k: usize) -> Parallelism {
-    // Below ~8 M multiply-adds the thread hand-off costs more than it saves; inside a rayon task
+    // Below ~8 M multiply-adds the thread hand-off costs more than it saves; inside a join
     // (the two critics run side by side) the cores are already busy.
     let threads = rayon::current_num_threads();
-    let nested = rayon::current_thread_index().is_some();
+    let nested = IN_JOIN.with(|c| c.get());
     if threads > 1 && !nested && m * n * k >= 1 << 23 { Parallelism::Rayon(threads) } else { Parallelism::None }
 }
 

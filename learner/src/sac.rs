@@ -269,14 +269,18 @@ impl Sac {
 
     /// One critic step on `batch`: regress both Q networks onto the soft Bellman target.
     pub fn update_critic(&mut self, batch: &Batch, rng: &mut Rng64) -> Result<CriticStats, UpdateError> {
+        crate::fastnet::on_pool(|| self.critic_step(batch, rng))
+    }
+
+    fn critic_step(&mut self, batch: &Batch, rng: &mut Rng64) -> Result<CriticStats, UpdateError> {
         let b = batch.len;
         let eps = standard_normal(rng, b * self.spec.act_dim);
         let next = self.policy_forward(batch.next_obs.clone(), b, eps);
         let n = self.q_len();
         let t = &self.target_params.values;
-        // The two critics are independent: each runs on its own core (rayon::join), which on
+        // The two critics are independent: each runs on its own core (fastnet::join), which on
         // small layers beats splitting every matmul across threads.
-        let (q1t, q2t) = rayon::join(
+        let (q1t, q2t) = crate::fastnet::join(
             || self.q_forward(&t[..n], &batch.next_obs, &next.action, b),
             || self.q_forward(&t[n..], &batch.next_obs, &next.action, b),
         );
@@ -305,7 +309,7 @@ impl Sac {
             self.q.backward(params, &tape, d, b, Some(g), false);
             (loss, q_sum)
         };
-        let ((l1, q_sum), (l2, _)) = rayon::join(|| regress(&q[..n], g1), || regress(&q[n..], g2));
+        let ((l1, q_sum), (l2, _)) = crate::fastnet::join(|| regress(&q[..n], g1), || regress(&q[n..], g2));
         let q_loss = ((l1 + l2) / b as f64) as f32;
         if !q_loss.is_finite() {
             return Err(UpdateError::Rejected { what: "critic", reason: format!("loss is {q_loss}") });
@@ -316,12 +320,16 @@ impl Sac {
 
     /// One policy step (and, when auto-tuned, one temperature step) on `batch`.
     pub fn update_actor(&mut self, batch: &Batch, rng: &mut Rng64) -> Result<ActorStats, UpdateError> {
+        crate::fastnet::on_pool(|| self.actor_step(batch, rng))
+    }
+
+    fn actor_step(&mut self, batch: &Batch, rng: &mut Rng64) -> Result<ActorStats, UpdateError> {
         let (b, a, o) = (batch.len, self.spec.act_dim, self.spec.obs_dim);
         let eps = standard_normal(rng, b * a);
         let pi = self.policy_forward(batch.obs.clone(), b, eps);
         let n = self.q_len();
         let q = &self.q_params.values;
-        let (tape1, tape2) = rayon::join(
+        let (tape1, tape2) = crate::fastnet::join(
             || self.q_forward(&q[..n], &batch.obs, &pi.action, b),
             || self.q_forward(&q[n..], &batch.obs, &pi.action, b),
         );
@@ -341,7 +349,7 @@ impl Sac {
             return Err(UpdateError::Rejected { what: "policy", reason: format!("loss is {policy_loss}") });
         }
         // Only the action gradient is wanted from the critics; their weight gradients are skipped.
-        let (dx1, dx2) = rayon::join(
+        let (dx1, dx2) = crate::fastnet::join(
             || self.q.backward(&q[..n], &tape1, d1, b, None, true).unwrap_or_default(),
             || self.q.backward(&q[n..], &tape2, d2, b, None, true).unwrap_or_default(),
         );

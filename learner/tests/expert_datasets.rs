@@ -1,6 +1,7 @@
 //! The committed expert datasets are what `datasets/README.md` says they are: every folder loads,
-//! matches its environment, carries the returns written beside it, and its `policy/` records the
-//! same first episode again with `learner record` (so the data came from this project's commands).
+//! matches its environment, carries the returns written beside it, its first episode replays
+//! exactly from its seed and actions, and its `policy/` chose those actions (so the data came from
+//! this project's commands).
 
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -53,15 +54,30 @@ fn check(dir: &Path, readme: &str) {
         as_in_readme(mean, std)
     );
 
-    // Record the first episode again from the committed policy and the same reset seed.
     let first = &data.episodes[0];
     let seed = first.seed.unwrap_or_else(|| panic!("{name}: episode_0 has no seed attribute"));
+    let (d, a) = (data.obs_dim, data.act_dim);
+
+    // The env, from the episode's reset seed and its recorded actions, gives back its
+    // observations, rewards and ends bit for bit (no network involved: this must be exact).
+    let mut env = actor::env::make(env_name).unwrap();
+    assert_eq!(env.reset(Some(seed)).unwrap(), &first.observations[..d], "{name}: reset observation of episode 0");
+    for t in 0..first.len() {
+        let action: Vec<f64> = first.actions[t * a..(t + 1) * a].iter().map(|&v| v as f64).collect();
+        let step = env.step(&action).unwrap();
+        assert_eq!(step.obs, &first.observations[(t + 1) * d..(t + 2) * d], "{name}: observation after step {t}");
+        assert_eq!(step.reward, first.rewards[t], "{name}: reward of step {t}");
+        assert_eq!((step.terminated, step.truncated), (first.terminations[t], first.truncations[t]), "{name}: end of step {t}");
+    }
+
+    // The actions came from the committed policy (or the scripted expert): `learner record`
+    // from the same seed rolls it out again.
     let out = std::env::temp_dir().join(format!("learner-rerecord-{env_name}-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&out);
-    // A scripted expert's dataset has no policy/: the script itself is re-run.
+    let scripted = summary["source_run"].as_str() == Some("scripted");
     let mut record = Command::new(BIN);
     record.args(["record", "--episodes", "1", "--dataset-id", "check/rerecord-v0", "--seed", &seed.to_string()]);
-    if summary["source_run"].as_str() == Some("scripted") {
+    if scripted {
         record.args(["--scripted", env_name]);
     } else {
         record.arg("--run").arg(dir.join("policy"));
@@ -71,10 +87,32 @@ fn check(dir: &Path, readme: &str) {
     let again = Dataset::load(&out).unwrap_or_else(|e| panic!("{e}"));
     let _ = std::fs::remove_dir_all(&out);
     let replayed = &again.episodes[0];
-    assert_eq!(replayed.len(), first.len(), "{name}: episode 0 length");
-    assert_eq!(replayed.actions, first.actions, "{name}: the policy in policy/ chooses the recorded actions");
-    assert_eq!(replayed.rewards, first.rewards, "{name}: rewards");
-    assert_eq!(replayed.observations, first.observations, "{name}: observations");
+    if scripted {
+        // No network: the script's episode is the same to the bit.
+        assert_eq!(replayed.actions, first.actions, "{name}: the scripted expert chooses the recorded actions");
+        assert_eq!(replayed.observations, first.observations, "{name}: observations");
+        return;
+    }
+    // A network's action depends on the CPU's matmul kernel (AVX2 and AVX-512 sum in other
+    // orders, ~1e-7 apart), and MuJoCo amplifies that over an episode. So the policy is checked
+    // on every recorded observation, to a tolerance no other policy meets, and the re-recorded
+    // rollout only over its first steps, before the difference can grow.
+    let spec: proto::nets::NetSpec =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("policy/net_spec.json")).unwrap()).unwrap();
+    let weights: proto::nets::Weights =
+        candle_core::safetensors::load(dir.join("policy/weights.safetensors"), &candle_core::Device::Cpu)
+            .unwrap_or_else(|e| panic!("{name}: policy weights: {e}"))
+            .into_iter()
+            .collect();
+    let policy = proto::nets::Policy::load(&spec, &weights, true).unwrap();
+    let obs: Vec<f32> = first.observations[..first.len() * d].iter().map(|&v| v as f32).collect();
+    let input = candle_core::Tensor::from_slice(&obs, (first.len(), d), &candle_core::Device::Cpu).unwrap();
+    let chosen = policy.mode(&input).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let worst = chosen.iter().zip(&first.actions).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(worst <= 1e-4, "{name}: the policy in policy/ is up to {worst} away from the recorded actions");
+    let k = 10.min(first.len()) * a;
+    let early = replayed.actions[..k].iter().zip(&first.actions[..k]).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    assert!(early <= 1e-4, "{name}: `learner record` chose actions up to {early} away over the first 10 steps");
 }
 
 #[test]
