@@ -112,16 +112,22 @@ pub fn wait_until(timeout: Duration, mut f: impl FnMut() -> bool) -> bool {
     f()
 }
 
-/// `GET /metrics` from `addr` (host:port); empty when nothing answers.
-pub fn scrape(addr: &str) -> String {
+/// `GET path` from `addr` (host:port) over HTTP/1.0, so the body is never chunked; the body, or
+/// empty when nothing answers.
+pub fn http_get(addr: &str, path: &str) -> String {
     let Ok(mut s) = TcpStream::connect(addr) else { return String::new() };
-    let _ = s.set_read_timeout(Some(Duration::from_secs(2)));
-    if s.write_all(format!("GET /metrics HTTP/1.1\r\nHost: {addr}\r\nConnection: close\r\n\r\n").as_bytes()).is_err() {
+    let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
+    if s.write_all(format!("GET {path} HTTP/1.0\r\nHost: {addr}\r\n\r\n").as_bytes()).is_err() {
         return String::new();
     }
     let mut out = String::new();
     let _ = s.read_to_string(&mut out);
-    out
+    out.split_once("\r\n\r\n").map(|(_, body)| body.to_string()).unwrap_or_default()
+}
+
+/// `GET /metrics` from `addr` (host:port); empty when nothing answers.
+pub fn scrape(addr: &str) -> String {
+    http_get(addr, "/metrics")
 }
 
 /// The sum over all label sets of metric `name` (exact name, e.g. `ss_learner_updates_total`).

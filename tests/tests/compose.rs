@@ -5,13 +5,11 @@
 //! checkpoint, and everything torn down. Starts Docker's daemon when none runs (CI must start
 //! what its tests need); `scripts/setup-deps.sh --oracle` installs Debian's `docker.io`.
 
-use std::io::{Read, Write};
-use std::net::TcpStream;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Output, Stdio};
 use std::time::Duration;
 
-use system_tests::{bin, metric, scrape, scratch, wait_until};
+use system_tests::{bin, http_get, metric, scrape, scratch, wait_until};
 
 fn repo() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("..")
@@ -139,18 +137,6 @@ impl Drop for Cluster {
     fn drop(&mut self) {
         let _ = self.compose().args(["down", "-v", "--remove-orphans", "-t", "30"]).output();
     }
-}
-
-/// `GET path` over HTTP/1.0 (no chunked body); the body, or empty when nothing answers.
-fn http_get(host: &str, path: &str) -> String {
-    let Ok(mut s) = TcpStream::connect(host) else { return String::new() };
-    let _ = s.set_read_timeout(Some(Duration::from_secs(5)));
-    if s.write_all(format!("GET {path} HTTP/1.0\r\nHost: {host}\r\n\r\n").as_bytes()).is_err() {
-        return String::new();
-    }
-    let mut out = String::new();
-    let _ = s.read_to_string(&mut out);
-    out.split_once("\r\n\r\n").map(|(_, body)| body.to_string()).unwrap_or_default()
 }
 
 fn url_encode(s: &str) -> String {

@@ -336,8 +336,7 @@ fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted(
     }
     // With the rejection counters (and their labels) present, every /metrics passes promtool.
     for (who, addr) in [("learner", &net.learner_metrics), ("clusterer", &cm), ("actor", &am)] {
-        let text = scrape(addr);
-        let body = text.split("\r\n\r\n").nth(1).unwrap_or_default().to_string();
+        let body = scrape(addr);
         assert!(body.contains("# TYPE"), "{who}: /metrics answered no metrics");
         let mut child = std::process::Command::new("promtool")
             .args(["check", "metrics"])
