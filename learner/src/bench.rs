@@ -38,24 +38,15 @@ pub struct UpdateBench {
     pub update_gflops: f64,
 }
 
-/// Multiply-adds of one critic step and one policy step for `spec` at `batch` (×2 = FLOPs).
+/// FLOPs of one critic step and one policy step for `spec` at `batch`: the matmuls of
+/// [`update_matmuls`] (the element-wise work is not counted).
 fn update_flops(spec: &NetSpec, batch: usize) -> f64 {
-    let mlp = |dims: &[usize]| dims.windows(2).map(|w| (w[0] * w[1]) as f64).sum::<f64>();
-    let mut q = vec![spec.obs_dim + spec.act_dim];
-    q.extend(&spec.hidden);
-    q.push(1);
-    let mut p = vec![spec.obs_dim];
-    p.extend(&spec.hidden);
-    let heads = 2.0 * (*spec.hidden.last().unwrap_or(&spec.obs_dim) * spec.act_dim) as f64;
-    let (q, p) = (mlp(&q), mlp(&p) + heads);
-    // Critic: policy + 2 target Qs forward, 2 Qs forward + backward (dX and dW: 2× forward).
-    let critic = p + 2.0 * q + 2.0 * 3.0 * q;
-    // Policy: policy forward + backward (3×), 2 Qs forward + input-gradient backward (2×).
-    let actor = 3.0 * p + 2.0 * 2.0 * q;
-    2.0 * batch as f64 * (critic + actor)
+    update_matmuls(spec, batch).iter().map(|&(m, k, n)| 2.0 * (m * k * n) as f64).sum()
 }
 
-/// `(m, k, n)` of every matmul of one update pair, counted as [`update_flops`] counts them.
+/// `(m, k, n)` of every matmul of one update pair as `fastnet` runs it: critic step (policy and
+/// 2 target Qs forward, 2 Qs forward + backward: dW and dX), policy step (policy forward +
+/// backward, 2 Qs forward + input-gradient backward; the critics' weight gradients are skipped).
 fn update_matmuls(spec: &NetSpec, batch: usize) -> Vec<(usize, usize, usize)> {
     let layers = |dims: &[usize]| dims.windows(2).map(|w| (batch, w[0], w[1])).collect::<Vec<_>>();
     let mut q = vec![spec.obs_dim + spec.act_dim];
@@ -154,18 +145,17 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         Ok(())
     })? / 1e3;
     let shapes = update_matmuls(&spec, cfg.batch_size);
-    let mats: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = shapes
+    let mut mats: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = shapes
         .iter()
         .map(|&(m, k, n)| (standard_normal(&mut rng, m * k), standard_normal(&mut rng, k * n), vec![0.0; m * n]))
         .collect();
-    let mut mats = mats;
     let list_s = time(&mut || {
         for (&(m, k, n), (a, b, c)) in shapes.iter().zip(mats.iter_mut()) {
             crate::fastnet::matmul(c, crate::fastnet::View::rows(a, m, k), crate::fastnet::View::rows(b, k, n), false);
         }
         Ok(())
     })? / 1e3;
-    let list_flops: f64 = shapes.iter().map(|&(m, k, n)| 2.0 * (m * k * n) as f64).sum();
+    let list_flops = update_flops(&spec, cfg.batch_size);
     let update_pair_ms = critic_ms + actor_ms + target_ms;
     Ok(UpdateBench {
         selective_choice_ms,
