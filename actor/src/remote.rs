@@ -185,8 +185,10 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
         signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handlers")?;
     }
     tm::serve(opts.metrics)?;
-    // Exported at 0 from the start, so that "nothing lost" is data and not an absent series.
+    // Exported at 0 from the start, so that "nothing lost" and "never fell back" are data and
+    // not absent series (the dashboard plots both).
     metrics::counter!(tm::DROPPED, "key" => "transitions").absolute(0);
+    metrics::counter!(tm::ACTOR_FALLBACKS).absolute(0);
     anyhow::ensure!(opts.envs > 0 && opts.batch > 0 && opts.window > 0, "--envs, --batch and --window must be at least 1");
     anyhow::ensure!(
         opts.select.mode != Exploration::ArgmaxQ,
