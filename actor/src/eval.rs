@@ -1,21 +1,19 @@
 //! Evaluation: the deterministic policy (tanh of the mean) on a separate env instance.
 
 use anyhow::Context;
-use candle_core::{Device, Tensor};
-use proto::nets::Policy;
+use proto::nets::TanhGaussian;
 
 use crate::env::Env;
 
 /// Returns of `episodes` episodes, episode `i` starting from `reset(Some(seed + i))`, so every
 /// evaluation of a run faces the same start states.
-pub fn evaluate(env: &mut dyn Env, policy: &Policy, episodes: u32, seed: u64) -> anyhow::Result<Vec<f64>> {
+pub fn evaluate(env: &mut dyn Env, policy: &TanhGaussian, episodes: u32, seed: u64) -> anyhow::Result<Vec<f64>> {
     let mut returns = Vec::with_capacity(episodes as usize);
     for i in 0..episodes {
         let mut obs: Vec<f32> = env.reset(Some(seed + i as u64))?.iter().map(|&v| v as f32).collect();
         let mut total = 0.0;
         loop {
-            let input = Tensor::from_slice(&obs, (1, obs.len()), &Device::Cpu)?;
-            let action: Vec<f64> = policy.mode(&input)?.flatten_all()?.to_vec1::<f32>()?.into_iter().map(f64::from).collect();
+            let action: Vec<f64> = policy.mode(&obs, 1).into_iter().map(f64::from).collect();
             let step = env.step(&action)?;
             total += step.reward;
             if step.done() {
@@ -33,7 +31,7 @@ pub fn evaluate(env: &mut dyn Env, policy: &Policy, episodes: u32, seed: u64) ->
 #[derive(Clone, Copy)]
 pub enum Driver<'a> {
     /// A trained policy's deterministic action (tanh of the mean).
-    Policy(&'a Policy),
+    Policy(&'a TanhGaussian),
     /// The env's own scripted expert ([`Env::scripted_action`]).
     Scripted,
 }
@@ -58,9 +56,7 @@ pub fn record(env: &mut dyn Env, driver: Driver, episodes: u32, seed: u64) -> an
             let obs: Vec<f32> = last.iter().map(|&v| v as f32).collect();
             // Stored as f32, so the env is stepped with exactly what the dataset says.
             let action: Vec<f32> = match driver {
-                Driver::Policy(policy) => {
-                    policy.mode(&Tensor::from_slice(&obs, (1, obs_dim), &Device::Cpu)?)?.flatten_all()?.to_vec1::<f32>()?
-                }
+                Driver::Policy(policy) => policy.mode(&obs, 1),
                 Driver::Scripted => env
                     .scripted_action()
                     .with_context(|| format!("{} has no scripted expert", env.spec().id))?

@@ -54,12 +54,12 @@ impl Adam {
     /// [`Adam::update`] for every tensor, the tensors spread over the thread pool (each one's
     /// arithmetic is unchanged, so the result is the same on any number of threads). Returns,
     /// per tensor, whether all its new values are finite.
-    pub fn update_all(&mut self, params: &mut [Vec<f32>], grads: &[Vec<f32>]) -> Vec<bool> {
+    pub fn update_all(&mut self, params: Vec<&mut Vec<f32>>, grads: Vec<&Vec<f32>>) -> Vec<bool> {
         use rayon::prelude::*;
         let k = self.kernel();
         params
-            .par_iter_mut()
-            .zip(grads.par_iter())
+            .into_par_iter()
+            .zip(grads.into_par_iter())
             .zip(self.m.par_iter_mut())
             .zip(self.v.par_iter_mut())
             .map(|(((p, g), m), v)| k.run(p, g, m, v))

@@ -34,7 +34,7 @@ pub struct UpdateBench {
     /// GFLOP/s of gemm alone over the update pair's matmuls at their sizes (the list
     /// `scripts/bench-matmul-torch.py` times in torch): the ceiling at these shapes.
     pub update_matmul_gflops: f64,
-    /// The update pair's useful FLOPs (forward + backward as in `fastnet`) per second.
+    /// The update pair's useful FLOPs (forward + backward as in `proto::nets`) per second.
     pub update_gflops: f64,
 }
 
@@ -44,7 +44,7 @@ fn update_flops(spec: &NetSpec, batch: usize) -> f64 {
     update_matmuls(spec, batch).iter().map(|&(m, k, n)| 2.0 * (m * k * n) as f64).sum()
 }
 
-/// `(m, k, n)` of every matmul of one update pair as `fastnet` runs it: critic step (policy and
+/// `(m, k, n)` of every matmul of one update pair as `proto::nets` runs it: critic step (policy and
 /// 2 target Qs forward, 2 Qs forward + backward: dW and dX), policy step (policy forward +
 /// backward, 2 Qs forward + input-gradient backward; the critics' weight gradients are skipped).
 fn update_matmuls(spec: &NetSpec, batch: usize) -> Vec<(usize, usize, usize)> {
@@ -79,12 +79,12 @@ fn update_matmuls(spec: &NetSpec, batch: usize) -> Vec<(usize, usize, usize)> {
 }
 
 pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench> {
-    crate::fastnet::init_threads(cfg.threads);
+    proto::nets::kernel::init_threads(cfg.threads);
     let env = actor::env::make(&cfg.env)?;
     let spec = NetSpec::for_env(env.spec(), cfg.hidden.clone(), cfg.log_std);
     let hyper = cfg.sac_hyper();
     let mut rng = stream(0, 0);
-    let mut sac = Sac::new(spec.clone(), hyper, &mut rng);
+    let mut sac = Sac::new(spec.clone(), hyper, &mut rng)?;
     let mut replay = ReplayBuffer::new(spec.obs_dim, spec.act_dim, 10_000);
     for _ in 0..10_000 {
         let obs = standard_normal(&mut rng, spec.obs_dim);
@@ -141,7 +141,12 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
     let a: Vec<f32> = standard_normal(&mut rng, n * n);
     let mut c = vec![0.0f32; n * n];
     let peak_s = time(&mut || {
-        crate::fastnet::matmul(&mut c, crate::fastnet::View::rows(&a, n, n), crate::fastnet::View::rows(&a, n, n), false);
+        proto::nets::kernel::matmul(
+            &mut c,
+            proto::nets::kernel::View::rows(&a, n, n),
+            proto::nets::kernel::View::rows(&a, n, n),
+            false,
+        );
         Ok(())
     })? / 1e3;
     let shapes = update_matmuls(&spec, cfg.batch_size);
@@ -151,7 +156,12 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         .collect();
     let list_s = time(&mut || {
         for (&(m, k, n), (a, b, c)) in shapes.iter().zip(mats.iter_mut()) {
-            crate::fastnet::matmul(c, crate::fastnet::View::rows(a, m, k), crate::fastnet::View::rows(b, k, n), false);
+            proto::nets::kernel::matmul(
+                c,
+                proto::nets::kernel::View::rows(a, m, k),
+                proto::nets::kernel::View::rows(b, k, n),
+                false,
+            );
         }
         Ok(())
     })? / 1e3;

@@ -1,4 +1,4 @@
-//! The learner: SAC on candle, the replay buffer, and the training loop.
+//! The learner: SAC, the replay buffer, and the training loop.
 //!
 //! Where things happen: a SAC update in [`sac`], sampling minibatches in [`replay`], the
 //! training loop (updates, evaluation, checkpoints; env steps local or from actors) in
@@ -9,7 +9,6 @@ pub mod aggregate;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;
-pub mod fastnet;
 pub mod grid;
 pub mod lock;
 pub mod metrics;

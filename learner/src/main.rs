@@ -426,7 +426,7 @@ fn record(
 }
 
 /// The env and deterministic policy of a run folder, or of a dataset's policy/ folder.
-fn load_run_policy(run: &std::path::Path) -> anyhow::Result<(String, proto::nets::Policy)> {
+fn load_run_policy(run: &std::path::Path) -> anyhow::Result<(String, proto::nets::TanhGaussian)> {
     let cfg_path = run.join("config.toml");
     let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("cannot read {}", cfg_path.display()))?;
     let cfg: TrainConfig = toml::from_str(&text).with_context(|| format!("{} is not a run configuration", cfg_path.display()))?;
@@ -440,11 +440,9 @@ fn load_run_policy(run: &std::path::Path) -> anyhow::Result<(String, proto::nets
         .into_iter()
         .find(|p| p.is_file())
         .with_context(|| format!("{}: no checkpoint/weights.safetensors or weights.safetensors", run.display()))?;
-    let weights: proto::nets::Weights = candle_core::safetensors::load(&wpath, &candle_core::Device::Cpu)
-        .with_context(|| format!("cannot load {}", wpath.display()))?
-        .into_iter()
-        .collect();
-    let policy = proto::nets::Policy::load(&spec, &weights, true).with_context(|| format!("{}", wpath.display()))?;
+    let weights = proto::nets::io::load(&wpath)?;
+    let policy =
+        proto::nets::TanhGaussian::from_weights(&spec, &weights, true).with_context(|| format!("{}", wpath.display()))?;
     Ok((cfg.env, policy))
 }
 

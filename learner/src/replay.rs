@@ -1,6 +1,7 @@
 //! The replay buffer: a ring of transitions in flat `f32` arrays, sampled uniformly.
 
 use proto::Transition;
+use proto::nets::{Array, Weights, io};
 use rand::Rng;
 
 use crate::rng::Rng64;
@@ -18,19 +19,19 @@ pub struct Batch {
 
 #[derive(Clone, Debug)]
 pub struct ReplayBuffer {
-    pub(crate) obs_dim: usize,
-    pub(crate) act_dim: usize,
-    pub(crate) capacity: usize,
-    pub(crate) len: usize,
+    obs_dim: usize,
+    act_dim: usize,
+    capacity: usize,
+    len: usize,
     /// Next slot to write.
-    pub(crate) head: usize,
+    head: usize,
     /// Transitions ever inserted.
-    pub(crate) inserted: u64,
-    pub(crate) obs: Vec<f32>,
-    pub(crate) action: Vec<f32>,
-    pub(crate) reward: Vec<f32>,
-    pub(crate) next_obs: Vec<f32>,
-    pub(crate) done: Vec<f32>,
+    inserted: u64,
+    obs: Vec<f32>,
+    action: Vec<f32>,
+    reward: Vec<f32>,
+    next_obs: Vec<f32>,
+    done: Vec<f32>,
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -65,6 +66,11 @@ impl ReplayBuffer {
 
     pub fn is_empty(&self) -> bool {
         self.len == 0
+    }
+
+    /// The slot the next transition goes to.
+    pub fn head(&self) -> usize {
+        self.head
     }
 
     pub fn inserted(&self) -> u64 {
@@ -105,6 +111,46 @@ impl ReplayBuffer {
         }
         self.head = (self.head + 1) % self.capacity;
         self.inserted += 1;
+        Ok(())
+    }
+
+    /// The stored transitions as `obs`, `action`, `reward`, `next_obs`, `done` (rows in ring order).
+    pub fn tensors(&self) -> Weights {
+        let (o, a, n) = (self.obs_dim, self.act_dim, self.len);
+        let array = |shape: Vec<usize>, data: &Vec<f32>| Array { shape, data: data.clone() };
+        Weights::from([
+            ("obs".to_string(), array(vec![n, o], &self.obs)),
+            ("action".to_string(), array(vec![n, a], &self.action)),
+            ("reward".to_string(), array(vec![n], &self.reward)),
+            ("next_obs".to_string(), array(vec![n, o], &self.next_obs)),
+            ("done".to_string(), array(vec![n], &self.done)),
+        ])
+    }
+
+    /// Puts back what [`ReplayBuffer::tensors`] returned, with the ring's `head` and count of
+    /// insertions; a buffer that does not fit this one (dims, capacity, head) is refused whole.
+    pub fn restore(&mut self, t: &Weights, head: usize, inserted: u64) -> anyhow::Result<()> {
+        let n = t.get("reward").map(|r| r.data.len()).ok_or_else(|| anyhow::anyhow!("missing tensor 'reward'"))?;
+        anyhow::ensure!(n <= self.capacity, "holds {n} transitions, more than buffer_size {}", self.capacity);
+        // The replay fills in order and then wraps, so a head anywhere else is an edited or
+        // foreign state; caught here, it would index past the buffer at the next insert.
+        let head_ok = if n < self.capacity { head == n } else { head < n };
+        anyhow::ensure!(
+            head_ok && inserted >= n as u64,
+            "replay_head {head} / replay_inserted {inserted} do not fit a replay of {n} transitions (buffer_size {})",
+            self.capacity
+        );
+        let (o, a) = (self.obs_dim, self.act_dim);
+        let take = |name: &str, shape: &[usize]| -> anyhow::Result<Vec<f32>> { Ok(io::take(t, name, shape, true)?.data.clone()) };
+        let (obs, action, reward, next_obs, done) = (
+            take("obs", &[n, o])?,
+            take("action", &[n, a])?,
+            take("reward", &[n])?,
+            take("next_obs", &[n, o])?,
+            take("done", &[n])?,
+        );
+        (self.obs, self.action, self.reward, self.next_obs, self.done) = (obs, action, reward, next_obs, done);
+        (self.len, self.head, self.inserted) = (n, head, inserted);
         Ok(())
     }
 

@@ -51,6 +51,19 @@ fn run_id(out: &Path, resume: bool) -> anyhow::Result<RunId> {
     Ok(id)
 }
 
+/// The message that carries `sac`'s policy to the actors.
+pub fn policy_weights(sac: &Sac, env: &str, version: u64, updates: u64) -> anyhow::Result<PolicyWeights> {
+    let safetensors = proto::nets::io::to_bytes(&sac.policy().weights(sac.spec())).context("serialising the policy")?;
+    Ok(PolicyWeights {
+        version,
+        updates,
+        env: env.to_string(),
+        spec: sac.spec().clone(),
+        sent_unix_ns: wire::unix_ns(),
+        safetensors,
+    })
+}
+
 /// Trains from the actors until `cfg.steps` env steps have been inserted or `stop` is raised.
 pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions, stop: &AtomicBool) -> anyhow::Result<Summary> {
     tm::serve(opts.metrics)?;
@@ -148,18 +161,8 @@ impl Zenoh {
     }
 
     fn publish(&mut self, sac: &Sac, critic_updates: u64) -> anyhow::Result<()> {
-        let weights = sac.all_weights()?;
-        let policy: Vec<(&String, &candle_core::Tensor)> = weights.iter().filter(|(k, _)| k.starts_with("policy.")).collect();
-        let bytes = safetensors::serialize(policy, None).context("serialising the policy")?;
         self.version = self.version_for(critic_updates);
-        let body = Body::Weights(PolicyWeights {
-            version: self.version,
-            updates: critic_updates,
-            env: self.env.clone(),
-            spec: self.spec.clone(),
-            sent_unix_ns: wire::unix_ns(),
-            safetensors: bytes,
-        });
+        let body = Body::Weights(policy_weights(sac, &self.env, self.version, critic_updates)?);
         let frame = wire::encode(self.run, &body)?;
         self.latest.set(frame.clone());
         self.weights.put_raw(frame)?;

@@ -11,10 +11,12 @@ use std::time::Instant;
 use anyhow::Context;
 use proto::nets::NetSpec;
 
-use actor::collect::{Collector, EpisodeEnd, uniform_action};
+use actor::collect::{Collector, EpisodeEnd};
 use actor::env;
+use actor::explore::{Decision, Explorer, STREAM_EXPLORE, STREAM_SELECT};
 use actor::informed::ReturnCorrelation;
-use actor::select::{Exploration, choose};
+use actor::rollout::Rollout;
+use actor::select::Exploration;
 use proto::cluster::{ClusterModel, Source};
 
 use crate::checkpoint::{self, FORMAT_VERSION, LoopState};
@@ -84,13 +86,12 @@ pub struct Summary {
     pub final_eval: Option<(f64, f64)>,
 }
 
-/// Independent RNG streams of a run.
+/// Independent RNG streams of a run (2 and 6, exploring and selecting, are the actors' too:
+/// `actor::explore`).
 const STREAM_INIT: u64 = 1;
-const STREAM_EXPLORE: u64 = 2;
 const STREAM_SAMPLE: u64 = 3;
 const STREAM_UPDATE: u64 = 4;
 const STREAM_CLUSTER: u64 = 5;
-const STREAM_SELECT: u64 = 6;
 /// Evaluation episodes start from `reset(seed + EVAL_SEED_OFFSET + i)`: fixed, and disjoint from
 /// the training env's seed.
 const EVAL_SEED_OFFSET: u64 = 1_000_000;
@@ -107,10 +108,11 @@ pub struct Trainer {
     out: PathBuf,
     sac: Sac,
     replay: ReplayBuffer,
-    collector: Collector,
+    /// The training env and how its actions are chosen: the distributed actor's code, with
+    /// one env, the run's seed and actor 0's streams.
+    rollout: Rollout,
     /// None where the env is exclusive: evaluation then borrows the collector's.
     eval_env: Option<Box<dyn env::Env>>,
-    explore_rng: Rng64,
     sample_rng: Rng64,
     update_rng: Rng64,
     step: u64,
@@ -138,7 +140,6 @@ struct Selective {
     model: Option<ClusterModel>,
     version: u64,
     cluster_rng: Rng64,
-    select_rng: Rng64,
     log: CsvLog,
     last_build: Option<clusterer::build::BuildStats>,
     // Since the last `selection.csv` row:
@@ -168,13 +169,14 @@ impl Trainer {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         // Before anything in `out` is read or truncated.
         let lock = crate::lock::RunLock::acquire(out)?;
-        crate::fastnet::init_threads(cfg.threads);
+        proto::nets::kernel::init_threads(cfg.threads);
         let train_env = env::make_with(&cfg.env, &cfg.env_config)?;
         let spec = NetSpec::for_env(train_env.spec(), cfg.hidden.clone(), cfg.log_std);
         let hyper = cfg.sac_hyper();
-        let mut sac = Sac::new(spec.clone(), hyper, &mut stream(cfg.seed, STREAM_INIT));
+        let mut sac = Sac::new(spec.clone(), hyper, &mut stream(cfg.seed, STREAM_INIT))?;
         let mut replay = ReplayBuffer::new(spec.obs_dim, spec.act_dim, cfg.buffer_size);
         let mut collector = Collector::new(train_env, cfg.seed).with_context(|| format!("starting {}", cfg.env))?;
+        let exclusive = collector.env().exclusive();
         let mut state = None;
         if resume {
             let s = checkpoint::load(out, &mut sac, &mut replay)?;
@@ -219,7 +221,6 @@ impl Trainer {
                     .as_ref()
                     .and_then(|s| s.cluster_rng.clone())
                     .unwrap_or_else(|| stream(cfg.seed, STREAM_CLUSTER)),
-                select_rng: state.as_ref().and_then(|s| s.select_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_SELECT)),
                 log: CsvLog::open(&out.join("selection.csv"), &SELECTION_HEADER, keep)?,
                 last_build: state.as_ref().and_then(|s| s.cluster_stats.clone()),
                 selections: 0,
@@ -244,11 +245,18 @@ impl Trainer {
             remote: None,
             expert_replay,
             _lock: lock,
-            eval_env: match collector.env().exclusive() {
+            rollout: Rollout::from_parts(
+                vec![collector],
+                Explorer::resume(
+                    cfg.select_config(),
+                    state.as_ref().map_or_else(|| stream(cfg.seed, STREAM_EXPLORE), |s| s.explore_rng.clone()),
+                    state.as_ref().and_then(|s| s.select_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_SELECT)),
+                ),
+            ),
+            eval_env: match exclusive {
                 true => None,
                 false => Some(env::make_with(&cfg.env, &cfg.env_config)?),
             },
-            explore_rng: stream(cfg.seed, STREAM_EXPLORE),
             sample_rng: stream(cfg.seed, STREAM_SAMPLE),
             update_rng: stream(cfg.seed, STREAM_UPDATE),
             step: 0,
@@ -267,7 +275,6 @@ impl Trainer {
             out: out.to_path_buf(),
             sac,
             replay,
-            collector,
         };
         if let Some(s) = state {
             t.step = s.step;
@@ -275,7 +282,6 @@ impl Trainer {
             t.policy_updates = s.policy_updates;
             t.rejected_updates = s.rejected_updates;
             t.wall_offset = s.wall_s;
-            t.explore_rng = s.explore_rng;
             t.sample_rng = s.sample_rng;
             t.update_rng = s.update_rng;
             t.last_return = s.last_return;
@@ -314,60 +320,52 @@ impl Trainer {
             policy_updates: self.policy_updates,
             rejected_updates: self.rejected_updates,
             wall_s,
-            log_alpha: self.sac.log_alpha,
-            adam_steps: [self.sac.policy_opt.step, self.sac.q_opt.step, self.sac.alpha_opt.step],
-            explore_rng: self.explore_rng.clone(),
+            log_alpha: self.sac.scalars().log_alpha,
+            adam_steps: self.sac.scalars().adam_steps,
+            explore_rng: self.rollout.explorer().streams().0.clone(),
             sample_rng: self.sample_rng.clone(),
             update_rng: self.update_rng.clone(),
-            collector: self.collector.save(),
-            replay_head: self.replay.head,
-            replay_inserted: self.replay.inserted,
+            collector: self.collector().save(),
+            replay_head: self.replay.head(),
+            replay_inserted: self.replay.inserted(),
             last_return: self.last_return,
             cluster_model: self.selective.as_ref().and_then(|s| s.model.clone()),
             cluster_version: self.selective.as_ref().map_or(0, |s| s.version),
             cluster_rng: self.selective.as_ref().map(|s| s.cluster_rng.clone()),
-            select_rng: self.selective.as_ref().map(|s| s.select_rng.clone()),
+            select_rng: self.selective.as_ref().map(|_| self.rollout.explorer().streams().1.clone()),
             cluster_stats: self.selective.as_ref().and_then(|s| s.last_build.clone()),
             select_returns: self.selective.as_ref().map(|s| s.returns.clone()),
             select_margins: self.selective.as_ref().map(|s| s.margins.clone()),
         }
     }
 
-    /// The exploration action after learning starts: one policy sample, or the selective choice
-    /// among `candidates` policy samples.
-    fn explore(&mut self) -> Vec<f32> {
-        let obs = self.collector.obs().to_vec();
-        let Some(sel) = self.selective.as_mut() else {
-            return self.sac.sample_action(&obs, &mut self.explore_rng);
-        };
-        let clock = Instant::now();
-        let cfg = self.cfg.select_config();
-        let a = self.sac.spec().act_dim;
-        let m = cfg.candidates;
-        let candidates = self.sac.sample_candidates(&obs, m, &mut self.explore_rng);
-        let q = (cfg.mode == Exploration::ArgmaxQ).then(|| {
-            let rows: Vec<f32> = (0..m).flat_map(|_| obs.iter().copied()).collect();
-            self.sac.q_min(&rows, &candidates, m, false)
-        });
-        if cfg.mode.uses_clusters() && sel.model.is_none() {
-            sel.fallbacks += 1;
-        }
-        let choice = choose(&cfg, &obs, &candidates, a, sel.model.as_ref(), q.as_deref(), &mut sel.select_rng);
+    fn collector(&self) -> &Collector {
+        &self.rollout.collectors()[0]
+    }
+
+    /// Adds one step's choice to the selection diagnostics.
+    fn note_decision(&mut self, decision: &Decision, act_s: f64) {
+        let Some(sel) = self.selective.as_mut() else { return };
         sel.selections += 1;
-        sel.entropy_sum += choice.entropy() as f64;
-        sel.one_cluster += u64::from(choice.one_cluster);
-        if let Some(spread) = choice.value_spread {
-            sel.spread_sum += spread as f64;
-            sel.spread_count += 1;
+        sel.select_s += act_s;
+        match decision {
+            Decision::Sample { fallback } => sel.fallbacks += u64::from(*fallback),
+            Decision::Chosen(choice) => {
+                sel.entropy_sum += choice.entropy() as f64;
+                sel.one_cluster += u64::from(choice.one_cluster);
+                if let Some(spread) = choice.value_spread {
+                    sel.spread_sum += spread as f64;
+                    sel.spread_count += 1;
+                }
+                if let Some(v) = choice.value {
+                    sel.returns.chose(v);
+                }
+                if let Some(v) = choice.margin {
+                    sel.margins.chose(v);
+                }
+            }
+            Decision::Uniform => {}
         }
-        if let Some(v) = choice.value {
-            sel.returns.chose(v);
-        }
-        if let Some(v) = choice.margin {
-            sel.margins.chose(v);
-        }
-        sel.select_s += clock.elapsed().as_secs_f64();
-        candidates[choice.index * a..(choice.index + 1) * a].to_vec()
     }
 
     /// Rebuilds the cluster model from the replay (paper Algorithm 1, every `cluster_every` steps).
@@ -510,11 +508,11 @@ impl Trainer {
     }
 
     fn evaluate(&mut self, wall_s: f64) -> anyhow::Result<(f64, f64)> {
-        let policy = self.sac.policy()?;
+        let policy = self.sac.policy();
         let (episodes, seed) = (self.cfg.eval_episodes, self.cfg.seed + EVAL_SEED_OFFSET);
         let returns = match self.eval_env.as_mut() {
-            Some(env) => actor::eval::evaluate(env.as_mut(), &policy, episodes, seed)?,
-            None => self.collector.borrow_env(|env| actor::eval::evaluate(env, &policy, episodes, seed))??,
+            Some(env) => actor::eval::evaluate(env.as_mut(), policy, episodes, seed)?,
+            None => self.rollout.collectors_mut()[0].borrow_env(|env| actor::eval::evaluate(env, policy, episodes, seed))??,
         };
         let (mean, std) = mean_std(&returns);
         let min = returns.iter().copied().fold(f64::INFINITY, f64::min);
@@ -580,17 +578,22 @@ impl Trainer {
         if uses && (self.step == self.cfg.learning_starts || self.step % self.cfg.cluster_every == 0) && !self.replay.is_empty() {
             self.rebuild_clusters()?;
         }
-        let action = if self.step < self.cfg.learning_starts {
-            uniform_action(self.collector.env(), &mut self.explore_rng)
-        } else {
-            self.explore()
-        };
+        // Uniform actions until learning starts, then the policy (and the selection).
+        let learning = self.step >= self.cfg.learning_starts;
+        let policy = learning.then(|| self.sac.policy());
+        let critic = (self.cfg.exploration == Exploration::ArgmaxQ).then(|| self.sac.critics());
+        let model = self.selective.as_ref().and_then(|s| s.model.as_ref());
+        let stepped = self.rollout.step(policy, model, critic)?;
+        if learning {
+            for d in &stepped.decisions {
+                self.note_decision(d, stepped.act_s);
+            }
+        }
         // A lost simulator loses its episode, and this step is not counted.
-        let Some((transition, end)) =
-            self.collector.step_or_restart(&action).with_context(|| format!("stepping {}", self.cfg.env))?
-        else {
+        let Some(transition) = stepped.transitions.into_iter().next() else {
             return Ok(Incoming { actor_id: 0, seq: 0, transitions: Vec::new(), episodes: Vec::new() });
         };
+        let end = stepped.episodes.first().copied();
         if let Some(sel) = self.selective.as_mut() {
             sel.returns.reward(transition.reward as f64, end.is_some());
             sel.margins.reward(transition.reward as f64, end.is_some());

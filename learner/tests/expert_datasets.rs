@@ -99,15 +99,11 @@ fn check(dir: &Path, readme: &str) {
     // rollout only over its first steps, before the difference can grow.
     let spec: proto::nets::NetSpec =
         serde_json::from_str(&std::fs::read_to_string(dir.join("policy/net_spec.json")).unwrap()).unwrap();
-    let weights: proto::nets::Weights =
-        candle_core::safetensors::load(dir.join("policy/weights.safetensors"), &candle_core::Device::Cpu)
-            .unwrap_or_else(|e| panic!("{name}: policy weights: {e}"))
-            .into_iter()
-            .collect();
-    let policy = proto::nets::Policy::load(&spec, &weights, true).unwrap();
+    let weights =
+        proto::nets::io::load(&dir.join("policy/weights.safetensors")).unwrap_or_else(|e| panic!("{name}: policy weights: {e}"));
+    let policy = proto::nets::TanhGaussian::from_weights(&spec, &weights, true).unwrap();
     let obs: Vec<f32> = first.observations[..first.len() * d].iter().map(|&v| v as f32).collect();
-    let input = candle_core::Tensor::from_slice(&obs, (first.len(), d), &candle_core::Device::Cpu).unwrap();
-    let chosen = policy.mode(&input).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+    let chosen = policy.mode(&obs, first.len());
     let worst = chosen.iter().zip(&first.actions).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
     assert!(worst <= 1e-4, "{name}: the policy in policy/ is up to {worst} away from the recorded actions");
     let k = 10.min(first.len()) * a;

@@ -1,82 +1,94 @@
+use candle_core::{Device, Tensor, Var};
+use rand::SeedableRng;
+
+use super::oracle;
 use super::*;
 
-fn spec() -> NetSpec {
+fn spec(mode: LogStdMode) -> NetSpec {
     NetSpec {
         obs_dim: 3,
         act_dim: 2,
         hidden: vec![8, 8],
-        log_std: LogStdMode::TanhRescale,
+        log_std: mode,
         action_low: vec![-2.0, 0.0],
         action_high: vec![2.0, 1.0],
     }
 }
 
+fn rng(seed: u64) -> rand_pcg::Pcg64 {
+    rand_pcg::Pcg64::seed_from_u64(seed)
+}
+
 fn weights(spec: &NetSpec, prefix: &str) -> Weights {
-    let mut w = Weights::new();
-    for (k, (name, shape, _)) in spec.parameters(prefix).into_iter().enumerate() {
-        let n: usize = shape.iter().product();
-        let v: Vec<f32> = (0..n).map(|i| (((i * 7 + k * 13) % 17) as f32 - 8.0) / 20.0).collect();
-        w.insert(name, Tensor::from_vec(v, shape, &Device::Cpu).unwrap());
+    init_weights(spec, prefix, &mut rng(prefix.len() as u64))
+}
+
+fn t(v: &[f32], rows: usize) -> Tensor {
+    Tensor::from_slice(v, (rows, v.len() / rows), &Device::Cpu).unwrap()
+}
+
+fn flat(t: &Tensor) -> Vec<f32> {
+    t.flatten_all().unwrap().to_vec1().unwrap()
+}
+
+fn close(a: &[f32], b: &[f32], tol: f32, what: &str) {
+    assert_eq!(a.len(), b.len(), "{what}: lengths");
+    let scale = b.iter().fold(1e-3f32, |m, v| m.max(v.abs()));
+    for (k, (x, y)) in a.iter().zip(b).enumerate() {
+        assert!((x - y).abs() <= tol * scale, "{what}[{k}]: {x} vs candle {y}");
     }
-    w
 }
 
 #[test]
 fn log_prob_matches_the_density_formula() {
-    let spec = spec();
-    let p = Policy::load(&spec, &weights(&spec, "policy"), true).unwrap();
-    let obs = Tensor::new(&[[0.1f32, -0.2, 0.3]], &Device::Cpu).unwrap();
-    let noise = Tensor::new(&[[0.5f32, -1.0]], &Device::Cpu).unwrap();
-    let s = p.sample(&obs, &noise).unwrap();
-    let (mean, log_std) = p.gaussian(&obs).unwrap();
-    let (m, ls) = (mean.to_vec2::<f32>().unwrap()[0].clone(), log_std.to_vec2::<f32>().unwrap()[0].clone());
-    let scale = [2.0f64, 0.5];
-    let bias = [0.0f64, 0.5];
+    let spec = spec(LogStdMode::TanhRescale);
+    let w = weights(&spec, "policy");
+    let p = TanhGaussian::from_weights(&spec, &w, true).unwrap();
+    let (obs, eps) = ([0.1f32, -0.2, 0.3], [0.5f32, -1.0]);
+    let pass = p.forward(obs.to_vec(), 1, eps.to_vec());
+    let (mean, log_std) = oracle::Policy::load(&spec, &oracle::from_engine(&w)).unwrap().gaussian(&t(&obs, 1)).unwrap();
+    let (m, ls) = (flat(&mean), flat(&log_std));
+    let (scale, shift) = ([2.0f64, 0.5], [0.0f64, 0.5]);
     let mut want = 0.0;
-    let act = s.action.to_vec2::<f32>().unwrap()[0].clone();
     for j in 0..2 {
-        let (mu, sd, eps) = (m[j] as f64, (ls[j] as f64).exp(), [0.5, -1.0][j]);
-        let x = mu + sd * eps;
+        let (mu, sd) = (m[j] as f64, (ls[j] as f64).exp());
+        let x = mu + sd * eps[j] as f64;
         let y = x.tanh();
-        assert!((act[j] as f64 - (y * scale[j] + bias[j])).abs() < 1e-5);
+        assert!((pass.action[j] as f64 - (y * scale[j] + shift[j])).abs() < 1e-5);
         let normal = -0.5 * ((x - mu) / sd).powi(2) - sd.ln() - 0.5 * (2.0 * std::f64::consts::PI).ln();
         want += normal - (scale[j] * (1.0 - y * y) + 1e-6).ln();
     }
-    let got = s.log_prob.to_vec2::<f32>().unwrap()[0][0] as f64;
-    assert!((got - want).abs() < 1e-4, "{got} vs {want}");
+    assert!((pass.log_prob[0] as f64 - want).abs() < 1e-4, "{} vs {want}", pass.log_prob[0]);
     // Deterministic actions lie inside the bounds.
-    let a = p.mode(&obs).unwrap().to_vec2::<f32>().unwrap()[0].clone();
+    let a = p.mode(&obs, 1);
     assert!((-2.0..=2.0).contains(&a[0]) && (0.0..=1.0).contains(&a[1]));
 }
 
 #[test]
 fn rejects_missing_misshapen_and_nan_weights() {
-    let spec = spec();
+    let spec = spec(LogStdMode::TanhRescale);
     let mut w = weights(&spec, "policy");
     w.remove("policy.mean.bias");
-    assert!(matches!(Policy::load(&spec, &w, true), Err(NetError::Missing(n)) if n == "policy.mean.bias"));
+    assert!(matches!(TanhGaussian::from_weights(&spec, &w, true), Err(NetError::Missing(n)) if n == "policy.mean.bias"));
     let mut w = weights(&spec, "policy");
-    w.insert("policy.fc0.bias".into(), Tensor::zeros(7, DType::F32, &Device::Cpu).unwrap());
-    assert!(matches!(Policy::load(&spec, &w, true), Err(NetError::Shape { .. })));
+    w.insert("policy.fc0.bias".into(), Array { shape: vec![7], data: vec![0.0; 7] });
+    assert!(matches!(TanhGaussian::from_weights(&spec, &w, true), Err(NetError::Shape { .. })));
     let mut w = weights(&spec, "q1");
-    w.insert("q1.fc2.bias".into(), Tensor::new(&[f32::NAN], &Device::Cpu).unwrap());
-    assert!(matches!(QNet::load(&spec, "q1", &w, true), Err(NetError::NotFinite(_))));
-    let q = QNet::load(&spec, "q1", &weights(&spec, "q1"), true).unwrap();
-    let out = q
-        .forward(
-            &Tensor::zeros((4, 3), DType::F32, &Device::Cpu).unwrap(),
-            &Tensor::zeros((4, 2), DType::F32, &Device::Cpu).unwrap(),
-        )
-        .unwrap();
-    assert_eq!(out.dims(), &[4, 1]);
+    w.extend(weights(&spec, "q2"));
+    w.insert("q2.fc2.bias".into(), Array { shape: vec![1], data: vec![f32::NAN] });
+    assert!(matches!(TwinQ::from_weights(&spec, &w, QRole::Online, true), Err(NetError::NotFinite(n)) if n == "q2.fc2.bias"));
+    let q = TwinQ::from_weights(&spec, &w, QRole::Online, false).unwrap();
+    assert_eq!(q.q_min(&[0.0; 12], &[0.0; 8], 4).len(), 4);
 }
 
 /// A spec from a file or the network with no hidden layer, a zero width or mismatched bounds is
 /// an error, not an index panic in the forward pass.
 #[test]
 fn malformed_specs_are_refused() {
-    let good = spec();
+    let good = spec(LogStdMode::TanhRescale);
     let w = weights(&good, "policy");
+    let mut q = weights(&good, "q1");
+    q.extend(weights(&good, "q2"));
     for (what, bad) in [
         ("no hidden layer", NetSpec { hidden: vec![], ..good.clone() }),
         ("zero width", NetSpec { hidden: vec![8, 0], ..good.clone() }),
@@ -84,8 +96,110 @@ fn malformed_specs_are_refused() {
         ("inverted bounds", NetSpec { action_low: vec![2.0, 0.0], ..good.clone() }),
         ("no actions", NetSpec { act_dim: 0, action_low: vec![], action_high: vec![], ..good.clone() }),
     ] {
-        let err = Policy::load(&bad, &w, true).err().unwrap_or_else(|| panic!("{what}: accepted"));
+        let err = TanhGaussian::from_weights(&bad, &w, true).err().unwrap_or_else(|| panic!("{what}: accepted"));
         assert!(matches!(err, NetError::Spec(_)), "{what}: {err}");
-        assert!(QNet::load(&bad, "q1", &weights(&good, "q1"), true).is_err(), "{what}");
+        assert!(TwinQ::from_weights(&bad, &q, QRole::Online, true).is_err(), "{what}");
     }
+}
+
+#[test]
+fn forward_passes_match_candle() {
+    for mode in [LogStdMode::TanhRescale, LogStdMode::Clamp] {
+        let spec = spec(mode);
+        let w = weights(&spec, "policy");
+        let engine = TanhGaussian::from_weights(&spec, &w, true).unwrap();
+        let reference = oracle::Policy::load(&spec, &oracle::from_engine(&w)).unwrap();
+        let mut r = rng(4);
+        // Large inputs drive the log-std head into both clamps.
+        let obs: Vec<f32> = standard_normal(&mut r, 5 * 3).iter().map(|v| 4.0 * v).collect();
+        let eps = standard_normal(&mut r, 5 * 2);
+        let pass = engine.forward(obs.clone(), 5, eps.clone());
+        let want = reference.sample(&t(&obs, 5), &t(&eps, 5)).unwrap();
+        close(&pass.action, &flat(&want.action), 1e-5, "action");
+        close(&pass.log_prob, &flat(&want.log_prob), 1e-5, "log_prob");
+        close(&engine.mode(&obs, 5), &flat(&reference.mode(&t(&obs, 5)).unwrap()), 1e-5, "mode");
+    }
+}
+
+fn vars(w: &Weights) -> (Vec<Var>, oracle::Weights) {
+    let vs: Vec<Var> = w
+        .values()
+        .map(|a| Var::from_tensor(&Tensor::from_slice(&a.data, a.shape.as_slice(), &Device::Cpu).unwrap()).unwrap())
+        .collect();
+    (vs.clone(), w.keys().cloned().zip(vs.iter().map(|v| v.as_tensor().clone())).collect())
+}
+
+#[test]
+fn policy_gradients_match_candle_autograd() {
+    for mode in [LogStdMode::TanhRescale, LogStdMode::Clamp] {
+        let spec = spec(mode);
+        let w = weights(&spec, "policy");
+        let engine = TanhGaussian::from_weights(&spec, &w, true).unwrap();
+        let mut r = rng(8);
+        let b = 16;
+        let obs: Vec<f32> = standard_normal(&mut r, b * 3).iter().map(|v| 3.0 * v).collect();
+        let eps = standard_normal(&mut r, b * 2);
+        let d_action = standard_normal(&mut r, b * 2);
+        let d_log_prob = 0.37f32;
+        let pass = engine.forward(obs.clone(), b, eps.clone());
+        let mut grads = engine.zeros_like();
+        engine.backward(&pass, &d_action, d_log_prob, &mut grads);
+        // loss = Σ d_action·action + d_log_prob·Σ log_prob, through candle.
+        let (vs, cw) = vars(&w);
+        let s = oracle::Policy::load(&spec, &cw).unwrap().sample(&t(&obs, b), &t(&eps, b)).unwrap();
+        let loss = ((s.action * t(&d_action, b)).unwrap().sum_all().unwrap()
+            + (s.log_prob.sum_all().unwrap() * d_log_prob as f64).unwrap())
+        .unwrap();
+        let g = loss.backward().unwrap();
+        // BTreeMap order on both sides: match by name.
+        let ours = grads.weights(&spec);
+        for ((name, _), v) in w.iter().zip(&vs) {
+            close(&ours[name].data, &flat(g.get(v.as_tensor()).unwrap()), 1e-4, name);
+        }
+    }
+}
+
+#[test]
+fn critic_gradients_match_candle_autograd() {
+    let spec = spec(LogStdMode::TanhRescale);
+    let mut w = weights(&spec, "q1");
+    w.extend(weights(&spec, "q2"));
+    let engine = TwinQ::from_weights(&spec, &w, QRole::Online, true).unwrap();
+    let mut r = rng(12);
+    let b = 16;
+    let (obs, act) = (standard_normal(&mut r, b * 3), standard_normal(&mut r, b * 2));
+    let (d1, d2) = (standard_normal(&mut r, b), standard_normal(&mut r, b));
+    let passes = engine.forward(&obs, &act, b);
+    let mut grads = engine.zeros_like();
+    engine.backward_params((&passes.0, &passes.1), (d1.clone(), d2.clone()), &mut grads);
+    let da = engine.action_grad((&passes.0, &passes.1), (d1.clone(), d2.clone()));
+    let (vs, cw) = vars(&w);
+    let a = Var::from_tensor(&t(&act, b)).unwrap();
+    let q1 = oracle::QNet::load(&spec, "q1", &cw).unwrap().forward(&t(&obs, b), a.as_tensor()).unwrap();
+    let q2 = oracle::QNet::load(&spec, "q2", &cw).unwrap().forward(&t(&obs, b), a.as_tensor()).unwrap();
+    close(passes.0.output(), &flat(&q1), 1e-5, "q1");
+    let qmin = engine.q_min(&obs, &act, b);
+    close(&qmin, &flat(&q1.minimum(&q2).unwrap()), 1e-5, "q_min");
+    let loss = ((q1 * t(&d1, b)).unwrap().sum_all().unwrap() + (q2 * t(&d2, b)).unwrap().sum_all().unwrap()).unwrap();
+    let g = loss.backward().unwrap();
+    let ours = grads.weights(&spec, QRole::Online);
+    for ((name, _), v) in w.iter().zip(&vs) {
+        close(&ours[name].data, &flat(g.get(v.as_tensor()).unwrap()), 1e-4, name);
+    }
+    close(&da, &flat(g.get(a.as_tensor()).unwrap()), 1e-4, "action gradient");
+}
+
+#[test]
+fn weights_survive_safetensors_and_bad_files_are_named() {
+    let spec = spec(LogStdMode::TanhRescale);
+    let p = TanhGaussian::init(&spec, &mut rng(1)).unwrap();
+    let bytes = io::to_bytes(&p.weights(&spec)).unwrap();
+    let back = TanhGaussian::from_weights(&spec, &io::from_bytes(&bytes).unwrap(), true).unwrap();
+    assert_eq!(back, p);
+    assert!(matches!(io::from_bytes(&bytes[..bytes.len() - 3]), Err(NetError::Format(_))));
+    // Another dtype is refused with the tensor's name, not read as garbage.
+    let f64s = safetensors::tensor::TensorView::new(safetensors::Dtype::F64, vec![1], &[0u8; 8]).unwrap();
+    let other = safetensors::serialize([("policy.fc0.bias", &f64s)], None).unwrap();
+    let err = io::from_bytes(&other).unwrap_err().to_string();
+    assert!(err.contains("policy.fc0.bias") && err.contains("F64"), "{err}");
 }

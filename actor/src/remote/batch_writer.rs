@@ -1,0 +1,144 @@
+//! The actor's side of the samples-per-insert limiter: transitions go out in numbered batches,
+//! and at most `window` of them may be unacknowledged before the actor waits for the learner.
+
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+use proto::Transition;
+use proto::bus::{self, Queue, Sender, Session};
+use proto::keys;
+use proto::telemetry as tm;
+use proto::wire::{Body, EpisodeReport, RunId, TransitionBatch};
+
+pub struct BatchWriter {
+    sender: Sender,
+    acks: Queue,
+    run: RunId,
+    actor_id: u32,
+    batch_size: usize,
+    window: u64,
+    /// After this long without an acknowledgement the unacknowledged batches count as lost.
+    ack_timeout: Duration,
+    seq: u64,
+    acked: u64,
+    dropped: u64,
+    ack_timeouts: u64,
+    transitions: Vec<Transition>,
+    episodes: Vec<EpisodeReport>,
+    /// The policy version of the batch's first transition.
+    version: Option<u64>,
+}
+
+/// What a writer did, for the actor's summary.
+#[derive(Clone, Copy, Debug, Default)]
+pub struct WriterStats {
+    pub batches_sent: u64,
+    pub dropped_batches: u64,
+    pub ack_timeouts: u64,
+}
+
+impl BatchWriter {
+    pub fn new(
+        session: &Session,
+        run: RunId,
+        actor_id: u32,
+        batch_size: usize,
+        window: u64,
+        ack_timeout: Duration,
+    ) -> anyhow::Result<Self> {
+        anyhow::ensure!(batch_size > 0 && window > 0, "--batch and --window must be at least 1");
+        Ok(Self {
+            sender: Sender::new(session, run, keys::transitions(run, actor_id)),
+            acks: bus::queue(session, &keys::ack(run, actor_id), 1024)?,
+            run,
+            actor_id,
+            batch_size,
+            window,
+            ack_timeout,
+            seq: 0,
+            acked: 0,
+            dropped: 0,
+            ack_timeouts: 0,
+            transitions: Vec::with_capacity(batch_size),
+            episodes: Vec::new(),
+            version: None,
+        })
+    }
+
+    pub fn stats(&self) -> WriterStats {
+        WriterStats { batches_sent: self.seq, dropped_batches: self.dropped, ack_timeouts: self.ack_timeouts }
+    }
+
+    /// Adds one step's transitions, taken with policy `version`; a full batch is sent, and then
+    /// the writer waits (until `stop`) while the window is full. `env_steps`: this actor's total.
+    pub fn push(
+        &mut self,
+        transitions: Vec<Transition>,
+        episodes: impl IntoIterator<Item = EpisodeReport>,
+        version: u64,
+        env_steps: u64,
+        stop: &AtomicBool,
+    ) -> anyhow::Result<()> {
+        self.version.get_or_insert(version);
+        self.transitions.extend(transitions);
+        self.episodes.extend(episodes);
+        if self.transitions.len() < self.batch_size {
+            return Ok(());
+        }
+        self.seq += 1;
+        let body = Body::Transitions(TransitionBatch {
+            actor_id: self.actor_id,
+            seq: self.seq,
+            policy_version: self.version.take().unwrap_or(version),
+            env_steps,
+            transitions: std::mem::take(&mut self.transitions),
+            episodes: std::mem::take(&mut self.episodes),
+        });
+        if let Err(e) = self.sender.send(&body) {
+            tracing::warn!("cannot send a batch: {e}");
+        }
+        metrics::counter!(tm::ACTOR_BATCHES).increment(1);
+        self.wait_for_window(stop)
+    }
+
+    fn note_ack(&mut self, sample: &zenoh::sample::Sample) {
+        if let Some(Body::Ack(a)) = bus::accept("ack", &bus::payload(sample), self.run) {
+            self.acked = self.acked.max(a.seq.min(self.seq));
+        }
+    }
+
+    /// The samples-per-insert window: wait for the learner to train on what it has.
+    fn wait_for_window(&mut self, stop: &AtomicBool) -> anyhow::Result<()> {
+        let waited = Instant::now();
+        while self.seq - self.acked >= self.window && !stop.load(Ordering::Relaxed) {
+            match self.acks.recv_timeout(Duration::from_millis(50)) {
+                Ok(Some(sample)) => self.note_ack(&sample),
+                Ok(None) => {}
+                Err(e) => anyhow::bail!("ack subscriber closed: {e}"),
+            }
+            if waited.elapsed() > self.ack_timeout {
+                let lost = self.seq - self.acked;
+                self.dropped += lost;
+                self.ack_timeouts += 1;
+                metrics::counter!(tm::ACTOR_ACK_TIMEOUTS).increment(1);
+                metrics::counter!(tm::DROPPED, "key" => "transitions").increment(lost);
+                if self.ack_timeouts.is_power_of_two() {
+                    tracing::warn!(
+                        lost,
+                        total_dropped = self.dropped,
+                        "no acknowledgement from the learner in {:.1} s; counting the batches as lost",
+                        self.ack_timeout.as_secs_f64()
+                    );
+                }
+                self.acked = self.seq;
+            }
+        }
+        metrics::histogram!(tm::ACTOR_THROTTLED).record(waited.elapsed().as_secs_f64());
+        // Acks that arrived while not waiting.
+        while let Ok(Some(sample)) = self.acks.try_recv() {
+            self.note_ack(&sample);
+        }
+        metrics::gauge!(tm::ACTOR_UNACKED).set((self.seq - self.acked) as f64);
+        Ok(())
+    }
+}

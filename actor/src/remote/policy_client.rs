@@ -1,0 +1,179 @@
+//! The actor's side of the learner's and the clusterer's publications: the newest policy and
+//! cluster model, checked before use, kept where the stepping loop reads them.
+
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, Instant};
+
+use proto::bus::{self, Session};
+use proto::cluster::ClusterModel;
+use proto::keys;
+use proto::nets::{NetSpec, TanhGaussian};
+use proto::telemetry as tm;
+use proto::wire::{self, Body, PolicyWeights, RunId};
+use zenoh::Wait;
+
+/// What the subscriber callbacks hand to the stepping loop.
+#[derive(Default)]
+pub(super) struct Shared {
+    pub(super) policy: Option<(u64, Arc<TanhGaussian>)>,
+    pub(super) model: Option<Arc<ClusterModel>>,
+    /// The last time the clusterer was heard from (a model or a heartbeat).
+    pub(super) clusterer_seen: Option<Instant>,
+    pub(super) latencies_s: Vec<f64>,
+    pub(super) rejected_weights: u64,
+    /// When the first usable weights arrived.
+    pub(super) first_weights: Option<Instant>,
+}
+
+#[derive(Debug, thiserror::Error)]
+pub enum Refused {
+    #[error("weights for {got}, this actor runs {want}")]
+    Env { got: String, want: String },
+    #[error("weights for obs {obs} / action {act} dims, the env has {want_obs} / {want_act}")]
+    Dims { obs: usize, act: usize, want_obs: usize, want_act: usize },
+    #[error("weights do not load: {0}")]
+    Load(String),
+}
+
+/// The policy in `w`, if it is for this actor's env and dims and loads whole and finite.
+pub fn load_policy(w: &PolicyWeights, env: &str, want: &NetSpec) -> Result<TanhGaussian, Refused> {
+    if w.env != env {
+        return Err(Refused::Env { got: w.env.clone(), want: env.into() });
+    }
+    let s = &w.spec;
+    if s.obs_dim != want.obs_dim
+        || s.act_dim != want.act_dim
+        || s.action_low != want.action_low
+        || s.action_high != want.action_high
+    {
+        return Err(Refused::Dims { obs: s.obs_dim, act: s.act_dim, want_obs: want.obs_dim, want_act: want.act_dim });
+    }
+    let weights = proto::nets::io::from_bytes(&w.safetensors).map_err(|e| Refused::Load(e.to_string()))?;
+    TanhGaussian::from_weights(s, &weights, true).map_err(|e| Refused::Load(e.to_string()))
+}
+
+/// `pushed`: the weights came with the learner's publication (so their age is the broadcast
+/// latency), not from a late joiner's query (where it is the time since the last publication).
+fn install_weights(shared: &Mutex<Shared>, w: PolicyWeights, env: &str, want: &NetSpec, pushed: bool) {
+    let latency = wire::unix_ns().saturating_sub(w.sent_unix_ns) as f64 * 1e-9;
+    match load_policy(&w, env, want) {
+        Ok(policy) => {
+            metrics::gauge!(tm::ACTOR_VERSION).set(w.version as f64);
+            if let Ok(mut s) = shared.lock() {
+                // Not `<`: a learner resumed from an older checkpoint publishes lower versions.
+                if s.policy.as_ref().is_some_and(|(v, _)| *v == w.version) {
+                    return;
+                }
+                if pushed {
+                    metrics::histogram!(tm::ACTOR_WEIGHTS_LATENCY).record(latency);
+                    s.latencies_s.push(latency);
+                }
+                s.first_weights.get_or_insert_with(Instant::now);
+                s.policy = Some((w.version, Arc::new(policy)));
+            }
+        }
+        Err(e) => {
+            tm::rejected("weights", "mismatch", &e.to_string());
+            if let Ok(mut s) = shared.lock() {
+                s.rejected_weights += 1;
+            }
+        }
+    }
+}
+
+fn install_model(shared: &Mutex<Shared>, model: ClusterModel, want: &NetSpec) {
+    if let Err(e) = model.validate() {
+        tm::rejected("cluster_model", "invalid", &e.to_string());
+        return;
+    }
+    if model.obs_dim != want.obs_dim || model.act_dim != want.act_dim {
+        let detail = format!("model for {}+{} dims, env has {}+{}", model.obs_dim, model.act_dim, want.obs_dim, want.act_dim);
+        tm::rejected("cluster_model", "mismatch", &detail);
+        return;
+    }
+    metrics::gauge!(tm::ACTOR_MODEL_VERSION).set(model.version as f64);
+    if let Ok(mut s) = shared.lock() {
+        s.model = Some(Arc::new(model));
+        s.clusterer_seen = Some(Instant::now());
+    }
+}
+
+/// The subscriptions that keep [`Shared`] current; dropping it unsubscribes.
+pub struct PolicyClient {
+    pub(super) shared: Arc<Mutex<Shared>>,
+    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+}
+
+/// What the loop acts with at one step.
+pub struct Current {
+    pub policy: Option<(u64, Arc<TanhGaussian>)>,
+    /// `None` when the clusterer was not heard from within the model timeout.
+    pub model: Option<Arc<ClusterModel>>,
+}
+
+impl PolicyClient {
+    /// Subscribes to run `run`'s weights, cluster models and clusterer heartbeats, then asks for
+    /// what was published before (a late joiner). `want` is this actor's env's spec.
+    pub fn connect(session: &Session, run: RunId, env: &str, want: &NetSpec, uses_clusters: bool) -> anyhow::Result<Self> {
+        let shared: Arc<Mutex<Shared>> = Arc::default();
+        let subscribe = |key: String, kind: &'static str, f: Box<dyn Fn(Body) + Send + Sync>| {
+            session
+                .declare_subscriber(&key)
+                .callback(move |sample| {
+                    if let Some(body) = bus::accept(kind, &bus::payload(&sample), run) {
+                        f(body)
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))
+        };
+        let (s1, env1, spec1) = (Arc::clone(&shared), env.to_string(), want.clone());
+        let weights = subscribe(
+            keys::weights(run),
+            "weights",
+            Box::new(move |b| {
+                if let Body::Weights(w) = b {
+                    install_weights(&s1, w, &env1, &spec1, true);
+                }
+            }),
+        )?;
+        let (s2, spec2) = (Arc::clone(&shared), want.clone());
+        let models = subscribe(
+            keys::cluster_model(run),
+            "cluster_model",
+            Box::new(move |b| {
+                if let Body::ClusterModel(m) = b {
+                    install_model(&s2, m, &spec2);
+                }
+            }),
+        )?;
+        let s3 = Arc::clone(&shared);
+        let heartbeats = subscribe(
+            format!("ss/{run}/heartbeat/clusterer/*"),
+            "heartbeat",
+            Box::new(move |_| {
+                if let Ok(mut s) = s3.lock() {
+                    s.clusterer_seen = Some(Instant::now());
+                }
+            }),
+        )?;
+        if let Some((_, Body::Weights(w))) = bus::fetch(session, &keys::weights(run), Some(run), Duration::from_secs(1)) {
+            install_weights(&shared, w, env, want, false);
+        }
+        if uses_clusters {
+            if let Some((_, Body::ClusterModel(m))) =
+                bus::fetch(session, &keys::cluster_model(run), Some(run), Duration::from_millis(500))
+            {
+                install_model(&shared, m, want);
+            }
+        }
+        Ok(Self { shared, _subscribers: vec![weights, models, heartbeats] })
+    }
+
+    /// The newest policy, and the newest model while the clusterer is alive.
+    pub fn current(&self, model_timeout: Duration) -> anyhow::Result<Current> {
+        let s = self.shared.lock().map_err(|_| anyhow::anyhow!("actor state poisoned"))?;
+        let fresh = s.clusterer_seen.is_some_and(|t| t.elapsed() < model_timeout);
+        Ok(Current { policy: s.policy.clone(), model: if fresh { s.model.clone() } else { None } })
+    }
+}

@@ -1,0 +1,178 @@
+//! The networks both sides run: the learner trains them, actors run the policy (and, for
+//! critic-scored selection, the critic). One definition, so a weight file means the same thing
+//! in every process.
+//!
+//! Tensor names (also the safetensors keys, loadable in PyTorch; weights are `[out, in]` as in
+//! `torch.nn.Linear`):
+//! - `policy.fc{i}.weight|bias` — hidden layers, ReLU after each
+//! - `policy.mean.weight|bias`, `policy.log_std.weight|bias` — the Gaussian heads
+//! - `q{1,2}.fc{i}.weight|bias` — twin critics on `concat(obs, action)`, last layer has 1 output
+//! - targets use the prefixes `q1_target.` / `q2_target.`
+//!
+//! The maths runs on flat `f32` buffers with hand-written backward passes, calling the same
+//! `gemm` kernels candle uses ([`kernel`]). Why not candle's autograd: profiling a Hopper update
+//! (256-256, batch 256) put 41 % of the time in gemm and the rest in per-op overhead (broadcast
+//! adds, ReLU masks, zero-filled gradient buffers), 16.9 ms per critic+policy step; fusing
+//! bias/ReLU and skipping the gradients that are thrown away (the critic's, during the policy
+//! step) cut that severalfold (`learner bench-update`). candle stays as the test oracle
+//! ([`oracle`]): the tests hold outputs and gradients to its autograd on the same weights.
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+mod critic;
+pub mod io;
+pub mod kernel;
+mod layers;
+#[cfg(any(test, feature = "oracle"))]
+pub mod oracle;
+mod policy;
+
+pub use critic::{QPass, QRole, TwinQ};
+pub use io::{Array, Weights};
+use layers::Linear;
+pub use layers::Tape;
+pub use policy::{PolicyPass, TanhGaussian, standard_normal};
+
+pub type Result<T> = std::result::Result<T, NetError>;
+
+#[derive(Debug, thiserror::Error)]
+pub enum NetError {
+    #[error("weights are missing tensor '{0}'")]
+    Missing(String),
+    #[error("tensor '{name}' has shape {got:?}, expected {expected:?}")]
+    Shape { name: String, got: Vec<usize>, expected: Vec<usize> },
+    #[error("tensor '{0}' holds NaN or infinite values")]
+    NotFinite(String),
+    #[error("network spec: {0}")]
+    Spec(String),
+    #[error("safetensors: {0}")]
+    Format(String),
+    #[error("{0}")]
+    Io(String),
+}
+
+/// How the policy's log-std head is bounded.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum LogStdMode {
+    /// CleanRL: `min + (max - min) * (tanh(x) + 1) / 2` with `[-5, 2]`; smooth, never saturates hard.
+    #[default]
+    TanhRescale,
+    /// Haarnoja et al.: `clamp(x, -20, 2)`.
+    Clamp,
+}
+
+/// The shapes that define every network of a run.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct NetSpec {
+    pub obs_dim: usize,
+    pub act_dim: usize,
+    pub hidden: Vec<usize>,
+    pub log_std: LogStdMode,
+    /// Action bounds: the policy's tanh output is mapped onto `[low, high]`.
+    pub action_low: Vec<f64>,
+    pub action_high: Vec<f64>,
+}
+
+impl NetSpec {
+    /// The networks for `env` with `hidden` layer widths.
+    pub fn for_env(env: &crate::EnvSpec, hidden: Vec<usize>, log_std: LogStdMode) -> Self {
+        NetSpec {
+            obs_dim: env.observation.dim(),
+            act_dim: env.action.dim(),
+            hidden,
+            log_std,
+            action_low: env.action.low().to_vec(),
+            action_high: env.action.high().to_vec(),
+        }
+    }
+
+    /// Checks what a spec from a file or the network must hold before networks are built from it.
+    pub fn validate(&self) -> Result<()> {
+        let bad = |m: String| Err(NetError::Spec(m));
+        if self.obs_dim == 0 || self.act_dim == 0 {
+            return bad(format!("obs_dim {} and act_dim {} must both be at least 1", self.obs_dim, self.act_dim));
+        }
+        if self.hidden.is_empty() || self.hidden.contains(&0) {
+            return bad(format!("hidden must list at least one non-zero layer width, got {:?}", self.hidden));
+        }
+        if self.action_low.len() != self.act_dim || self.action_high.len() != self.act_dim {
+            return bad(format!(
+                "{} / {} action bounds for act_dim {}",
+                self.action_low.len(),
+                self.action_high.len(),
+                self.act_dim
+            ));
+        }
+        if self.action_low.iter().zip(&self.action_high).any(|(l, h)| !(l.is_finite() && h.is_finite() && l < h)) {
+            return bad("action bounds must be finite with low < high".into());
+        }
+        Ok(())
+    }
+
+    /// Every parameter as `(name, shape, fan_in)` in a fixed order, for `prefix` in
+    /// `policy`, `q1`, `q2`, `q1_target`, `q2_target`.
+    pub fn parameters(&self, prefix: &str) -> Vec<(String, Vec<usize>, usize)> {
+        let mut out = Vec::new();
+        let input = if prefix == "policy" { self.obs_dim } else { self.obs_dim + self.act_dim };
+        let mut fan_in = input;
+        for (i, &h) in self.hidden.iter().enumerate() {
+            out.push((format!("{prefix}.fc{i}.weight"), vec![h, fan_in], fan_in));
+            out.push((format!("{prefix}.fc{i}.bias"), vec![h], fan_in));
+            fan_in = h;
+        }
+        if prefix == "policy" {
+            for head in ["mean", "log_std"] {
+                out.push((format!("{prefix}.{head}.weight"), vec![self.act_dim, fan_in], fan_in));
+                out.push((format!("{prefix}.{head}.bias"), vec![self.act_dim], fan_in));
+            }
+        } else {
+            let i = self.hidden.len();
+            out.push((format!("{prefix}.fc{i}.weight"), vec![1, fan_in], fan_in));
+            out.push((format!("{prefix}.fc{i}.bias"), vec![1], fan_in));
+        }
+        out
+    }
+}
+
+/// Weights for `prefix` drawn as torch.nn.Linear draws them: `U(-1/√fan_in, 1/√fan_in)` for
+/// weight and bias, tensor after tensor in [`NetSpec::parameters`] order.
+pub(crate) fn init_weights(spec: &NetSpec, prefix: &str, rng: &mut impl Rng) -> Weights {
+    let mut w = Weights::new();
+    for (name, shape, fan_in) in spec.parameters(prefix) {
+        let bound = 1.0 / (fan_in as f64).sqrt();
+        let n: usize = shape.iter().product();
+        let data = (0..n).map(|_| rng.random_range(-bound..bound) as f32).collect();
+        w.insert(name, Array { shape, data });
+    }
+    w
+}
+
+/// The linear layers of `prefix`, in order, from `weights`.
+fn linears(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) -> Result<Vec<Linear>> {
+    spec.parameters(prefix)
+        .chunks_exact(2)
+        .map(|pair| {
+            let (w, b) = (
+                io::take(weights, &pair[0].0, &pair[0].1, check_finite)?,
+                io::take(weights, &pair[1].0, &pair[1].1, check_finite)?,
+            );
+            let (out, inp) = (pair[0].1[0], pair[0].1[1]);
+            Linear::new(inp, out, w.data.clone(), b.data.clone())
+                .ok_or_else(|| NetError::Spec(format!("{} does not fit its shape", pair[0].0)))
+        })
+        .collect()
+}
+
+/// `tensors` (in [`NetSpec::parameters`] order) named for `prefix`.
+fn named<'a>(spec: &NetSpec, prefix: &str, tensors: impl Iterator<Item = &'a Vec<f32>>) -> Weights {
+    spec.parameters(prefix)
+        .into_iter()
+        .zip(tensors)
+        .map(|((name, shape, _), data)| (name, Array { shape, data: data.clone() }))
+        .collect()
+}
+
+#[cfg(test)]
+mod tests;
