@@ -119,6 +119,13 @@ impl Collector {
     }
 
     pub fn restore(&mut self, s: &CollectorState) -> Result<(), EnvError> {
+        // Checked here, not at the next step: a wrong-sized observation would reach the policy.
+        let want = self.env.spec().observation.dim();
+        if s.obs.len() != want || s.obs.iter().any(|v| !v.is_finite()) || !s.episode_return.is_finite() {
+            let what =
+                format!("obs has {} values (expected {want}), finite: {}", s.obs.len(), s.obs.iter().all(|v| v.is_finite()));
+            return Err(EnvError::Saved { env: self.env.spec().id.clone(), what });
+        }
         self.env.restore(&s.env)?;
         self.obs = s.obs.clone();
         self.episode_return = s.episode_return;

@@ -108,6 +108,20 @@ pub fn load(run: &Path, sac: &mut Sac, replay: &mut ReplayBuffer) -> anyhow::Res
     if state.format_version != FORMAT_VERSION {
         bail!("{}: checkpoint format {} but this build reads {FORMAT_VERSION}", state_path.display(), state.format_version);
     }
+    if let Some(m) = &state.cluster_model {
+        let spec = sac.spec();
+        m.validate().with_context(|| format!("{}: cluster_model", state_path.display()))?;
+        if (m.obs_dim, m.act_dim) != (spec.obs_dim, spec.act_dim) {
+            bail!(
+                "{}: cluster_model is for {}+{} dims, the run's env has {}+{}",
+                state_path.display(),
+                m.obs_dim,
+                m.act_dim,
+                spec.obs_dim,
+                spec.act_dim
+            );
+        }
+    }
     let wpath = d.join("weights.safetensors");
     let w = io::load(&wpath)?;
     let opath = d.join("optimizer.safetensors");

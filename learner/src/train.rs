@@ -21,33 +21,13 @@ use proto::cluster::{ClusterModel, Source};
 
 use crate::checkpoint::{self, FORMAT_VERSION, LoopState};
 use crate::config::{Eta, TrainConfig};
-use crate::metrics::csv::{self, CsvLog};
+use crate::metrics::csv;
 use crate::metrics::plot::{self, Curve};
-use crate::metrics::tensorboard::EventWriter;
+use crate::metrics::run_log::{Cell, RunLog, Table};
 use crate::progress::Progress;
 use crate::replay::ReplayBuffer;
 use crate::rng::{Rng64, stream};
 use crate::sac::{ActorStats, CriticStats, Sac, UpdateError};
-
-pub const EVAL_HEADER: [&str; 6] = ["step", "wall_s", "return_mean", "return_std", "return_min", "return_max"];
-pub const EPISODE_HEADER: [&str; 4] = ["step", "wall_s", "return", "length"];
-pub const SELECTION_HEADER: [&str; 13] = [
-    "step",
-    "wall_s",
-    "n_clusters",
-    "rebuild_s",
-    "select_us",
-    "group_entropy",
-    "expert_fraction_top5",
-    "fallbacks",
-    "model_version",
-    "one_cluster_frac",
-    "value_spread",
-    "return_corr",
-    "margin_corr",
-];
-pub const TRAIN_HEADER: [&str; 9] =
-    ["step", "wall_s", "q_loss", "q_mean", "policy_loss", "entropy", "alpha", "rejected_updates", "steps_per_s"];
 
 /// Transitions from elsewhere, as one batch.
 pub struct Incoming {
@@ -123,10 +103,7 @@ pub struct Trainer {
     last_return: Option<f64>,
     last_critic: CriticStats,
     last_actor: ActorStats,
-    eval_log: CsvLog,
-    episode_log: CsvLog,
-    train_log: CsvLog,
-    tb: EventWriter,
+    log: RunLog,
     selective: Option<Selective>,
     remote: Option<Box<dyn Remote>>,
     /// The expert data as a buffer of its own, for `expert_mix` minibatches.
@@ -140,7 +117,6 @@ struct Selective {
     model: Option<ClusterModel>,
     version: u64,
     cluster_rng: Rng64,
-    log: CsvLog,
     last_build: Option<clusterer::build::BuildStats>,
     // Since the last `selection.csv` row:
     selections: u64,
@@ -221,7 +197,6 @@ impl Trainer {
                     .as_ref()
                     .and_then(|s| s.cluster_rng.clone())
                     .unwrap_or_else(|| stream(cfg.seed, STREAM_CLUSTER)),
-                log: CsvLog::open(&out.join("selection.csv"), &SELECTION_HEADER, keep)?,
                 last_build: state.as_ref().and_then(|s| s.cluster_stats.clone()),
                 selections: 0,
                 select_s: 0.0,
@@ -240,6 +215,8 @@ impl Trainer {
                     .unwrap_or_else(|| ReturnCorrelation::new(RETURN_HORIZON, cfg.gamma, RETURN_WINDOW)),
             }),
         };
+        let mut tables = vec![Table::Eval, Table::Episodes, Table::Train];
+        tables.extend(selective.as_ref().map(|_| Table::Selection));
         let mut t = Self {
             selective,
             remote: None,
@@ -267,10 +244,7 @@ impl Trainer {
             last_return: None,
             last_critic: CriticStats::default(),
             last_actor: ActorStats::default(),
-            eval_log: CsvLog::open(&out.join("eval.csv"), &EVAL_HEADER, keep)?,
-            episode_log: CsvLog::open(&out.join("episodes.csv"), &EPISODE_HEADER, keep)?,
-            train_log: CsvLog::open(&out.join("train.csv"), &TRAIN_HEADER, keep)?,
-            tb: EventWriter::create(&out.join("tb"))?,
+            log: RunLog::open(out, &tables, keep)?,
             cfg,
             out: out.to_path_buf(),
             sac,
@@ -406,7 +380,7 @@ impl Trainer {
             rebuild_s = stats.linkage_s + stats.kmeans_s,
             "cluster model rebuilt"
         );
-        self.tb.scalars(
+        self.log.scalars(
             self.step,
             &[
                 ("cluster/n_clusters", stats.n_clusters as f64),
@@ -427,36 +401,24 @@ impl Trainer {
         let spread = (sel.spread_count > 0).then(|| sel.spread_sum / sel.spread_count as f64);
         let return_corr = sel.returns.spearman();
         let margin_corr = sel.margins.spearman();
-        let cell = |v: Option<f64>| v.map_or(String::new(), |v| format!("{v:.4}"));
+        let cell = |v: Option<f64>| v.map_or(Cell::Blank, |v| Cell::Fixed(v, 4));
         let b = sel.last_build.clone().unwrap_or_default();
-        sel.log.row(&[
-            step.to_string(),
-            format!("{wall_s:.3}"),
-            b.n_clusters.to_string(),
-            format!("{:.4}", b.linkage_s + b.kmeans_s),
-            format!("{select_us:.1}"),
-            format!("{entropy:.4}"),
-            b.expert_fraction_top5.to_string(),
-            sel.fallbacks.to_string(),
-            sel.version.to_string(),
-            format!("{one_cluster:.4}"),
+        let cells = [
+            Cell::Int(b.n_clusters as u64),
+            Cell::Fixed(b.linkage_s + b.kmeans_s, 4),
+            Cell::Fixed(select_us, 1),
+            Cell::Fixed(entropy, 4),
+            Cell::F32(b.expert_fraction_top5),
+            Cell::Int(sel.fallbacks),
+            Cell::Int(sel.version),
+            Cell::Fixed(one_cluster, 4),
             cell(spread),
             cell(return_corr),
             cell(margin_corr),
-        ])?;
-        let mut scalars = vec![
-            ("select/select_us", select_us),
-            ("select/group_entropy", entropy),
-            ("select/fallbacks", sel.fallbacks as f64),
-            ("select/one_cluster_frac", one_cluster),
         ];
-        scalars.extend(spread.map(|v| ("select/value_spread", v)));
-        scalars.extend(return_corr.map(|v| ("select/return_corr", v)));
-        scalars.extend(margin_corr.map(|v| ("select/margin_corr", v)));
-        self.tb.scalars(step, &scalars)?;
         (sel.selections, sel.select_s, sel.entropy_sum, sel.one_cluster) = (0, 0.0, 0.0, 0);
         (sel.spread_sum, sel.spread_count) = (0.0, 0);
-        Ok(())
+        self.log.row(Table::Selection, step, wall_s, &cells)
     }
 
     pub fn checkpoint(&self, wall_s: f64) -> anyhow::Result<()> {
@@ -517,56 +479,30 @@ impl Trainer {
         let (mean, std) = mean_std(&returns);
         let min = returns.iter().copied().fold(f64::INFINITY, f64::min);
         let max = returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-        self.eval_log.row(&[
-            self.step.to_string(),
-            format!("{wall_s:.3}"),
-            mean.to_string(),
-            std.to_string(),
-            min.to_string(),
-            max.to_string(),
-        ])?;
-        self.tb.scalars(self.step, &[("eval/return_mean", mean), ("eval/return_std", std)])?;
+        let cells = [Cell::F64(mean), Cell::F64(std), Cell::F64(min), Cell::F64(max)];
+        self.log.row(Table::Eval, self.step, wall_s, &cells)?;
         Ok((mean, std))
     }
 
     fn log_episode(&mut self, end: EpisodeEnd, wall_s: f64) -> anyhow::Result<()> {
         self.last_return = Some(end.episode_return);
-        self.episode_log.row(&[
-            self.step.to_string(),
-            format!("{wall_s:.3}"),
-            end.episode_return.to_string(),
-            end.length.to_string(),
-        ])?;
-        self.tb
-            .scalars(self.step, &[("charts/episodic_return", end.episode_return), ("charts/episodic_length", end.length as f64)])
+        let cells = [Cell::F64(end.episode_return), Cell::Int(end.length as u64)];
+        self.log.row(Table::Episodes, self.step, wall_s, &cells)
     }
 
     fn log_train(&mut self, wall_s: f64, steps_per_s: f64) -> anyhow::Result<()> {
         let (c, a) = (self.last_critic, self.last_actor);
-        self.train_log.row(&[
-            self.step.to_string(),
-            format!("{wall_s:.3}"),
-            c.q_loss.to_string(),
-            c.q_mean.to_string(),
-            a.policy_loss.to_string(),
-            a.entropy.to_string(),
-            a.alpha.to_string(),
-            self.rejected_updates.to_string(),
-            format!("{steps_per_s:.1}"),
-        ])?;
-        self.tb.scalars(
-            self.step,
-            &[
-                ("losses/q_loss", c.q_loss as f64),
-                ("losses/q_mean", c.q_mean as f64),
-                ("losses/policy_loss", a.policy_loss as f64),
-                ("losses/entropy", a.entropy as f64),
-                ("losses/alpha", a.alpha),
-                ("charts/rejected_updates", self.rejected_updates as f64),
-                ("charts/steps_per_s", steps_per_s),
-            ],
-        )?;
-        self.tb.flush()
+        let cells = [
+            Cell::F32(c.q_loss),
+            Cell::F32(c.q_mean),
+            Cell::F32(a.policy_loss),
+            Cell::F32(a.entropy),
+            Cell::F64(a.alpha),
+            Cell::Int(self.rejected_updates),
+            Cell::Fixed(steps_per_s, 1),
+        ];
+        self.log.row(Table::Train, self.step, wall_s, &cells)?;
+        self.log.flush()
     }
 
     /// One step of the local env: warm-up or exploration action, with a cluster rebuild first

@@ -115,7 +115,7 @@ pub enum ModelError {
 
 impl ClusterModel {
     pub fn dim(&self) -> usize {
-        self.obs_dim + self.act_dim
+        self.obs_dim.saturating_add(self.act_dim)
     }
 
     pub fn k(&self) -> usize {
@@ -128,7 +128,8 @@ impl ClusterModel {
         if k == 0 || self.act_dim == 0 {
             return Err(ModelError::Empty);
         }
-        if self.centroids.len() != k * dim {
+        // Checked: a foreign model's dims could wrap the product around to its length.
+        if k.checked_mul(dim) != Some(self.centroids.len()) || dim == usize::MAX {
             return Err(ModelError::Shape { centroids: self.centroids.len(), k, dim });
         }
         if let Some(s) = &self.scaler {
@@ -147,7 +148,7 @@ impl ClusterModel {
                 Score::MeanEta => nb.eta.len(),
                 Score::ExpertDistance => nb.points.len() / dim.max(1),
             };
-            if n == 0 || nb.k == 0 || nb.k > n || nb.points.len() != n * dim {
+            if n == 0 || nb.k == 0 || nb.k > n || n.checked_mul(dim) != Some(nb.points.len()) {
                 return Err(ModelError::Neighbours { points: nb.points.len(), n, dim, k: nb.k });
             }
             if nb.points.iter().chain(&nb.eta).any(|v| !v.is_finite()) {

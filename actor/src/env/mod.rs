@@ -68,6 +68,8 @@ pub enum EnvError {
     Model { env: &'static str, message: String },
     #[error("{env}: --env-config {key}: {message}")]
     Option { env: &'static str, key: String, message: String },
+    #[error("{env}: the saved episode in progress does not fit: {what}")]
+    Saved { env: String, what: String },
     #[error(transparent)]
     Simulator(#[from] svl::SvlError),
     #[error("{env}: {message}")]

@@ -1,0 +1,234 @@
+//! The suite's share of the fuzzing: every target accepts its committed seeds, and every input
+//! cargo fuzz kept (`corpus/`) and deterministic mutations of the seeds (truncations, flipped
+//! bytes, spliced runs) pass through it without a panic. The long runs are `scripts/fuzz.sh`.
+
+use std::path::{Path, PathBuf};
+
+use fuzz::TARGETS;
+
+/// `seeds/TARGET` (valid inputs, written by `write_seed_corpus`) or `corpus/TARGET` (what the
+/// fuzzer kept).
+fn dir(kind: &str, target: &str) -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join(kind).join(target)
+}
+
+/// A small deterministic generator, so a failure names a mutation that replays.
+struct Lcg(u64);
+
+impl Lcg {
+    fn next(&mut self) -> u64 {
+        self.0 = self.0.wrapping_mul(6_364_136_223_846_793_005).wrapping_add(1_442_695_040_888_963_407);
+        self.0 >> 33
+    }
+
+    fn below(&mut self, n: usize) -> usize {
+        (self.next() as usize) % n.max(1)
+    }
+}
+
+fn mutate(seed: &[u8], rng: &mut Lcg) -> Vec<u8> {
+    let mut v = seed.to_vec();
+    for _ in 0..1 + rng.below(4) {
+        match rng.below(4) {
+            0 => v.truncate(rng.below(v.len() + 1)),
+            1 if !v.is_empty() => {
+                let i = rng.below(v.len());
+                v[i] ^= 1 << rng.below(8);
+            }
+            2 if !v.is_empty() => {
+                // A length field or count read as something huge.
+                let i = rng.below(v.len());
+                v[i] = [0x00, 0xff, 0x7f, 0x80, 0xfb, 0xfc, 0xfd][rng.below(7)];
+            }
+            _ => {
+                let (i, n) = (rng.below(v.len() + 1), 1 + rng.below(16));
+                let bytes: Vec<u8> = (0..n).map(|_| rng.next() as u8).collect();
+                v.splice(i..i, bytes);
+            }
+        }
+    }
+    v
+}
+
+fn files(dir: &Path) -> Vec<PathBuf> {
+    let mut files: Vec<PathBuf> = match std::fs::read_dir(dir) {
+        Ok(entries) => entries.map(|e| e.unwrap().path()).collect(),
+        Err(_) => Vec::new(),
+    };
+    files.sort();
+    files
+}
+
+#[test]
+fn every_target_accepts_its_seeds_and_survives_its_corpus_and_mutations_of_the_seeds() {
+    for (name, target) in TARGETS {
+        let seeds = files(&dir("seeds", name));
+        assert!(!seeds.is_empty(), "{name}: no seeds in {} (committed; see write_seed_corpus)", dir("seeds", name).display());
+        // File-backed targets cost a write and an open per input.
+        let per_seed = match name {
+            "dataset" | "checkpoint" => 40,
+            _ => 500,
+        };
+        for file in &seeds {
+            let seed = std::fs::read(file).unwrap();
+            // A seed the target refuses would make every mutation below a test of the first check.
+            assert!(target(&seed), "{name}: seed {} is not accepted whole", file.display());
+            let mut rng = Lcg(seed.len() as u64 ^ 0x5eed);
+            for i in 0..per_seed {
+                let input = mutate(&seed, &mut rng);
+                let outcome = std::panic::catch_unwind(|| target(&input)).map(|_| ());
+                assert!(outcome.is_ok(), "{name}: mutation {i} of {} panicked", file.display());
+            }
+        }
+        // What cargo fuzz found (scripts/fuzz.sh): each input once, accepted or not.
+        for file in files(&dir("corpus", name)) {
+            let input = std::fs::read(&file).unwrap();
+            let outcome = std::panic::catch_unwind(|| target(&input)).map(|_| ());
+            assert!(outcome.is_ok(), "{name}: corpus input {} panicked", file.display());
+        }
+    }
+}
+
+/// Writes the seed corpora (valid inputs of every kind) from this build's own encoders:
+/// `cargo test --release -p fuzz --test corpus -- --ignored write_seed_corpus`.
+#[test]
+#[ignore]
+fn write_seed_corpus() {
+    seeds::write_all();
+}
+
+mod seeds {
+    use std::sync::atomic::AtomicBool;
+
+    use proto::Transition;
+    use proto::cluster::{ClusterModel, Neighbours, Scaler, Score};
+    use proto::nets::{QRole, TanhGaussian, TwinQ, io};
+    use proto::wire::{self, Ack, Body, EpisodeReport, Heartbeat, Hello, PolicyWeights, Role, RunId, TransitionBatch};
+
+    fn put(target: &str, name: &str, bytes: &[u8]) {
+        let dir = super::dir("seeds", target);
+        std::fs::create_dir_all(&dir).unwrap();
+        std::fs::write(dir.join(name), bytes).unwrap();
+    }
+
+    fn model(neighbours: bool) -> ClusterModel {
+        ClusterModel {
+            version: 3,
+            env_steps: 5000,
+            obs_dim: 2,
+            act_dim: 1,
+            scaler: Some(Scaler { mean: vec![0.0, 1.0, -1.0], std: vec![1.0, 2.0, 0.5] }),
+            centroids: vec![0.0, 0.0, 0.0, 1.0, 1.0, 1.0],
+            values: vec![0.5, -0.5],
+            expert_fraction_top5: 0.25,
+            eta_std: 0.7,
+            neighbours: neighbours.then(|| Neighbours {
+                k: 2,
+                points: vec![0.0, 0.0, 0.1, 1.0, 1.0, 0.9, 0.5, 0.5, 0.5],
+                eta: vec![1.0, 2.0, 3.0],
+                score: Score::MeanEta,
+            }),
+        }
+    }
+
+    fn weights() -> io::Weights {
+        let spec = fuzz::small_spec();
+        let mut rng = actor::explore::stream(3, 1);
+        let mut w = TanhGaussian::init(&spec, &mut rng).unwrap().weights(&spec);
+        w.extend(TwinQ::init(&spec, &mut rng).unwrap().weights(&spec, QRole::Online));
+        w
+    }
+
+    pub fn write_all() {
+        let run = RunId(0x0123_4567_89ab_cdef_0011_2233_4455_6677);
+        let spec = fuzz::small_spec();
+        let t = Transition {
+            obs: vec![0.5; 11],
+            action: vec![0.1, -0.2, 0.3],
+            reward: -3.5,
+            next_obs: vec![0.6; 11],
+            terminated: false,
+            truncated: true,
+        };
+        let bodies = [
+            (
+                "transitions",
+                Body::Transitions(TransitionBatch {
+                    actor_id: 3,
+                    seq: 11,
+                    policy_version: 17,
+                    env_steps: 4096,
+                    transitions: vec![t.clone(), t],
+                    episodes: vec![EpisodeReport { episode_return: -12.25, length: 200 }],
+                }),
+            ),
+            (
+                "weights",
+                Body::Weights(PolicyWeights {
+                    version: 9,
+                    updates: 1000,
+                    env: "hopper-v3".into(),
+                    spec: spec.clone(),
+                    sent_unix_ns: 1_700_000_000_000_000_000,
+                    safetensors: io::to_bytes(&weights()).unwrap(),
+                }),
+            ),
+            ("model", Body::ClusterModel(model(false))),
+            ("model-knn", Body::ClusterModel(model(true))),
+            ("ack", Body::Ack(Ack { actor_id: 3, seq: 11, learner_steps: 8192, policy_version: 17 })),
+            ("heartbeat", Body::Heartbeat(Heartbeat { role: Role::Clusterer, id: 0, uptime_s: 12.5 })),
+            ("hello", Body::Hello(Hello { env: "hopper-v3".into(), spec: spec.clone() })),
+        ];
+        for (name, body) in &bodies {
+            let frame = wire::encode(run, body).unwrap();
+            put("frame", name, &frame);
+            if let Body::ClusterModel(_) = body {
+                // What follows the header and the variant tag.
+                put("cluster_model", name, &frame[23..]);
+            }
+        }
+        put("weights", "policy-and-critics", &io::to_bytes(&weights()).unwrap());
+
+        let env = actor::env::make("hopper-v3").unwrap();
+        let (obs_space, act_space) = (env.spec().observation.clone(), env.spec().action.clone());
+        let tmp = std::env::temp_dir().join(format!("ss-fuzz-seeds-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&tmp);
+        let mut env = env;
+        let data = actor::eval::record(env.as_mut(), actor::eval::Driver::Policy(&tiny_policy()), 2, 0).unwrap();
+        // Two short episodes keep the seed small: cut them.
+        let mut data = data;
+        for e in &mut data.episodes {
+            let n = e.actions.len().min(5);
+            e.actions.truncate(n * 3);
+            e.rewards.truncate(n);
+            e.terminations.truncate(n);
+            e.truncations.truncate(n);
+            e.observations.truncate((n + 1) * 11);
+            if let Some(last) = e.truncations.last_mut() {
+                *last = true;
+            }
+        }
+        data.write_minari(&tmp.join("minari"), "fuzz/hopper-v0", &obs_space, &act_space, "seed").unwrap();
+        put("dataset", "minari", &std::fs::read(tmp.join("minari/data/main_data.hdf5")).unwrap());
+
+        let mut cfg = learner::config::TrainConfig::preset(learner::config::Preset::Cleanrl, "hopper-v3");
+        (cfg.steps, cfg.learning_starts, cfg.buffer_size, cfg.hidden) = (120, 100, 1000, spec.hidden.clone());
+        (cfg.eval_every, cfg.eval_episodes, cfg.batch_size) = (0, 1, 16);
+        let run_dir = tmp.join("run");
+        learner::train::Trainer::new(cfg, &run_dir, false).unwrap().run(&AtomicBool::new(false)).unwrap();
+        let ck = run_dir.join("checkpoint");
+        let read = |n: &str| std::fs::read(ck.join(n)).unwrap();
+        let packed = fuzz::pack_checkpoint(
+            &read("state.json"),
+            &read("weights.safetensors"),
+            &read("optimizer.safetensors"),
+            &read("replay.safetensors"),
+        );
+        put("checkpoint", "hopper-120-steps", &packed);
+        let _ = std::fs::remove_dir_all(&tmp);
+    }
+
+    fn tiny_policy() -> TanhGaussian {
+        TanhGaussian::init(&fuzz::small_spec(), &mut actor::explore::stream(9, 9)).unwrap()
+    }
+}
