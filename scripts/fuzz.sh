@@ -8,6 +8,8 @@
 # Built without a sanitizer (-s none): the targets' unsafe code is the matmul kernel, whose
 # bounds the tests check, and AddressSanitizer would also instrument libhdf5 and MuJoCo, which are
 # not ours to fix. With debug assertions (-a), so an integer overflow is a finding.
+# FUZZ_MAX_SECONDS=N stops each target after N seconds instead (the file-backed targets, dataset
+# and checkpoint, run some 10^3 inputs per second): the log then says how many runs it made.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -21,9 +23,11 @@ scripts/setup-deps.sh
 rss_mb=512
 for t in "${targets[@]}"; do
   echo "== $t: $runs runs"
+  mkdir -p "tests/fuzz/corpus/$t"
   cargo +nightly fuzz run --fuzz-dir tests/fuzz -s none -a -O "$t" "tests/fuzz/corpus/$t" "tests/fuzz/seeds/$t" -- \
-    -runs="$runs" -rss_limit_mb=$rss_mb -malloc_limit_mb=$rss_mb -timeout=10 -print_final_stats=1 2>&1 |
+    -runs="$runs" -max_total_time="${FUZZ_MAX_SECONDS:-0}" -rss_limit_mb=$rss_mb -malloc_limit_mb=$rss_mb -timeout=10 -print_final_stats=1 2>&1 |
     tee "target/fuzz-$t.log" | grep -E "^(#[0-9]+ +DONE|stat::|==[0-9]+== ERROR|SUMMARY|Done)" || true
-  grep -q "Done $runs runs" "target/fuzz-$t.log" || { echo "$t did not finish its $runs runs: see target/fuzz-$t.log" >&2; exit 1; }
+  grep -qE "^Done [0-9]+ runs" "target/fuzz-$t.log" || { echo "$t stopped early (a finding?): see target/fuzz-$t.log" >&2; exit 1; }
+  [ -n "${FUZZ_MAX_SECONDS:-}" ] || grep -q "^Done $runs runs" "target/fuzz-$t.log" || { echo "$t did not make its $runs runs" >&2; exit 1; }
   cargo +nightly fuzz cmin --fuzz-dir tests/fuzz -s none -a -O "$t" "tests/fuzz/corpus/$t" > "target/fuzz-$t-cmin.log" 2>&1
 done

@@ -235,9 +235,26 @@ fn space_json(space: &BoxSpace, dtype: &str) -> String {
     )
 }
 
+/// A dataset may not claim more values than its stored bytes can hold, with room for compression.
+/// A header that lies about its shape would otherwise make the read allocate whatever it says
+/// (found by fuzzing: a few flipped bytes asked for exabytes).
+fn check_size(d: &hdf5::Dataset, err: impl Fn(String) -> DatasetError) -> Result<(), DatasetError> {
+    const RATIO: u64 = 64;
+    // Not `d.size()`: the product of a lying shape overflows.
+    let shape = d.shape();
+    let values = shape.iter().try_fold(1u64, |n, &k| n.checked_mul(k as u64)).unwrap_or(u64::MAX);
+    let claimed = values.saturating_mul(d.dtype().map_or(8, |t| t.size() as u64).max(1));
+    let allowed = d.storage_size().saturating_mul(RATIO).saturating_add(64 << 10);
+    if claimed > allowed {
+        return Err(err(format!("has shape {shape:?} ({claimed} bytes) but stores only {} bytes", d.storage_size())));
+    }
+    Ok(())
+}
+
 fn read_f64(g: &hdf5::Group, file: &Path, field: &str, prefix: &str) -> Result<(Vec<f64>, Vec<usize>), DatasetError> {
     let err = |what: String| DatasetError::Field { file: file.to_path_buf(), field: format!("{prefix}{field}"), what };
     let d = g.dataset(field).map_err(|e| err(format!("missing or unreadable ({e})")))?;
+    check_size(&d, err)?;
     let shape = d.shape();
     let v = d.read_raw::<f64>().map_err(|e| err(format!("cannot be read as numbers ({e})")))?;
     Ok((v, shape))
@@ -246,6 +263,7 @@ fn read_f64(g: &hdf5::Group, file: &Path, field: &str, prefix: &str) -> Result<(
 fn read_flags(g: &hdf5::Group, file: &Path, field: &str, prefix: &str) -> Result<Vec<bool>, DatasetError> {
     let err = |what: String| DatasetError::Field { file: file.to_path_buf(), field: format!("{prefix}{field}"), what };
     let d = g.dataset(field).map_err(|e| err(format!("missing or unreadable ({e})")))?;
+    check_size(&d, err)?;
     if let Ok(v) = d.read_raw::<bool>() {
         return Ok(v);
     }

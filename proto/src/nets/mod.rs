@@ -20,6 +20,7 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+mod conv;
 mod critic;
 pub mod io;
 pub mod kernel;
@@ -28,6 +29,7 @@ mod layers;
 pub mod oracle;
 mod policy;
 
+pub use conv::{Encoder, EncoderPass, EncoderSpec};
 pub use critic::{QPass, QRole, TwinQ};
 pub use io::{Array, Weights};
 use layers::Linear;

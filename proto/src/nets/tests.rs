@@ -203,3 +203,49 @@ fn weights_survive_safetensors_and_bad_files_are_named() {
     let err = io::from_bytes(&other).unwrap_err().to_string();
     assert!(err.contains("policy.fc0.bias") && err.contains("F64"), "{err}");
 }
+
+#[test]
+fn encoder_forward_and_gradients_match_candle_autograd() {
+    let spec = EncoderSpec { channels: 3, height: 15, width: 13, filters: 4, layers: 3, features: 6 };
+    let enc = Encoder::init(&spec, &mut rng(3)).unwrap();
+    let b = 2;
+    let x: Vec<f32> = (0..b * 3 * 15 * 13).map(|i| ((i * 37) % 101) as f32 / 101.0).collect();
+    let pass = enc.forward(&x, b);
+    let d = standard_normal(&mut rng(5), b * 6);
+    let mut grads = enc.zeros_like();
+    enc.backward(&pass, &d, &mut grads);
+
+    let w = enc.weights();
+    let (vs, cw) = vars(&w);
+    let p = |n: &str| cw[n].clone();
+    let mut h = Tensor::from_slice(&x, (b, 3, 15, 13), &Device::Cpu).unwrap();
+    for l in 0..spec.layers {
+        let stride = if l == 0 { 2 } else { 1 };
+        let bias = p(&format!("encoder.conv{l}.bias")).reshape((1, spec.filters, 1, 1)).unwrap();
+        h = h
+            .conv2d(&p(&format!("encoder.conv{l}.weight")), 0, stride, 1, 1)
+            .unwrap()
+            .broadcast_add(&bias)
+            .unwrap()
+            .relu()
+            .unwrap();
+    }
+    let h = h.flatten_from(1).unwrap();
+    let z = h.matmul(&p("encoder.fc.weight").t().unwrap()).unwrap().broadcast_add(&p("encoder.fc.bias")).unwrap();
+    let mean = z.mean_keepdim(1).unwrap();
+    let centred = z.broadcast_sub(&mean).unwrap();
+    let var = centred.sqr().unwrap().mean_keepdim(1).unwrap();
+    let xhat = centred.broadcast_div(&(var + 1e-5).unwrap().sqrt().unwrap()).unwrap();
+    let y = xhat.broadcast_mul(&p("encoder.ln.weight")).unwrap().broadcast_add(&p("encoder.ln.bias")).unwrap().tanh().unwrap();
+    close(&pass.features, &flat(&y), 1e-5, "features");
+    let g = (y * t(&d, b)).unwrap().sum_all().unwrap().backward().unwrap();
+    let ours = grads.weights();
+    for ((name, _), v) in w.iter().zip(&vs) {
+        close(&ours[name].data, &flat(g.get(v.as_tensor()).unwrap()), 1e-4, name);
+    }
+    // Weights survive safetensors, and an image too small for the stack is refused.
+    let back = Encoder::from_weights(&spec, &io::from_bytes(&io::to_bytes(&w).unwrap()).unwrap(), true).unwrap();
+    assert_eq!(back, enc);
+    let small = EncoderSpec { height: 6, ..spec };
+    assert!(matches!(Encoder::init(&small, &mut rng(1)), Err(NetError::Spec(_))));
+}

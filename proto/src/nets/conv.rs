@@ -1,0 +1,398 @@
+//! The image encoder of pixel observations (SAC-AE / DrQ's architecture): 3×3 convolutions, the
+//! first with stride 2, ReLU after each, then a linear layer, layer norm and tanh. Layouts are
+//! PyTorch's (`[batch, channels, height, width]` inputs, `[out, in, k, k]` kernels), so weight
+//! files load there too. Convolutions run as im2col + the same gemm as every other layer.
+
+use rand::Rng;
+use serde::{Deserialize, Serialize};
+
+use super::io::{Array, Weights, take};
+use super::kernel::{View, matmul};
+use super::layers::Linear;
+use super::{NetError, Result};
+
+/// The shapes of an encoder.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct EncoderSpec {
+    /// Input channels (3 per stacked RGB frame).
+    pub channels: usize,
+    pub height: usize,
+    pub width: usize,
+    /// Filters of every convolution (DrQ: 32).
+    pub filters: usize,
+    /// Convolutions (DrQ: 4).
+    pub layers: usize,
+    /// Output features (DrQ: 50).
+    pub features: usize,
+}
+
+const KERNEL: usize = 3;
+const LN_EPS: f32 = 1e-5;
+
+impl EncoderSpec {
+    /// `(height, width)` after convolution `layer` (0-based).
+    fn spatial(&self, layer: usize) -> (usize, usize) {
+        let (mut h, mut w) = (self.height, self.width);
+        for l in 0..=layer {
+            let s = if l == 0 { 2 } else { 1 };
+            h = (h.saturating_sub(KERNEL)) / s + 1;
+            w = (w.saturating_sub(KERNEL)) / s + 1;
+        }
+        (h, w)
+    }
+
+    /// Values per image after the last convolution.
+    pub fn flat(&self) -> usize {
+        let (h, w) = self.spatial(self.layers - 1);
+        self.filters * h * w
+    }
+
+    pub fn validate(&self) -> Result<()> {
+        let sizes = [self.channels, self.height, self.width, self.filters, self.layers, self.features];
+        if sizes.contains(&0) {
+            return Err(NetError::Spec(format!("encoder sizes must all be at least 1, got {self:?}")));
+        }
+        // Each convolution needs a full kernel's worth of input.
+        let (mut h, mut w) = (self.height, self.width);
+        for l in 0..self.layers {
+            if h < KERNEL || w < KERNEL {
+                return Err(NetError::Spec(format!("a {}×{} image is too small for convolution {l}", self.height, self.width)));
+            }
+            let s = if l == 0 { 2 } else { 1 };
+            (h, w) = ((h - KERNEL) / s + 1, (w - KERNEL) / s + 1);
+        }
+        Ok(())
+    }
+
+    /// `(name, shape, fan_in)` of every parameter, in the order [`Encoder::tensors`] gives them.
+    pub fn parameters(&self) -> Vec<(String, Vec<usize>, usize)> {
+        let mut out = Vec::new();
+        let mut cin = self.channels;
+        for i in 0..self.layers {
+            let fan_in = cin * KERNEL * KERNEL;
+            out.push((format!("encoder.conv{i}.weight"), vec![self.filters, cin, KERNEL, KERNEL], fan_in));
+            out.push((format!("encoder.conv{i}.bias"), vec![self.filters], fan_in));
+            cin = self.filters;
+        }
+        out.push(("encoder.fc.weight".into(), vec![self.features, self.flat()], self.flat()));
+        out.push(("encoder.fc.bias".into(), vec![self.features], self.flat()));
+        out.push(("encoder.ln.weight".into(), vec![self.features], 0));
+        out.push(("encoder.ln.bias".into(), vec![self.features], 0));
+        out
+    }
+}
+
+/// A 3×3 convolution without padding.
+#[derive(Clone, Debug, PartialEq)]
+struct Conv2d {
+    cin: usize,
+    cout: usize,
+    stride: usize,
+    /// `[cout, cin·k·k]`
+    weight: Vec<f32>,
+    bias: Vec<f32>,
+}
+
+impl Conv2d {
+    fn patch(&self) -> usize {
+        self.cin * KERNEL * KERNEL
+    }
+
+    fn out_hw(&self, h: usize, w: usize) -> (usize, usize) {
+        ((h - KERNEL) / self.stride + 1, (w - KERNEL) / self.stride + 1)
+    }
+
+    /// The patches of one image as columns: `[cin·k·k, oh·ow]`.
+    fn im2col(&self, x: &[f32], h: usize, w: usize, cols: &mut Vec<f32>) {
+        let (oh, ow) = self.out_hw(h, w);
+        cols.clear();
+        cols.reserve(self.patch() * oh * ow);
+        for c in 0..self.cin {
+            let plane = &x[c * h * w..(c + 1) * h * w];
+            for ki in 0..KERNEL {
+                for kj in 0..KERNEL {
+                    for oy in 0..oh {
+                        let row = &plane[(oy * self.stride + ki) * w..];
+                        cols.extend((0..ow).map(|ox| row[ox * self.stride + kj]));
+                    }
+                }
+            }
+        }
+    }
+
+    /// `batch` images `[cin, h, w]` → `[cout, oh, ow]` each, with every image's columns kept.
+    fn forward(&self, x: &[f32], batch: usize, h: usize, w: usize) -> (Vec<f32>, Vec<Vec<f32>>) {
+        let (oh, ow) = self.out_hw(h, w);
+        let (n, p) = (oh * ow, self.patch());
+        let mut y = Vec::with_capacity(batch * self.cout * n);
+        let mut all_cols = Vec::with_capacity(batch);
+        for img in x.chunks_exact(self.cin * h * w).take(batch) {
+            let mut cols = Vec::new();
+            self.im2col(img, h, w, &mut cols);
+            let start = y.len();
+            for b in &self.bias {
+                y.extend(std::iter::repeat_n(*b, n));
+            }
+            matmul(&mut y[start..], View::rows(&self.weight, self.cout, p), View::rows(&cols, p, n), true);
+            all_cols.push(cols);
+        }
+        (y, all_cols)
+    }
+
+    /// Adds the parameter gradients of output gradient `d` into `grad`; returns the input
+    /// gradient when `want_input`.
+    fn backward(
+        &self,
+        cols: &[Vec<f32>],
+        d: &[f32],
+        h: usize,
+        w: usize,
+        grad: &mut Conv2d,
+        want_input: bool,
+    ) -> Option<Vec<f32>> {
+        let (oh, ow) = self.out_hw(h, w);
+        let (n, p) = (oh * ow, self.patch());
+        let mut dx = want_input.then(|| vec![0.0; cols.len() * self.cin * h * w]);
+        let mut dcols = vec![0.0; p * n];
+        for (i, (c, dy)) in cols.iter().zip(d.chunks_exact(self.cout * n)).enumerate() {
+            matmul(&mut grad.weight, View::rows(dy, self.cout, n), View::transposed(c, p, n), true);
+            for (g, row) in grad.bias.iter_mut().zip(dy.chunks_exact(n)) {
+                *g += row.iter().sum::<f32>();
+            }
+            let Some(dx) = dx.as_mut() else { continue };
+            matmul(&mut dcols, View::transposed(&self.weight, self.cout, p), View::rows(dy, self.cout, n), false);
+            let img = &mut dx[i * self.cin * h * w..(i + 1) * self.cin * h * w];
+            // col2im: every patch value goes back where im2col took it from.
+            let mut k = 0;
+            for c in 0..self.cin {
+                for ki in 0..KERNEL {
+                    for kj in 0..KERNEL {
+                        for oy in 0..oh {
+                            let base = c * h * w + (oy * self.stride + ki) * w + kj;
+                            for ox in 0..ow {
+                                img[base + ox * self.stride] += dcols[k];
+                                k += 1;
+                            }
+                        }
+                    }
+                }
+            }
+        }
+        dx
+    }
+}
+
+/// What a pass keeps for the backward pass.
+pub struct EncoderPass {
+    /// Per convolution: its input images' columns, and its output after ReLU.
+    cols: Vec<Vec<Vec<f32>>>,
+    acts: Vec<Vec<f32>>,
+    /// Layer norm's normalised input and 1/σ per row.
+    xhat: Vec<f32>,
+    rstd: Vec<f32>,
+    /// `batch × features`, in (-1, 1).
+    pub features: Vec<f32>,
+    batch: usize,
+}
+
+#[derive(Clone, Debug, PartialEq)]
+pub struct Encoder {
+    spec: EncoderSpec,
+    convs: Vec<Conv2d>,
+    fc: Linear,
+    ln_weight: Vec<f32>,
+    ln_bias: Vec<f32>,
+}
+
+impl Encoder {
+    /// torch's default initialisation (uniform ±1/√fan_in; layer norm 1 and 0).
+    pub fn init(spec: &EncoderSpec, rng: &mut impl Rng) -> Result<Self> {
+        spec.validate()?;
+        let mut w = Weights::new();
+        for (name, shape, fan_in) in spec.parameters() {
+            let n: usize = shape.iter().product();
+            let data = match name.as_str() {
+                "encoder.ln.weight" => vec![1.0; n],
+                "encoder.ln.bias" => vec![0.0; n],
+                _ => {
+                    let bound = 1.0 / (fan_in as f64).sqrt();
+                    (0..n).map(|_| rng.random_range(-bound..bound) as f32).collect()
+                }
+            };
+            w.insert(name, Array { shape, data });
+        }
+        Self::from_weights(spec, &w, false)
+    }
+
+    pub fn from_weights(spec: &EncoderSpec, weights: &Weights, check_finite: bool) -> Result<Self> {
+        spec.validate()?;
+        let params = spec.parameters();
+        let get = |i: usize| -> Result<Vec<f32>> { Ok(take(weights, &params[i].0, &params[i].1, check_finite)?.data.clone()) };
+        let mut convs = Vec::with_capacity(spec.layers);
+        let mut cin = spec.channels;
+        for l in 0..spec.layers {
+            let stride = if l == 0 { 2 } else { 1 };
+            convs.push(Conv2d { cin, cout: spec.filters, stride, weight: get(2 * l)?, bias: get(2 * l + 1)? });
+            cin = spec.filters;
+        }
+        let k = 2 * spec.layers;
+        let fc = Linear::new(spec.flat(), spec.features, get(k)?, get(k + 1)?)
+            .ok_or_else(|| NetError::Spec("encoder.fc does not fit its shape".into()))?;
+        Ok(Self { spec: spec.clone(), convs, fc, ln_weight: get(k + 2)?, ln_bias: get(k + 3)? })
+    }
+
+    pub fn spec(&self) -> &EncoderSpec {
+        &self.spec
+    }
+
+    /// Every tensor by its name in [`EncoderSpec::parameters`].
+    pub fn weights(&self) -> Weights {
+        self.spec
+            .parameters()
+            .into_iter()
+            .zip(self.tensors())
+            .map(|((name, shape, _), data)| (name, Array { shape, data: data.clone() }))
+            .collect()
+    }
+
+    pub fn zeros_like(&self) -> Self {
+        let mut z = self.clone();
+        z.tensors_mut().for_each(|t| t.iter_mut().for_each(|v| *v = 0.0));
+        z
+    }
+
+    /// `batch` images (`[channels, height, width]` each, values as the env gives them, e.g.
+    /// pixels / 255) → features.
+    pub fn forward(&self, images: &[f32], batch: usize) -> EncoderPass {
+        let (mut h, mut w) = (self.spec.height, self.spec.width);
+        let mut x = images[..batch * self.spec.channels * h * w].to_vec();
+        let (mut cols, mut acts) = (Vec::new(), Vec::new());
+        for conv in &self.convs {
+            let (mut y, c) = conv.forward(&x, batch, h, w);
+            y.iter_mut().for_each(|v| *v = v.max(0.0));
+            (h, w) = conv.out_hw(h, w);
+            cols.push(c);
+            acts.push(y.clone());
+            x = y;
+        }
+        let z = self.fc.forward(&x, batch);
+        let f = self.spec.features;
+        let (mut xhat, mut rstd, mut features) =
+            (Vec::with_capacity(z.len()), Vec::with_capacity(batch), Vec::with_capacity(z.len()));
+        for row in z.chunks_exact(f) {
+            let mean = row.iter().sum::<f32>() / f as f32;
+            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / f as f32;
+            let r = 1.0 / (var + LN_EPS).sqrt();
+            rstd.push(r);
+            for (j, v) in row.iter().enumerate() {
+                let xh = (v - mean) * r;
+                xhat.push(xh);
+                features.push((xh * self.ln_weight[j] + self.ln_bias[j]).tanh());
+            }
+        }
+        EncoderPass { cols, acts, xhat, rstd, features, batch }
+    }
+
+    /// Adds into `grads` the gradient of `Σ d·features` over `pass`'s batch.
+    pub fn backward(&self, pass: &EncoderPass, d: &[f32], grads: &mut Encoder) {
+        let (f, b) = (self.spec.features, pass.batch);
+        // Through tanh and layer norm's affine part.
+        let mut dz = vec![0.0; b * f];
+        for r in 0..b {
+            let (mut mean_dxh, mut mean_dxh_xh) = (0.0f32, 0.0f32);
+            let mut dxh = vec![0.0; f];
+            for j in 0..f {
+                let k = r * f + j;
+                let t = pass.features[k];
+                let dpre = d[k] * (1.0 - t * t);
+                grads.ln_weight[j] += dpre * pass.xhat[k];
+                grads.ln_bias[j] += dpre;
+                dxh[j] = dpre * self.ln_weight[j];
+                mean_dxh += dxh[j];
+                mean_dxh_xh += dxh[j] * pass.xhat[k];
+            }
+            (mean_dxh, mean_dxh_xh) = (mean_dxh / f as f32, mean_dxh_xh / f as f32);
+            for j in 0..f {
+                let k = r * f + j;
+                dz[k] = pass.rstd[r] * (dxh[j] - mean_dxh - pass.xhat[k] * mean_dxh_xh);
+            }
+        }
+        let last = pass.acts.last().map_or(&[][..], |v| v.as_slice());
+        self.fc.add_param_grads(last, &dz, b, &mut grads.fc, true);
+        let mut dx = vec![0.0; b * self.fc.inp];
+        self.fc.input_grad(&dz, b, &mut dx, false);
+        for l in (0..self.convs.len()).rev() {
+            // ReLU after every convolution.
+            for (g, &a) in dx.iter_mut().zip(&pass.acts[l]) {
+                if a <= 0.0 {
+                    *g = 0.0;
+                }
+            }
+            let (h, w) = if l == 0 { (self.spec.height, self.spec.width) } else { self.spec.spatial(l - 1) };
+            let (conv, gconv) = (&self.convs[l], &mut grads.convs[l]);
+            match conv.backward(&pass.cols[l], &dx, h, w, gconv, l > 0) {
+                Some(next) => dx = next,
+                None => break,
+            }
+        }
+    }
+
+    /// In [`EncoderSpec::parameters`] order.
+    pub fn tensors(&self) -> impl Iterator<Item = &Vec<f32>> {
+        self.convs.iter().flat_map(|c| [&c.weight, &c.bias]).chain(self.fc.tensors()).chain([&self.ln_weight, &self.ln_bias])
+    }
+
+    pub fn tensors_mut(&mut self) -> impl Iterator<Item = &mut Vec<f32>> {
+        self.convs
+            .iter_mut()
+            .flat_map(|c| [&mut c.weight, &mut c.bias])
+            .chain(self.fc.tensors_mut())
+            .chain([&mut self.ln_weight, &mut self.ln_bias])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use candle_core::{Device, Tensor, Var};
+
+    use super::*;
+
+    /// The input gradient, which the encoder itself never needs from its first (strided) layer,
+    /// so the encoder test cannot cover col2im at stride 2.
+    #[test]
+    fn convolution_gradients_match_candle_at_both_strides() {
+        for stride in [1, 2] {
+            // 9×11: candle's conv2d backward gets the input shape wrong where (size - 3) is odd at
+            // stride 2, so the comparison stays on sizes it handles.
+            let (cin, cout, h, w, b) = (2, 3, 9, 11, 2);
+            let v =
+                |n: usize, s: usize| -> Vec<f32> { (0..n).map(|i| (((i * 31 + s * 17) % 23) as f32 - 11.0) / 13.0).collect() };
+            let conv = Conv2d { cin, cout, stride, weight: v(cout * cin * 9, 1), bias: v(cout, 2) };
+            let x = v(b * cin * h * w, 3);
+            let (y, cols) = conv.forward(&x, b, h, w);
+            let d = v(y.len(), 4);
+            let mut g = Conv2d { weight: vec![0.0; conv.weight.len()], bias: vec![0.0; cout], ..conv.clone() };
+            let dx = conv.backward(&cols, &d, h, w, &mut g, true).unwrap();
+
+            let dev = Device::Cpu;
+            let xv = Var::from_tensor(&Tensor::from_slice(&x, (b, cin, h, w), &dev).unwrap()).unwrap();
+            let wv = Var::from_tensor(&Tensor::from_slice(&conv.weight, (cout, cin, 3, 3), &dev).unwrap()).unwrap();
+            let bv = Var::from_tensor(&Tensor::from_slice(&conv.bias, (1, cout, 1, 1), &dev).unwrap()).unwrap();
+            let yc = xv.as_tensor().conv2d(wv.as_tensor(), 0, stride, 1, 1).unwrap().broadcast_add(bv.as_tensor()).unwrap();
+            let dt = Tensor::from_slice(&d, yc.dims(), &dev).unwrap();
+            let grads = (yc.clone() * dt).unwrap().sum_all().unwrap().backward().unwrap();
+            let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
+            for (what, ours, theirs) in [
+                ("output", y.clone(), flat(&yc)),
+                ("input gradient", dx.clone(), flat(grads.get(xv.as_tensor()).unwrap())),
+                ("weight gradient", g.weight.clone(), flat(grads.get(wv.as_tensor()).unwrap())),
+                ("bias gradient", g.bias.clone(), flat(grads.get(bv.as_tensor()).unwrap())),
+            ] {
+                assert_eq!(ours.len(), theirs.len(), "stride {stride} {what}");
+                for (k, (a, c)) in ours.iter().zip(&theirs).enumerate() {
+                    assert!((a - c).abs() <= 1e-4 * (1.0 + c.abs()), "stride {stride} {what}[{k}]: {a} vs candle {c}");
+                }
+            }
+        }
+    }
+}
