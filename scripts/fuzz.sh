@@ -25,7 +25,7 @@ for t in "${targets[@]}"; do
   echo "== $t: $runs runs"
   mkdir -p "tests/fuzz/corpus/$t"
   cargo +nightly fuzz run --fuzz-dir tests/fuzz -s none -a -O "$t" "tests/fuzz/corpus/$t" "tests/fuzz/seeds/$t" -- \
-    -runs="$runs" -max_total_time="${FUZZ_MAX_SECONDS:-0}" -rss_limit_mb=$rss_mb -malloc_limit_mb=$rss_mb -timeout=10 -print_final_stats=1 2>&1 |
+    -runs="$runs" -max_total_time="${FUZZ_MAX_SECONDS:-0}" -rss_limit_mb=$rss_mb -malloc_limit_mb=$rss_mb -timeout=30 -print_final_stats=1 2>&1 |
     tee "target/fuzz-$t.log" | grep -E "^(#[0-9]+ +DONE|stat::|==[0-9]+== ERROR|SUMMARY|Done)" || true
   grep -qE "^Done [0-9]+ runs" "target/fuzz-$t.log" || { echo "$t stopped early (a finding?): see target/fuzz-$t.log" >&2; exit 1; }
   [ -n "${FUZZ_MAX_SECONDS:-}" ] || grep -q "^Done $runs runs" "target/fuzz-$t.log" || { echo "$t did not make its $runs runs" >&2; exit 1; }

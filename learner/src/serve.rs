@@ -125,7 +125,7 @@ impl Zenoh {
         let transitions = bus::queue(session, &keys::all_transitions(run), 4096)?;
         let live: Arc<Mutex<HashMap<u32, Instant>>> = Arc::default();
         let seen = Arc::clone(&live);
-        let hb_key = format!("ss/{run}/heartbeat/actor/*");
+        let hb_key = keys::heartbeats(run, Role::Actor);
         let heartbeats = session
             .declare_subscriber(&hb_key)
             .callback(move |sample| {

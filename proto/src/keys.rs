@@ -30,17 +30,22 @@ pub fn cluster_model(run: RunId) -> String {
     format!("ss/{run}/cluster_model")
 }
 
-pub fn heartbeat(run: RunId, role: Role, id: u32) -> String {
-    let role = match role {
+fn role_name(role: Role) -> &'static str {
+    match role {
         Role::Learner => "learner",
         Role::Actor => "actor",
         Role::Clusterer => "clusterer",
-    };
-    format!("ss/{run}/heartbeat/{role}/{id}")
+    }
 }
 
-#[cfg(test)]
-mod tests;
+pub fn heartbeat(run: RunId, role: Role, id: u32) -> String {
+    format!("ss/{run}/heartbeat/{}/{id}", role_name(role))
+}
+
+/// Every heartbeat of `role` (a subscription's key expression).
+pub fn heartbeats(run: RunId, role: Role) -> String {
+    format!("ss/{run}/heartbeat/{}/*", role_name(role))
+}
 
 pub fn ack(run: RunId, actor: u32) -> String {
     format!("ss/{run}/ack/{actor}")
@@ -57,3 +62,6 @@ pub const ANY_HELLO: &str = "ss/*/hello";
 pub fn everything(run: RunId) -> String {
     format!("ss/{run}/**")
 }
+
+#[cfg(test)]
+mod tests;

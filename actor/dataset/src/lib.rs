@@ -235,15 +235,31 @@ fn space_json(space: &BoxSpace, dtype: &str) -> String {
     )
 }
 
-/// A dataset may not claim more values than its stored bytes can hold, with room for compression.
-/// A header that lies about its shape would otherwise make the read allocate whatever it says
-/// (found by fuzzing: a few flipped bytes asked for exabytes).
-fn check_size(d: &hdf5::Dataset, err: impl Fn(String) -> DatasetError) -> Result<(), DatasetError> {
+/// Checks an array before it is read: it must hold one of the standard numeric types, and may
+/// not claim more values than its stored bytes can hold, with room for compression. Both found by
+/// fuzzing: a few flipped header bytes asked for exabytes, and an odd datatype sent HDF5's
+/// conversion search into a loop that grows with every such file it has seen.
+fn check_array(d: &hdf5::Dataset, err: impl Fn(String) -> DatasetError) -> Result<(), DatasetError> {
     const RATIO: u64 = 64;
+    let dtype = d.dtype().map_err(|e| err(format!("has no readable type ({e})")))?;
+    let standard = [
+        hdf5::Datatype::from_type::<f64>(),
+        hdf5::Datatype::from_type::<f32>(),
+        hdf5::Datatype::from_type::<i64>(),
+        hdf5::Datatype::from_type::<i32>(),
+        hdf5::Datatype::from_type::<i8>(),
+        hdf5::Datatype::from_type::<u8>(),
+        hdf5::Datatype::from_type::<bool>(),
+    ];
+    if !standard.iter().any(|t| t.as_ref().is_ok_and(|t| *t == dtype)) {
+        // Not the type's description: a hostile enum's member names need not be UTF-8, and
+        // hdf5's Debug of them panics.
+        return Err(err(format!("has a {}-byte type that is not a little-endian float, integer or boolean", dtype.size())));
+    }
     // Not `d.size()`: the product of a lying shape overflows.
     let shape = d.shape();
     let values = shape.iter().try_fold(1u64, |n, &k| n.checked_mul(k as u64)).unwrap_or(u64::MAX);
-    let claimed = values.saturating_mul(d.dtype().map_or(8, |t| t.size() as u64).max(1));
+    let claimed = values.saturating_mul(dtype.size() as u64);
     let allowed = d.storage_size().saturating_mul(RATIO).saturating_add(64 << 10);
     if claimed > allowed {
         return Err(err(format!("has shape {shape:?} ({claimed} bytes) but stores only {} bytes", d.storage_size())));
@@ -254,7 +270,7 @@ fn check_size(d: &hdf5::Dataset, err: impl Fn(String) -> DatasetError) -> Result
 fn read_f64(g: &hdf5::Group, file: &Path, field: &str, prefix: &str) -> Result<(Vec<f64>, Vec<usize>), DatasetError> {
     let err = |what: String| DatasetError::Field { file: file.to_path_buf(), field: format!("{prefix}{field}"), what };
     let d = g.dataset(field).map_err(|e| err(format!("missing or unreadable ({e})")))?;
-    check_size(&d, err)?;
+    check_array(&d, err)?;
     let shape = d.shape();
     let v = d.read_raw::<f64>().map_err(|e| err(format!("cannot be read as numbers ({e})")))?;
     Ok((v, shape))
@@ -263,7 +279,7 @@ fn read_f64(g: &hdf5::Group, file: &Path, field: &str, prefix: &str) -> Result<(
 fn read_flags(g: &hdf5::Group, file: &Path, field: &str, prefix: &str) -> Result<Vec<bool>, DatasetError> {
     let err = |what: String| DatasetError::Field { file: file.to_path_buf(), field: format!("{prefix}{field}"), what };
     let d = g.dataset(field).map_err(|e| err(format!("missing or unreadable ({e})")))?;
-    check_size(&d, err)?;
+    check_array(&d, err)?;
     if let Ok(v) = d.read_raw::<bool>() {
         return Ok(v);
     }

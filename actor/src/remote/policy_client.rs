@@ -149,7 +149,7 @@ impl PolicyClient {
         )?;
         let s3 = Arc::clone(&shared);
         let heartbeats = subscribe(
-            format!("ss/{run}/heartbeat/clusterer/*"),
+            keys::heartbeats(run, proto::wire::Role::Clusterer),
             "heartbeat",
             Box::new(move |_| {
                 if let Ok(mut s) = s3.lock() {
