@@ -53,18 +53,8 @@ struct ServeArgs {
     /// Seconds without a word from the clusterer before its model counts as stale.
     #[arg(long, default_value_t = 10.0)]
     model_timeout: f64,
-    /// sac, softmax (the paper), argmax-group (the authors' code).
-    #[arg(long, value_enum, default_value = "sac")]
-    exploration: actor::select::Exploration,
-    #[arg(long, default_value_t = actor::select::SelectConfig::default().candidates)]
-    candidates: usize,
-    #[arg(long, default_value_t = actor::select::SelectConfig::default().groups)]
-    groups: usize,
-    #[arg(long, default_value_t = actor::select::SelectConfig::default().temperature)]
-    temperature: f32,
-    /// When all candidates fall into one cluster: uniform (a uniform group) or policy (its own sample).
-    #[arg(long, value_enum, default_value = "uniform")]
-    uninformed: actor::select::Uninformed,
+    #[command(flatten)]
+    select: actor::select::SelectArgs,
     /// Serve Prometheus metrics on this address, e.g. 0.0.0.0:9101.
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,
@@ -119,13 +109,7 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
         window: a.window,
         ack_timeout: finite(a.ack_timeout, "--ack-timeout")?,
         model_timeout: finite(a.model_timeout, "--model-timeout")?,
-        select: actor::select::SelectConfig {
-            mode: a.exploration,
-            candidates: a.candidates,
-            groups: a.groups,
-            temperature: a.temperature,
-            uninformed: a.uninformed,
-        },
+        select: a.select.over(actor::select::SelectConfig::default()),
         metrics: a.metrics,
         max_steps: a.max_steps,
         stats_out: a.stats_out,

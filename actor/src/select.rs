@@ -60,6 +60,47 @@ impl Default for SelectConfig {
     }
 }
 
+/// The selection flags, shared by `actor` and `learner train` (each unset flag keeps the value
+/// underneath: the defaults for an actor, the config file and preset for the learner).
+#[derive(Clone, Debug, Default, clap::Args, Serialize)]
+pub struct SelectArgs {
+    /// Action choice after learning starts: sac, softmax (the paper), argmax-group (the authors'
+    /// code) or argmax-q (critic-scored ablation; the learner only, it holds the critic).
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub exploration: Option<Exploration>,
+    /// Candidate actions per step (m).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub candidates: Option<usize>,
+    /// K-means groups over the candidates (k_a).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub groups: Option<usize>,
+    /// Softmax temperature over standardised group values.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub temperature: Option<f32>,
+    /// When all candidates fall into one cluster: uniform (a uniform group, as Eq. 10) or policy
+    /// (the plain policy sample).
+    #[arg(long, value_enum)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub uninformed: Option<Uninformed>,
+}
+
+impl SelectArgs {
+    /// `base` with the flags that were given.
+    pub fn over(&self, base: SelectConfig) -> SelectConfig {
+        SelectConfig {
+            mode: self.exploration.unwrap_or(base.mode),
+            candidates: self.candidates.unwrap_or(base.candidates),
+            groups: self.groups.unwrap_or(base.groups),
+            temperature: self.temperature.unwrap_or(base.temperature),
+            uninformed: self.uninformed.unwrap_or(base.uninformed),
+        }
+    }
+}
+
 /// What a selection chose and how sure it was.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Choice {

@@ -225,28 +225,9 @@ struct HyperFlags {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     threads: Option<usize>,
-    /// Action choice after learning starts: sac, softmax (the paper), argmax-group (the
-    /// authors' code) or argmax-q (critic-scored ablation).
-    #[arg(long, value_enum)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    exploration: Option<actor::select::Exploration>,
-    /// Candidate actions per step (m).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    candidates: Option<usize>,
-    /// K-means groups over the candidates (k_a).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    groups: Option<usize>,
-    /// Softmax temperature over standardised group values.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    temperature: Option<f32>,
-    /// When all candidates fall into one cluster: uniform (a uniform group, as Eq. 10) or policy
-    /// (the plain policy sample).
-    #[arg(long, value_enum)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    uninformed: Option<actor::select::Uninformed>,
+    #[command(flatten)]
+    #[serde(flatten)]
+    select: actor::select::SelectArgs,
     /// Env steps between cluster rebuilds.
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
