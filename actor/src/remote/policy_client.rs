@@ -160,12 +160,11 @@ impl PolicyClient {
         if let Some((_, Body::Weights(w))) = bus::fetch(session, &keys::weights(run), Some(run), Duration::from_secs(1)) {
             install_weights(&shared, w, env, want, false);
         }
-        if uses_clusters {
-            if let Some((_, Body::ClusterModel(m))) =
+        if uses_clusters
+            && let Some((_, Body::ClusterModel(m))) =
                 bus::fetch(session, &keys::cluster_model(run), Some(run), Duration::from_millis(500))
-            {
-                install_model(&shared, m, want);
-            }
+        {
+            install_model(&shared, m, want);
         }
         Ok(Self { shared, _subscribers: vec![weights, models, heartbeats] })
     }

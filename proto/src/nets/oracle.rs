@@ -24,7 +24,7 @@ fn take(weights: &Weights, name: &str, shape: &[usize]) -> Result<Tensor> {
     if t.dims() != shape {
         candle_core::bail!("tensor '{name}' has shape {:?}, expected {shape:?}", t.dims());
     }
-    Ok(t.to_dtype(DType::F32)?)
+    t.to_dtype(DType::F32)
 }
 
 #[derive(Clone, Debug)]
@@ -35,7 +35,7 @@ struct Linear {
 
 impl Linear {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        Ok(x.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)?)
+        x.matmul(&self.weight.t()?)?.broadcast_add(&self.bias)
     }
 }
 
@@ -159,7 +159,7 @@ impl Policy {
     pub fn mode(&self, obs: &Tensor) -> Result<Tensor> {
         let h = self.trunk.forward(obs)?;
         let mean = self.mean.forward(&h)?;
-        Ok(mean.tanh()?.broadcast_mul(&self.scale)?.broadcast_add(&self.bias)?)
+        mean.tanh()?.broadcast_mul(&self.scale)?.broadcast_add(&self.bias)
     }
 }
 

@@ -13,8 +13,10 @@ use proto::nets::{NetSpec, QRole, TanhGaussian, TwinQ, io};
 use proto::wire::{self, Body};
 
 /// Every target by name, as `cargo fuzz` and the corpus replay know them.
-/// Each returns whether its input was accepted whole (a seed must be; a mutation rarely is).
-pub const TARGETS: [(&str, fn(&[u8]) -> bool); 5] =
+/// A target: whether its input was accepted whole (a seed must be; a mutation rarely is).
+pub type Target = fn(&[u8]) -> bool;
+
+pub const TARGETS: [(&str, Target); 5] =
     [("frame", frame), ("cluster_model", cluster_model), ("weights", weights), ("dataset", dataset), ("checkpoint", checkpoint)];
 
 /// Dimensions a process would still act on; larger ones are refused by the dims check against
