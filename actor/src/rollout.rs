@@ -92,8 +92,9 @@ impl Rollout {
         let act_dim = actions.len() / self.collectors.len();
         let mut out = Stepped { decisions, act_s: clock.elapsed().as_secs_f64(), ..Stepped::default() };
         for (c, a) in self.collectors.iter_mut().zip(actions.chunks_exact(act_dim.max(1))) {
-            let id = c.env().spec().id.clone();
-            match c.step_or_restart(a).with_context(|| format!("stepping {id}"))? {
+            // The env's name is only formatted on an error: this runs every step.
+            let stepped = c.step_or_restart(a);
+            match stepped.map_err(|e| anyhow::Error::new(e).context(format!("stepping {}", c.env().spec().id)))? {
                 Some((t, end)) => {
                     out.transitions.push(t);
                     out.episodes.extend(end);

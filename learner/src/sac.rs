@@ -371,7 +371,7 @@ mod tests {
         let all = sac.weights();
         let (pv, pw) = vars(&all, &sac.policy_names);
         let (qv, qw) = vars(&all, &sac.q_names);
-        let tw = oracle::from_engine(&all);
+        let tw = oracle::from_engine(&all).unwrap();
         let policy = oracle::Policy::load(spec, &pw).unwrap();
         let q = |w: &oracle::Weights, p: &str| oracle::QNet::load(spec, p, w).unwrap();
         let (q1, q2, q1t, q2t) = (q(&qw, "q1"), q(&qw, "q2"), q(&tw, "q1_target"), q(&tw, "q2_target"));

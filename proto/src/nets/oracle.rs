@@ -13,10 +13,8 @@ type Result<T> = std::result::Result<T, candle_core::Error>;
 pub type Weights = BTreeMap<String, Tensor>;
 
 /// The candle form of engine weights.
-pub fn from_engine(w: &super::Weights) -> Weights {
-    w.iter()
-        .map(|(k, a)| (k.clone(), Tensor::from_slice(&a.data, a.shape.as_slice(), &Device::Cpu).expect("shape matches data")))
-        .collect()
+pub fn from_engine(w: &super::Weights) -> Result<Weights> {
+    w.iter().map(|(k, a)| Ok((k.clone(), Tensor::from_slice(&a.data, a.shape.as_slice(), &Device::Cpu)?))).collect()
 }
 
 fn take(weights: &Weights, name: &str, shape: &[usize]) -> Result<Tensor> {

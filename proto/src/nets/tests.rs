@@ -46,7 +46,7 @@ fn log_prob_matches_the_density_formula() {
     let p = TanhGaussian::from_weights(&spec, &w, true).unwrap();
     let (obs, eps) = ([0.1f32, -0.2, 0.3], [0.5f32, -1.0]);
     let pass = p.forward(obs.to_vec(), 1, eps.to_vec());
-    let (mean, log_std) = oracle::Policy::load(&spec, &oracle::from_engine(&w)).unwrap().gaussian(&t(&obs, 1)).unwrap();
+    let (mean, log_std) = oracle::Policy::load(&spec, &oracle::from_engine(&w).unwrap()).unwrap().gaussian(&t(&obs, 1)).unwrap();
     let (m, ls) = (flat(&mean), flat(&log_std));
     let (scale, shift) = ([2.0f64, 0.5], [0.0f64, 0.5]);
     let mut want = 0.0;
@@ -108,7 +108,7 @@ fn forward_passes_match_candle() {
         let spec = spec(mode);
         let w = weights(&spec, "policy");
         let engine = TanhGaussian::from_weights(&spec, &w, true).unwrap();
-        let reference = oracle::Policy::load(&spec, &oracle::from_engine(&w)).unwrap();
+        let reference = oracle::Policy::load(&spec, &oracle::from_engine(&w).unwrap()).unwrap();
         let mut r = rng(4);
         // Large inputs drive the log-std head into both clamps.
         let obs: Vec<f32> = standard_normal(&mut r, 5 * 3).iter().map(|v| 4.0 * v).collect();
