@@ -69,11 +69,20 @@ pub enum ConfigError {
     NoExpertData(Ratio),
     #[error("valuation {valuation} scores closeness to expert members, but ratio {ratio} has none")]
     NoExpertPart { valuation: Valuation, ratio: Ratio },
+    #[error("{0} must be at least 1")]
+    Zero(&'static str),
 }
 
 impl ClusterConfig {
     /// Checks what must hold before the first rebuild, so a run fails at its start, not there.
     pub fn check(&self, has_expert_data: bool) -> Result<(), ConfigError> {
+        for (name, v) in
+            [("cluster_size", self.size), ("on_policy_degree", self.on_policy_degree), ("kmeans_iters", self.kmeans_iters)]
+        {
+            if v == 0 {
+                return Err(ConfigError::Zero(name));
+            }
+        }
         if matches!(self.valuation, Valuation::ExpertKnn(_)) && self.ratio.expert == 0 {
             return Err(ConfigError::NoExpertPart { valuation: self.valuation, ratio: self.ratio });
         }

@@ -4,6 +4,7 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use clusterer::build::ClusterConfig;
+use clusterer::flags::ClusterArgs;
 use clusterer::linkage::{ClusterCount, Linkage, cluster_count, merge_heights};
 use proto::cluster::kmeans::kmeans;
 use rand::SeedableRng;
@@ -30,33 +31,8 @@ struct ServeArgs {
     /// Join this run (32 hex digits); default: the first learner that answers.
     #[arg(long)]
     run_id: Option<String>,
-    /// on:off:expert mix of the clustering buffer, e.g. 112, 211, 110.
-    #[arg(long, default_value_t = ClusterConfig::default().ratio.to_string())]
-    ratio: String,
-    /// Members of the clustering buffer.
-    #[arg(long, default_value_t = ClusterConfig::default().size)]
-    size: usize,
-    /// The on-policy part is drawn from this many latest transitions.
-    #[arg(long, default_value_t = ClusterConfig::default().on_policy_degree)]
-    on_policy_degree: usize,
-    #[arg(long, value_enum, default_value_t = ClusterConfig::default().linkage)]
-    linkage: Linkage,
-    /// largest-gap:MIN:MAX, threshold:HEIGHT or fixed:N.
-    #[arg(long, default_value_t = ClusterCount::default())]
-    cluster_count: ClusterCount,
-    /// Z-score the buffer before clustering (true/false).
-    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
-    standardize: bool,
-    /// The action block's share of the clustering distance, in (0, 1); unset: its natural share.
-    #[arg(long)]
-    action_weight: Option<clusterer::valuation::ActionWeight>,
-    /// A candidate's value: cluster (its cluster's mean reward), knn:K (its K nearest members'
-    /// mean reward) or expert-knn:K (minus its mean distance to the K nearest expert members).
-    #[arg(long, default_value = "cluster")]
-    valuation: clusterer::valuation::Valuation,
-    /// Global env steps between rebuilds.
-    #[arg(long, default_value_t = clusterer::build::DEFAULT_CLUSTER_EVERY)]
-    cluster_every: u64,
+    #[command(flatten)]
+    cluster: ClusterArgs,
     /// Newest transitions kept for drawing the buffer.
     #[arg(long, default_value_t = 200_000)]
     capacity: usize,
@@ -72,11 +48,7 @@ struct ServeArgs {
 
 fn serve(a: ServeArgs) -> anyhow::Result<()> {
     anyhow::ensure!(!a.connect.is_empty(), "--connect ENDPOINT is required (e.g. tcp/127.0.0.1:7447)");
-    let ratio: clusterer::ratio::Ratio = a.ratio.parse().map_err(|e| anyhow::anyhow!("--ratio: {e}"))?;
-    for (flag, v) in [("--size", a.size as u64), ("--cluster-every", a.cluster_every), ("--capacity", a.capacity as u64)] {
-        anyhow::ensure!(v > 0, "{flag} must be at least 1");
-    }
-    let count = a.cluster_count;
+    anyhow::ensure!(a.capacity > 0, "--capacity must be at least 1");
     let run = match &a.run_id {
         Some(s) => Some(s.parse::<proto::wire::RunId>().map_err(|e| anyhow::anyhow!("--run-id: {e}"))?),
         None => None,
@@ -85,18 +57,8 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
         link: proto::bus::Link::Connect(a.connect),
         zenoh_config: a.zenoh_config,
         run,
-        cluster: clusterer::build::ClusterConfig {
-            size: a.size,
-            ratio,
-            on_policy_degree: a.on_policy_degree,
-            linkage: a.linkage,
-            count,
-            standardize: a.standardize,
-            kmeans_iters: 100,
-            action_weight: a.action_weight,
-            valuation: a.valuation,
-        },
-        cluster_every: a.cluster_every,
+        cluster: a.cluster.over(ClusterConfig::default()),
+        cluster_every: a.cluster.cluster_every_or_default(),
         capacity: a.capacity,
         expert_dataset: a.expert_dataset,
         seed: a.seed,

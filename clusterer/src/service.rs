@@ -6,6 +6,7 @@
 //! η is the reward here because Q would need the critic, which only the learner holds.
 
 use std::net::SocketAddr;
+use std::num::NonZeroU64;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
@@ -16,7 +17,8 @@ use proto::telemetry as tm;
 use proto::wire::{self, Body, Role, RunId};
 use rand::SeedableRng;
 
-use crate::build::{ClusterConfig, Pool, build, draw};
+use crate::build::{ClusterConfig, Pool};
+use crate::rebuild::{Rebuilder, Rebuilt, Schedule};
 
 #[derive(Clone, Debug)]
 pub struct ClustererOptions {
@@ -24,7 +26,7 @@ pub struct ClustererOptions {
     pub zenoh_config: Option<PathBuf>,
     pub run: Option<RunId>,
     pub cluster: ClusterConfig,
-    pub cluster_every: u64,
+    pub cluster_every: NonZeroU64,
     /// Transitions kept for drawing the buffer (the newest).
     pub capacity: usize,
     pub expert_dataset: Option<PathBuf>,
@@ -109,7 +111,8 @@ fn load_expert(path: &std::path::Path) -> anyhow::Result<(usize, usize, Expert)>
 
 pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     tm::serve(opts.metrics)?;
-    anyhow::ensure!(opts.cluster_every > 0 && opts.capacity > 0, "--cluster-every and --capacity must be at least 1");
+    anyhow::ensure!(opts.capacity > 0, "--capacity must be at least 1");
+    let every = opts.cluster_every;
     let expert = opts.expert_dataset.as_deref().map(load_expert).transpose()?;
     if let Some((_, _, e)) = &expert {
         tracing::info!(transitions = e.len(), "expert dataset loaded");
@@ -132,9 +135,18 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     let publisher = Sender::new(&session, run, keys::cluster_model(run));
     let latest = Latest::serve(&session, keys::cluster_model(run))?;
     let _beat = bus::heartbeat(&session, run, Role::Clusterer, 0);
-    let mut rng = rand_pcg::Pcg64::seed_from_u64(opts.seed);
     let mut recent = Recent::new(o + a, opts.capacity);
-    let (mut received, mut next_build, mut version) = (0u64, opts.cluster_every, 0u64);
+    // The on-policy window must be full before the first model, or it would be the warm-up.
+    let min_items = opts.cluster.on_policy_degree.min(opts.capacity);
+    let mut rebuilder = Rebuilder::new(
+        opts.cluster.clone(),
+        Schedule { first: every.get(), every },
+        min_items,
+        0,
+        0,
+        rand_pcg::Pcg64::seed_from_u64(opts.seed),
+    );
+    let mut received = 0u64;
     loop {
         let sample = match transitions.recv_timeout(Duration::from_millis(500)) {
             Ok(Some(s)) => s,
@@ -153,17 +165,15 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
         received += batch.transitions.len() as u64;
         metrics::counter!(tm::CLUSTERER_INGESTED).increment(batch.transitions.len() as u64);
         metrics::gauge!(tm::CLUSTERER_BUFFER).set(buf.len() as f64);
-        // The on-policy window must be full before the first model, or it would be the warm-up.
-        if received < next_build || buf.len() < opts.cluster.on_policy_degree.min(opts.capacity) {
+        if !rebuilder.due(received, buf.len()) {
             continue;
         }
-        next_build = received + opts.cluster_every;
-        let _rebuild = tracing::debug_span!("rebuild", version = version + 1, env_steps = received).entered();
+        let _rebuild = tracing::debug_span!("rebuild", version = rebuilder.version() + 1, env_steps = received).entered();
         let clock = Instant::now();
-        let members = draw(&opts.cluster, o + a, buf, expert.as_ref().map(|(_, _, e)| e as &dyn Pool), &mut rng)?;
-        version += 1;
-        let eta = members.rewards.clone();
-        let (model, stats) = build(&opts.cluster, &members, &eta, o, version, received, &mut rng)?;
+        let expert = expert.as_ref().map(|(_, _, e)| e as &dyn Pool);
+        // η is the reward here: the service has no critic.
+        let Rebuilt { model, stats } = rebuilder.rebuild(received, (o, a), buf, expert, |m, _| Ok(m.rewards.clone()))?;
+        let version = model.version;
         let took = clock.elapsed().as_secs_f64();
         metrics::histogram!(tm::CLUSTERER_REBUILD).record(took);
         metrics::gauge!(tm::CLUSTERER_CLUSTERS).set(stats.n_clusters as f64);

@@ -33,7 +33,14 @@ fn refused(args: &[&str]) -> String {
 
 #[test]
 fn bad_flags_are_refused_by_name() {
-    for (flag, value) in [("--size", "0"), ("--cluster-every", "0"), ("--capacity", "0"), ("--action-weight", "1.2")] {
+    for (flag, value) in [
+        ("--cluster-size", "0"),
+        ("--on-policy-degree", "0"),
+        ("--cluster-every", "0"),
+        ("--capacity", "0"),
+        ("--action-weight", "1.2"),
+        ("--ratio", "1x2"),
+    ] {
         let err = refused(&[flag, value]);
         let named = flag.trim_start_matches("--").replace('-', "_");
         assert!(err.contains(flag) || err.contains(&named), "{flag} {value}: {err}");

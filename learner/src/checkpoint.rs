@@ -29,10 +29,14 @@ pub struct LoopState {
     pub wall_s: f64,
     pub log_alpha: f64,
     pub adam_steps: [u64; 3],
-    pub explore_rng: Rng64,
+    /// The local training env's exploration stream and state; absent in a distributed
+    /// learner's checkpoint (its actors hold theirs).
+    #[serde(default)]
+    pub explore_rng: Option<Rng64>,
     pub sample_rng: Rng64,
     pub update_rng: Rng64,
-    pub collector: actor::collect::CollectorState,
+    #[serde(default)]
+    pub collector: Option<actor::collect::CollectorState>,
     pub replay_head: usize,
     pub replay_inserted: u64,
     pub last_return: Option<f64>,

@@ -228,49 +228,14 @@ struct HyperFlags {
     #[command(flatten)]
     #[serde(flatten)]
     select: actor::select::SelectArgs,
-    /// Env steps between cluster rebuilds.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    cluster_every: Option<u64>,
-    /// Members of the clustering buffer.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    cluster_size: Option<usize>,
-    /// on:off:expert mix of the clustering buffer, e.g. 112, 211, 110.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    ratio: Option<String>,
-    /// The on-policy part is drawn from this many latest transitions.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    on_policy_degree: Option<usize>,
-    #[arg(long, value_enum)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    linkage: Option<clusterer::linkage::Linkage>,
-    /// largest-gap:MIN:MAX, threshold:HEIGHT or fixed:N.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    cluster_count: Option<String>,
-    /// Z-score the clustering buffer before clustering.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    standardize: Option<bool>,
+    #[command(flatten)]
+    #[serde(flatten)]
+    cluster: clusterer::flags::ClusterArgs,
     /// Assessment value of buffer members: reward, q, target-q, advantage (Q less its mean over
     /// policy samples at the state) or expert (1 for expert members, 0 otherwise).
     #[arg(long, value_enum)]
     #[serde(skip_serializing_if = "Option::is_none")]
     eta: Option<learner::config::Eta>,
-    /// The action block's share of the clustering distance, in (0, 1) (e.g. 0.5); unset: its
-    /// natural share after z-scoring.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    action_weight: Option<f32>,
-    /// A candidate's value: cluster (its cluster's mean η, the paper), knn:K (the mean η of
-    /// its K nearest clustering-buffer members) or expert-knn:K (minus its mean distance to the
-    /// K nearest expert members).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    valuation: Option<String>,
     /// Expert demonstrations: a Minari dataset folder, or a Minari / D4RL HDF5 file.
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -25,7 +25,7 @@ use zenoh::Wait;
 
 use crate::config::TrainConfig;
 use crate::sac::Sac;
-use crate::train::{Incoming, Remote, Summary, Trainer};
+use crate::train::{ExperienceSource, Incoming, Remote, Summary, Trainer, WeightPublisher};
 
 /// How the learner joins the network.
 #[derive(Clone, Debug)]
@@ -76,7 +76,16 @@ pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions
     let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
     let _span = tracing::info_span!("learner", run = %run).entered();
     tracing::info!(link = ?opts.link, "learner session open");
-    let mut trainer = Trainer::new(cfg.clone(), out, resume)?;
+    let spec_cfg = cfg.clone();
+    let mut trainer = Trainer::remote(cfg, out, resume, |sac, critic_updates| {
+        let mut remote = Zenoh::new(&session, run, &spec_cfg, sac.spec().clone(), opts.publish_every)?;
+        // A resumed learner serves its checkpointed policy at once, so actors need not wait
+        // for the next publication.
+        if critic_updates > 0 {
+            remote.publish(sac, critic_updates)?;
+        }
+        Ok(Box::new(remote) as Box<dyn Remote>)
+    })?;
     if resume {
         tracing::info!(
             step = trainer.step(),
@@ -85,15 +94,6 @@ pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions
             "resumed from the checkpoint"
         );
     }
-    let spec = trainer.sac().spec().clone();
-    let remote = Zenoh::new(&session, run, &cfg, spec, opts.publish_every)?;
-    // A resumed learner serves its checkpointed policy at once, so actors need not wait for
-    // the next publication.
-    let mut remote = remote;
-    if trainer.critic_updates() > 0 {
-        remote.publish(trainer.sac(), trainer.critic_updates())?;
-    }
-    trainer.set_remote(Box::new(remote));
     let summary = trainer.run(stop)?;
     let _ = session.close().wait();
     Ok(summary)
@@ -188,7 +188,7 @@ impl Zenoh {
     }
 }
 
-impl Remote for Zenoh {
+impl ExperienceSource for Zenoh {
     fn receive(&mut self) -> anyhow::Result<Option<Incoming>> {
         let since = *self.waiting_since.get_or_insert_with(Instant::now);
         let sample = match self.transitions.recv_timeout(Duration::from_millis(100)) {
@@ -218,14 +218,6 @@ impl Remote for Zenoh {
         Ok(Some(Incoming { actor_id: batch.actor_id, seq: batch.seq, transitions: batch.transitions, episodes }))
     }
 
-    fn updated(&mut self, sac: &Sac, critic_updates: u64, _step: u64) -> anyhow::Result<()> {
-        ::metrics::counter!(tm::LEARNER_UPDATES).absolute(critic_updates);
-        if self.version == 0 || critic_updates % self.publish_every == 0 {
-            self.publish(sac, critic_updates)?;
-        }
-        Ok(())
-    }
-
     fn consumed(&mut self, batch: &Incoming, step: u64, _critic_updates: u64) -> anyhow::Result<()> {
         ::metrics::counter!(tm::LEARNER_ENV_STEPS).absolute(step);
         let (run, session) = (self.run, &self.session);
@@ -233,6 +225,16 @@ impl Remote for Zenoh {
         let ack = Body::Ack(Ack { actor_id: batch.actor_id, seq: batch.seq, learner_steps: step, policy_version: self.version });
         if let Err(e) = sender.send(&ack) {
             tracing::warn!(actor = batch.actor_id, "cannot acknowledge: {e}");
+        }
+        Ok(())
+    }
+}
+
+impl WeightPublisher for Zenoh {
+    fn updated(&mut self, sac: &Sac, critic_updates: u64, _step: u64) -> anyhow::Result<()> {
+        ::metrics::counter!(tm::LEARNER_UPDATES).absolute(critic_updates);
+        if self.version == 0 || critic_updates % self.publish_every == 0 {
+            self.publish(sac, critic_updates)?;
         }
         Ok(())
     }

@@ -3,6 +3,7 @@
 //! in this process) or from a [`Remote`] (the distributed learner, [`crate::serve`]); the
 //! schedule of updates, evaluations, logs and checkpoints is the same code for both.
 
+use std::num::NonZeroU64;
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -17,6 +18,7 @@ use actor::explore::{Decision, Explorer, STREAM_EXPLORE, STREAM_SELECT};
 use actor::informed::ReturnCorrelation;
 use actor::rollout::Rollout;
 use actor::select::Exploration;
+use clusterer::rebuild::{Rebuilder, Schedule};
 use proto::cluster::{ClusterModel, Source};
 
 use crate::checkpoint::{self, FORMAT_VERSION, LoopState};
@@ -37,17 +39,44 @@ pub struct Incoming {
     pub episodes: Vec<EpisodeEnd>,
 }
 
-/// The distributed learner's source of experience and sink of weights.
-pub trait Remote {
+/// Experience from elsewhere (the actors, over Zenoh in [`crate::serve`]).
+pub trait ExperienceSource {
     /// The next batch, or `None` after a short wait without one (the loop then checks for a
     /// stop signal and asks again).
     fn receive(&mut self) -> anyhow::Result<Option<Incoming>>;
+    /// The batch has been inserted and trained on: its sender may send more.
+    fn consumed(&mut self, batch: &Incoming, step: u64, critic_updates: u64) -> anyhow::Result<()>;
+}
+
+/// Where the trained policy goes when experience comes from elsewhere.
+pub trait WeightPublisher {
     /// Called after every update round: publishes the weights when they are due.
     fn updated(&mut self, sac: &Sac, critic_updates: u64, step: u64) -> anyhow::Result<()>;
-    /// The batch has been inserted and trained on: the actor may send more.
-    fn consumed(&mut self, batch: &Incoming, step: u64, critic_updates: u64) -> anyhow::Result<()>;
     /// After each evaluation.
     fn evaluated(&mut self, _mean: f64) {}
+}
+
+/// A remote source is also its publisher: over Zenoh an acknowledgement carries the policy
+/// version it was trained against, so the two share state.
+pub trait Remote: ExperienceSource + WeightPublisher {}
+impl<T: ExperienceSource + WeightPublisher> Remote for T {}
+
+type Connect<'a> = Box<dyn FnOnce(&Sac, u64) -> anyhow::Result<Box<dyn Remote>> + 'a>;
+
+/// A run's source while the trainer is being built (the remote one needs the networks first).
+enum Pending<'a> {
+    Local(Collector),
+    Remote(Connect<'a>),
+}
+
+/// Where a run's experience comes from.
+enum Experience {
+    /// The trainer's own env, stepped with the live networks (so nothing is published), and
+    /// how its actions are chosen: the distributed actor's code, with one env, the run's seed
+    /// and actor 0's streams.
+    Local(Rollout),
+    /// Actors elsewhere. The trainer then holds no training env of its own.
+    Remote(Box<dyn Remote>),
 }
 
 /// How a run ended.
@@ -88,10 +117,8 @@ pub struct Trainer {
     out: PathBuf,
     sac: Sac,
     replay: ReplayBuffer,
-    /// The training env and how its actions are chosen: the distributed actor's code, with
-    /// one env, the run's seed and actor 0's streams.
-    rollout: Rollout,
-    /// None where the env is exclusive: evaluation then borrows the collector's.
+    experience: Experience,
+    /// None where the env is exclusive and local: evaluation then borrows the collector's.
     eval_env: Option<Box<dyn env::Env>>,
     sample_rng: Rng64,
     update_rng: Rng64,
@@ -105,18 +132,38 @@ pub struct Trainer {
     last_actor: ActorStats,
     log: RunLog,
     selective: Option<Selective>,
-    remote: Option<Box<dyn Remote>>,
     /// The expert data as a buffer of its own, for `expert_mix` minibatches.
     expert_replay: Option<ReplayBuffer>,
     _lock: crate::lock::RunLock,
+}
+
+/// η from the critics: min(Q1, Q2) of each member, or its advantage over the policy's own
+/// actions at the member's state (`ADVANTAGE_SAMPLES` of them).
+fn critic_values(sac: &Sac, members: &clusterer::build::Members, (o, a): (usize, usize), eta: Eta, rng: &mut Rng64) -> Vec<f32> {
+    let n = members.rewards.len();
+    let (mut obs, mut act) = (Vec::with_capacity(n * o), Vec::with_capacity(n * a));
+    for row in members.rows.chunks_exact(o + a) {
+        obs.extend_from_slice(&row[..o]);
+        act.extend_from_slice(&row[o..]);
+    }
+    let mut q = sac.q_min(&obs, &act, n, eta == Eta::TargetQ);
+    if eta == Eta::Advantage {
+        let k = ADVANTAGE_SAMPLES;
+        let rows: Vec<f32> = obs.chunks_exact(o).flat_map(|r| (0..k).flat_map(move |_| r.iter().copied())).collect();
+        let sampled = sac.sample_actions(rows.clone(), n * k, rng);
+        let baseline = sac.q_min(&rows, &sampled, n * k, false);
+        for (qi, b) in q.iter_mut().zip(baseline.chunks_exact(k)) {
+            *qi -= (b.iter().map(|&v| v as f64).sum::<f64>() / k as f64) as f32;
+        }
+    }
+    q
 }
 
 /// The state selective sampling adds to a run.
 struct Selective {
     expert: Option<crate::replay::ExpertPool>,
     model: Option<ClusterModel>,
-    version: u64,
-    cluster_rng: Rng64,
+    rebuilder: Rebuilder<Rng64>,
     last_build: Option<clusterer::build::BuildStats>,
     // Since the last `selection.csv` row:
     selections: u64,
@@ -140,23 +187,55 @@ const RETURN_WINDOW: usize = 5000;
 const ADVANTAGE_SAMPLES: usize = 8;
 
 impl Trainer {
-    /// A new run in `out`, or — with `resume` — the run saved there.
+    /// A new run in `out` that steps its own env, or — with `resume` — the run saved there.
     pub fn new(cfg: TrainConfig, out: &Path, resume: bool) -> anyhow::Result<Self> {
+        Self::build(cfg, out, resume, None)
+    }
+
+    /// A run fed by `connect`'s source, called once the networks exist (restored, on resume)
+    /// so it can serve them at once. Selection then happens where the experience is made.
+    pub fn remote(
+        mut cfg: TrainConfig,
+        out: &Path,
+        resume: bool,
+        connect: impl FnOnce(&Sac, u64) -> anyhow::Result<Box<dyn Remote>>,
+    ) -> anyhow::Result<Self> {
+        cfg.exploration = Exploration::Sac;
+        Self::build(cfg, out, resume, Some(Box::new(connect)))
+    }
+
+    fn build(cfg: TrainConfig, out: &Path, resume: bool, connect: Option<Connect<'_>>) -> anyhow::Result<Self> {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         // Before anything in `out` is read or truncated.
         let lock = crate::lock::RunLock::acquire(out)?;
         proto::nets::kernel::init_threads(cfg.threads);
-        let train_env = env::make_with(&cfg.env, &cfg.env_config)?;
-        let spec = NetSpec::for_env(train_env.spec(), cfg.hidden.clone(), cfg.log_std);
+        // A remote run's one env is for evaluation; a local run's is for training (evaluation
+        // gets a second unless the env is exclusive, like a simulator connection).
+        let first_env = env::make_with(&cfg.env, &cfg.env_config)?;
+        let spec = NetSpec::for_env(first_env.spec(), cfg.hidden.clone(), cfg.log_std);
         let hyper = cfg.sac_hyper();
         let mut sac = Sac::new(spec.clone(), hyper, &mut stream(cfg.seed, STREAM_INIT))?;
         let mut replay = ReplayBuffer::new(spec.obs_dim, spec.act_dim, cfg.buffer_size);
-        let mut collector = Collector::new(train_env, cfg.seed).with_context(|| format!("starting {}", cfg.env))?;
-        let exclusive = collector.env().exclusive();
+        let (mut source, eval_env) = match connect {
+            None => {
+                let collector = Collector::new(first_env, cfg.seed).with_context(|| format!("starting {}", cfg.env))?;
+                let eval_env = match collector.env().exclusive() {
+                    true => None,
+                    false => Some(env::make_with(&cfg.env, &cfg.env_config)?),
+                };
+                (Pending::Local(collector), eval_env)
+            }
+            Some(connect) => (Pending::Remote(connect), Some(first_env)),
+        };
         let mut state = None;
         if resume {
             let s = checkpoint::load(out, &mut sac, &mut replay)?;
-            collector.restore(&s.collector).context("restoring the training env")?;
+            if let Pending::Local(c) = &mut source {
+                let saved = s.collector.as_ref().with_context(|| {
+                    format!("{} was saved by a distributed learner, which has no training env to resume", out.display())
+                })?;
+                c.restore(saved).context("restoring the training env")?;
+            }
             tracing::info!(step = s.step, replay = replay.len(), "resuming from the checkpoint");
             state = Some(s);
         }
@@ -192,11 +271,17 @@ impl Trainer {
             _ => Some(Selective {
                 expert,
                 model: state.as_ref().and_then(|s| s.cluster_model.clone()),
-                version: state.as_ref().map_or(0, |s| s.cluster_version),
-                cluster_rng: state
-                    .as_ref()
-                    .and_then(|s| s.cluster_rng.clone())
-                    .unwrap_or_else(|| stream(cfg.seed, STREAM_CLUSTER)),
+                rebuilder: Rebuilder::new(
+                    cfg.cluster_config()?,
+                    Schedule {
+                        first: cfg.learning_starts,
+                        every: NonZeroU64::new(cfg.cluster_every).context("cluster_every must be at least 1")?,
+                    },
+                    1,
+                    state.as_ref().map_or(0, |s| s.step),
+                    state.as_ref().map_or(0, |s| s.cluster_version),
+                    state.as_ref().and_then(|s| s.cluster_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_CLUSTER)),
+                ),
                 last_build: state.as_ref().and_then(|s| s.cluster_stats.clone()),
                 selections: 0,
                 select_s: 0.0,
@@ -217,23 +302,23 @@ impl Trainer {
         };
         let mut tables = vec![Table::Eval, Table::Episodes, Table::Train];
         tables.extend(selective.as_ref().map(|_| Table::Selection));
-        let mut t = Self {
-            selective,
-            remote: None,
-            expert_replay,
-            _lock: lock,
-            rollout: Rollout::from_parts(
+        let experience = match source {
+            Pending::Local(collector) => Experience::Local(Rollout::from_parts(
                 vec![collector],
                 Explorer::resume(
                     cfg.select_config(),
-                    state.as_ref().map_or_else(|| stream(cfg.seed, STREAM_EXPLORE), |s| s.explore_rng.clone()),
+                    state.as_ref().and_then(|s| s.explore_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_EXPLORE)),
                     state.as_ref().and_then(|s| s.select_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_SELECT)),
                 ),
-            ),
-            eval_env: match exclusive {
-                true => None,
-                false => Some(env::make_with(&cfg.env, &cfg.env_config)?),
-            },
+            )),
+            Pending::Remote(connect) => Experience::Remote(connect(&sac, state.as_ref().map_or(0, |s| s.critic_updates))?),
+        };
+        let mut t = Self {
+            selective,
+            expert_replay,
+            _lock: lock,
+            experience,
+            eval_env,
             sample_rng: stream(cfg.seed, STREAM_SAMPLE),
             update_rng: stream(cfg.seed, STREAM_UPDATE),
             step: 0,
@@ -267,13 +352,6 @@ impl Trainer {
         self.step
     }
 
-    /// Takes experience from `remote` instead of the local env (whose state is still saved in
-    /// checkpoints but never stepped); selection then happens in the actors.
-    pub fn set_remote(&mut self, remote: Box<dyn Remote>) {
-        self.selective = None;
-        self.remote = Some(remote);
-    }
-
     pub fn replay_len(&self) -> usize {
         self.replay.len()
     }
@@ -296,25 +374,28 @@ impl Trainer {
             wall_s,
             log_alpha: self.sac.scalars().log_alpha,
             adam_steps: self.sac.scalars().adam_steps,
-            explore_rng: self.rollout.explorer().streams().0.clone(),
+            explore_rng: self.rollout().map(|r| r.explorer().streams().0.clone()),
             sample_rng: self.sample_rng.clone(),
             update_rng: self.update_rng.clone(),
-            collector: self.collector().save(),
+            collector: self.rollout().map(|r| r.collectors()[0].save()),
             replay_head: self.replay.head(),
             replay_inserted: self.replay.inserted(),
             last_return: self.last_return,
             cluster_model: self.selective.as_ref().and_then(|s| s.model.clone()),
-            cluster_version: self.selective.as_ref().map_or(0, |s| s.version),
-            cluster_rng: self.selective.as_ref().map(|s| s.cluster_rng.clone()),
-            select_rng: self.selective.as_ref().map(|_| self.rollout.explorer().streams().1.clone()),
+            cluster_version: self.selective.as_ref().map_or(0, |s| s.rebuilder.version()),
+            cluster_rng: self.selective.as_ref().map(|s| s.rebuilder.rng().clone()),
+            select_rng: self.selective.as_ref().and(self.rollout()).map(|r| r.explorer().streams().1.clone()),
             cluster_stats: self.selective.as_ref().and_then(|s| s.last_build.clone()),
             select_returns: self.selective.as_ref().map(|s| s.returns.clone()),
             select_margins: self.selective.as_ref().map(|s| s.margins.clone()),
         }
     }
 
-    fn collector(&self) -> &Collector {
-        &self.rollout.collectors()[0]
+    fn rollout(&self) -> Option<&Rollout> {
+        match &self.experience {
+            Experience::Local(r) => Some(r),
+            Experience::Remote(_) => None,
+        }
     }
 
     /// Adds one step's choice to the selection diagnostics.
@@ -342,38 +423,23 @@ impl Trainer {
         }
     }
 
-    /// Rebuilds the cluster model from the replay (paper Algorithm 1, every `cluster_every` steps).
+    /// Rebuilds the cluster model from the replay (paper Algorithm 1) when one is due.
     fn rebuild_clusters(&mut self) -> anyhow::Result<()> {
         let Some(sel) = self.selective.as_mut() else { return Ok(()) };
-        let ccfg = self.cfg.cluster_config()?;
+        if !self.cfg.exploration.uses_clusters() || !sel.rebuilder.due(self.step, self.replay.len()) {
+            return Ok(());
+        }
         let (o, a) = (self.sac.spec().obs_dim, self.sac.spec().act_dim);
         let expert = sel.expert.as_ref().map(|e| e as &dyn clusterer::build::Pool);
-        let members = clusterer::build::draw(&ccfg, o + a, &self.replay, expert, &mut sel.cluster_rng)?;
-        let eta = match self.cfg.eta {
-            Eta::Reward => members.rewards.clone(),
-            Eta::Expert => members.sources.iter().map(|&s| if s == Source::Expert { 1.0 } else { 0.0 }).collect(),
-            Eta::Q | Eta::TargetQ | Eta::Advantage => {
-                let n = members.rewards.len();
-                let (mut obs, mut act) = (Vec::with_capacity(n * o), Vec::with_capacity(n * a));
-                for row in members.rows.chunks_exact(o + a) {
-                    obs.extend_from_slice(&row[..o]);
-                    act.extend_from_slice(&row[o..]);
-                }
-                let mut q = self.sac.q_min(&obs, &act, n, self.cfg.eta == Eta::TargetQ);
-                if self.cfg.eta == Eta::Advantage {
-                    let k = ADVANTAGE_SAMPLES;
-                    let rows: Vec<f32> = obs.chunks_exact(o).flat_map(|r| (0..k).flat_map(move |_| r.iter().copied())).collect();
-                    let sampled = self.sac.sample_actions(rows.clone(), n * k, &mut sel.cluster_rng);
-                    let baseline = self.sac.q_min(&rows, &sampled, n * k, false);
-                    for (qi, b) in q.iter_mut().zip(baseline.chunks_exact(k)) {
-                        *qi -= (b.iter().map(|&v| v as f64).sum::<f64>() / k as f64) as f32;
-                    }
-                }
-                q
-            }
-        };
-        sel.version += 1;
-        let (model, stats) = clusterer::build::build(&ccfg, &members, &eta, o, sel.version, self.step, &mut sel.cluster_rng)?;
+        let (sac, eta) = (&self.sac, self.cfg.eta);
+        let built = sel.rebuilder.rebuild(self.step, (o, a), &self.replay, expert, |members, rng| {
+            Ok(match eta {
+                Eta::Reward => members.rewards.clone(),
+                Eta::Expert => members.sources.iter().map(|&s| if s == Source::Expert { 1.0 } else { 0.0 }).collect(),
+                Eta::Q | Eta::TargetQ | Eta::Advantage => critic_values(sac, members, (o, a), eta, rng),
+            })
+        })?;
+        let stats = built.stats;
         tracing::debug!(
             step = self.step,
             n_clusters = stats.n_clusters,
@@ -388,7 +454,7 @@ impl Trainer {
                 ("cluster/expert_fraction_top5", stats.expert_fraction_top5 as f64),
             ],
         )?;
-        sel.model = Some(model);
+        sel.model = Some(built.model);
         sel.last_build = Some(stats);
         Ok(())
     }
@@ -410,7 +476,7 @@ impl Trainer {
             Cell::Fixed(entropy, 4),
             Cell::F32(b.expert_fraction_top5),
             Cell::Int(sel.fallbacks),
-            Cell::Int(sel.version),
+            Cell::Int(sel.rebuilder.version()),
             Cell::Fixed(one_cluster, 4),
             cell(spread),
             cell(return_corr),
@@ -472,9 +538,12 @@ impl Trainer {
     fn evaluate(&mut self, wall_s: f64) -> anyhow::Result<(f64, f64)> {
         let policy = self.sac.policy();
         let (episodes, seed) = (self.cfg.eval_episodes, self.cfg.seed + EVAL_SEED_OFFSET);
-        let returns = match self.eval_env.as_mut() {
-            Some(env) => actor::eval::evaluate(env.as_mut(), policy, episodes, seed)?,
-            None => self.rollout.collectors_mut()[0].borrow_env(|env| actor::eval::evaluate(env, policy, episodes, seed))??,
+        let returns = match (self.eval_env.as_mut(), &mut self.experience) {
+            (Some(env), _) => actor::eval::evaluate(env.as_mut(), policy, episodes, seed)?,
+            (None, Experience::Local(rollout)) => {
+                rollout.collectors_mut()[0].borrow_env(|env| actor::eval::evaluate(env, policy, episodes, seed))??
+            }
+            (None, Experience::Remote(_)) => unreachable!("a remote run always has its own eval env"),
         };
         let (mean, std) = mean_std(&returns);
         let min = returns.iter().copied().fold(f64::INFINITY, f64::min);
@@ -508,18 +577,15 @@ impl Trainer {
     /// One step of the local env: warm-up or exploration action, with a cluster rebuild first
     /// when one is due.
     fn local_step(&mut self) -> anyhow::Result<Incoming> {
-        // A model is built as learning starts, then every `cluster_every` steps (checked only
-        // where clusters are used: plain SAC may leave `cluster_every` at 0).
-        let uses = self.cfg.exploration.uses_clusters() && self.step >= self.cfg.learning_starts;
-        if uses && (self.step == self.cfg.learning_starts || self.step % self.cfg.cluster_every == 0) && !self.replay.is_empty() {
-            self.rebuild_clusters()?;
-        }
+        // A model is built as learning starts, then every `cluster_every` steps.
+        self.rebuild_clusters()?;
         // Uniform actions until learning starts, then the policy (and the selection).
         let learning = self.step >= self.cfg.learning_starts;
         let policy = learning.then(|| self.sac.policy());
         let critic = (self.cfg.exploration == Exploration::ArgmaxQ).then(|| self.sac.critics());
         let model = self.selective.as_ref().and_then(|s| s.model.as_ref());
-        let stepped = self.rollout.step(policy, model, critic)?;
+        let Experience::Local(rollout) = &mut self.experience else { unreachable!("only local runs step an env") };
+        let stepped = rollout.step(policy, model, critic)?;
         if learning {
             for d in &stepped.decisions {
                 self.note_decision(d, stepped.act_s);
@@ -551,12 +617,12 @@ impl Trainer {
                 progress.finish(&format!("interrupted at step {}; checkpoint written", self.step));
                 return Ok(Summary { outcome: Outcome::Interrupted { step: self.step }, step: self.step, final_eval });
             }
-            let incoming = match self.remote.as_mut() {
-                Some(remote) => match remote.receive()? {
+            let incoming = match &mut self.experience {
+                Experience::Remote(remote) => match remote.receive()? {
                     Some(batch) => batch,
                     None => continue,
                 },
-                None => self.local_step()?,
+                Experience::Local(_) => self.local_step()?,
             };
             for transition in &incoming.transitions {
                 if self.step == self.cfg.steps {
@@ -566,7 +632,7 @@ impl Trainer {
                 self.step += 1;
                 if self.step > self.cfg.learning_starts && self.step % self.cfg.update_every == 0 {
                     self.update_round()?;
-                    if let Some(remote) = self.remote.as_mut() {
+                    if let Experience::Remote(remote) = &mut self.experience {
                         remote.updated(&self.sac, self.critic_updates, self.step)?;
                     }
                 }
@@ -580,7 +646,7 @@ impl Trainer {
                 let at_end = self.step == self.cfg.steps;
                 if at_end || (self.cfg.eval_every > 0 && self.step % self.cfg.eval_every == 0) {
                     let eval = self.evaluate(wall(self.wall_offset))?;
-                    if let Some(remote) = self.remote.as_mut() {
+                    if let Experience::Remote(remote) = &mut self.experience {
                         remote.evaluated(eval.0);
                     }
                     final_eval = Some(eval);
@@ -592,7 +658,7 @@ impl Trainer {
             for end in &incoming.episodes {
                 self.log_episode(*end, wall(self.wall_offset))?;
             }
-            if let Some(remote) = self.remote.as_mut() {
+            if let Experience::Remote(remote) = &mut self.experience {
                 remote.consumed(&incoming, self.step, self.critic_updates)?;
             }
             progress.update(self.step, self.last_return, final_eval.map(|e| e.0), steps_per_s);

@@ -88,7 +88,7 @@ fn compare(cfg: TrainConfig, dir: &Path) -> (usize, usize) {
     let logged: Vec<(f64, f64, f64)> = rows.iter().map(|r| (r[0], r[2], r[3])).collect();
     assert_eq!(logged, ends, "episode ends (step, return, length)");
     // The actor's streams end where the trainer's did.
-    assert_eq!(rollout.explorer().streams().0, &state.explore_rng);
+    assert_eq!(Some(rollout.explorer().streams().0), state.explore_rng.as_ref());
     (terminations, truncations)
 }
 

@@ -21,9 +21,32 @@ pub fn bin(name: &str) -> PathBuf {
     path
 }
 
-/// A TCP port nothing listens on right now.
+/// A TCP port nothing listens on right now, below the kernel's ephemeral range.
+///
+/// Why not `bind(0)`: that hands out an ephemeral port, and between our release and the child's
+/// bind any outgoing connection (another test's zenoh client) may take it as its source port
+/// — CI saw "Address already in use" that way. Ports below the ephemeral range are never picked
+/// for outgoing connections, and the counter keeps this process from handing one out twice.
 pub fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0").and_then(|l| l.local_addr()).map(|a| a.port()).expect("a free port")
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static NEXT: AtomicU32 = AtomicU32::new(0);
+    let ephemeral_low = std::fs::read_to_string("/proc/sys/net/ipv4/ip_local_port_range")
+        .ok()
+        .and_then(|s| s.split_whitespace().next().and_then(|w| w.parse::<u32>().ok()))
+        .unwrap_or(32768);
+    let (low, high) = (10_000u32, ephemeral_low.max(12_000));
+    let span = high - low;
+    // Different test binaries run at once; start each at its own place in the range.
+    let start = (std::process::id().wrapping_mul(7919)) % span;
+    for _ in 0..span {
+        let port = low + (start + NEXT.fetch_add(1, Ordering::Relaxed)) % span;
+        let port = port as u16;
+        let open = |host: &str| std::net::TcpListener::bind((host, port)).is_ok();
+        if open("127.0.0.1") && open("0.0.0.0") {
+            return port;
+        }
+    }
+    panic!("no free TCP port in {low}..{high}")
 }
 
 /// One started process; killed (SIGKILL) when dropped.

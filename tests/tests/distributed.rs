@@ -177,7 +177,7 @@ fn actors_fall_back_without_the_clusterer_and_use_it_again_when_it_returns() {
     let dir = scratch("clusterer");
     let net = Net::new();
     let l = learner(&dir, &net, &dir.join("run"), &[&["--steps", "100000000"], FAST].concat());
-    let small = ["--cluster-every", "500", "--size", "1024", "--on-policy-degree", "512"];
+    let small = ["--cluster-every", "500", "--cluster-size", "1024", "--on-policy-degree", "512"];
     let mut c = clusterer(&dir, "clusterer", &net, &small);
     let a = actor(&dir, "actor", &net, 1, &["--exploration", "softmax", "--model-timeout", "2"]);
     const USING: &str = "selective sampling with the clusterer's model";
@@ -204,7 +204,8 @@ fn an_actor_of_another_env_that_speaks_first_does_not_lock_out_the_real_ones() {
     let dir = scratch("stranger");
     let net = Net::new();
     let l = learner(&dir, &net, &dir.join("run"), &[&["--steps", "100000000"], FAST].concat());
-    let c = clusterer(&dir, "clusterer", &net, &["--cluster-every", "500", "--size", "1024", "--on-policy-degree", "512"]);
+    let c =
+        clusterer(&dir, "clusterer", &net, &["--cluster-every", "500", "--cluster-size", "1024", "--on-policy-degree", "512"]);
     if !wait_until(Duration::from_secs(30), || c.log_count("clusterer joined") >= 1) {
         fail("the clusterer did not join", &[&l, &c]);
     }
@@ -285,7 +286,7 @@ fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted(
         &dir,
         "clusterer",
         &net,
-        &["--cluster-every", "500", "--size", "1024", "--on-policy-degree", "512", "--metrics", &cm],
+        &["--cluster-every", "500", "--cluster-size", "1024", "--on-policy-degree", "512", "--metrics", &cm],
     );
     let mut a = actor(&dir, "actor", &net, 1, &["--exploration", "softmax", "--metrics", &am]);
     if !wait_until(Duration::from_secs(60), || learner_metric(&net, "ss_learner_weights_published_total") >= 1.0) {
@@ -452,7 +453,7 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
             "110",
             "--cluster-every",
             "300",
-            "--size",
+            "--cluster-size",
             "512",
             "--on-policy-degree",
             "256",

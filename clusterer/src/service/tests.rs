@@ -18,7 +18,7 @@ fn recent_keeps_the_newest_and_numbers_them_oldest_first() {
     assert_eq!(row(&p, 0), (vec![2.0, 2.5, -2.0], 20.0));
     assert_eq!(row(&p, 3), (vec![5.0, 5.5, -5.0], 50.0));
     // So the on-policy window (the last `degree` indices) is the newest transitions.
-    let members = draw(
+    let members = crate::build::draw(
         &ClusterConfig { size: 8, ratio: "100".parse().unwrap(), on_policy_degree: 1, ..ClusterConfig::default() },
         3,
         &p,
