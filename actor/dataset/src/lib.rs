@@ -10,6 +10,8 @@ use std::path::{Path, PathBuf};
 
 use proto::BoxSpace;
 
+mod isolate;
+
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     #[error("{file}: {what}")]
@@ -20,10 +22,13 @@ pub enum DatasetError {
     Hdf5 { file: PathBuf, source: hdf5::Error },
     #[error("{file}: {source}")]
     Io { file: PathBuf, source: std::io::Error },
+    /// The child that read the file failed; its message names the file.
+    #[error("{0}")]
+    Reader(String),
 }
 
 /// One episode: `observations` has one row more than `actions` (the final observation).
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Episode {
     pub observations: Vec<f64>,
     pub actions: Vec<f32>,
@@ -47,7 +52,7 @@ impl Episode {
     }
 }
 
-#[derive(Clone, Debug, PartialEq)]
+#[derive(Clone, Debug, PartialEq, serde::Serialize, serde::Deserialize)]
 pub struct Dataset {
     pub obs_dim: usize,
     pub act_dim: usize,
@@ -86,7 +91,17 @@ impl Dataset {
     }
 
     /// Loads a Minari dataset folder (or its `main_data.hdf5`) or a D4RL-style HDF5 file.
+    ///
+    /// The file is read in a forked child: libhdf5 itself can crash on a malformed file (fuzzing
+    /// found a segfault in `H5Dopen2` of Debian's 1.10.8), and a bad dataset must be an error
+    /// naming the file, not the end of a run that has a replay and checkpoints to lose.
     pub fn load(path: &Path) -> Result<Self, DatasetError> {
+        isolate::load(path)
+    }
+
+    /// [`Dataset::load`] in this process: faster, but a file that crashes libhdf5 crashes the
+    /// caller too (what a fuzzer wants to see).
+    pub fn load_in_process(path: &Path) -> Result<Self, DatasetError> {
         let file = if path.is_dir() { path.join("data/main_data.hdf5") } else { path.to_path_buf() };
         if !file.is_file() {
             return Err(DatasetError::Format { file, what: "no such file (expected a Minari folder or an HDF5 file)".into() });

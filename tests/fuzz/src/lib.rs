@@ -121,7 +121,7 @@ pub fn dataset(data: &[u8]) -> bool {
     if std::fs::write(&path, data).is_err() {
         return false;
     }
-    match actor::dataset::Dataset::load(&path) {
+    match actor::dataset::Dataset::load_in_process(&path) {
         Ok(d) => {
             let _ = d.transitions();
             d.check_dims(&path, 11, 3).is_ok()
@@ -178,8 +178,8 @@ pub fn checkpoint(data: &[u8]) -> bool {
         if c.is_none() {
             *c = actor::env::make("hopper-v3").ok().and_then(|e| actor::collect::Collector::new(e, 0).ok());
         }
-        let Some(collector) = c.as_mut() else { return false };
-        if collector.restore(&state.collector).is_err() {
+        let (Some(collector), Some(saved)) = (c.as_mut(), state.collector.as_ref()) else { return false };
+        if collector.restore(saved).is_err() {
             return false;
         }
         // The restored episode goes on as a resumed run's would.

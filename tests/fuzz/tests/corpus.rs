@@ -232,3 +232,31 @@ mod seeds {
         TanhGaussian::init(&fuzz::small_spec(), &mut actor::explore::stream(9, 9)).unwrap()
     }
 }
+
+/// The inputs that crash libhdf5 itself: `--expert-dataset` reads in a child, so each is an
+/// error that names the file, and this process lives on.
+#[test]
+fn files_that_crash_libhdf5_are_errors_that_name_the_file() {
+    let crashes = Path::new(env!("CARGO_MANIFEST_DIR")).join("libhdf5-crashes");
+    let mut seen = 0;
+    let scratch = std::env::temp_dir().join(format!("ss-libhdf5-crash-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch).unwrap();
+    for entry in std::fs::read_dir(&crashes).unwrap() {
+        let input = entry.unwrap().path();
+        if !input.file_name().is_some_and(|n| n.to_string_lossy().starts_with("crash-")) {
+            continue;
+        }
+        let file = scratch.join("main_data.hdf5");
+        std::fs::copy(&input, &file).unwrap();
+        let err = actor::dataset::Dataset::load(&file).expect_err("a crashing file was accepted").to_string();
+        assert!(err.contains(&file.display().to_string()) && err.contains("crashed"), "{}: {err}", input.display());
+        seen += 1;
+    }
+    assert!(seen > 0, "no crash- inputs in {}", crashes.display());
+    // And a good file still loads through the child.
+    let good = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../datasets/hopper-v3-expert");
+    let data = actor::dataset::Dataset::load(&good).unwrap_or_else(|e| panic!("{e}"));
+    assert_eq!((data.obs_dim, data.act_dim), (11, 3));
+    assert!(data.total_steps() > 0);
+    let _ = std::fs::remove_dir_all(&scratch);
+}
