@@ -52,6 +52,9 @@ run_one() {
   echo "end: $dir $(tail -n1 "$dir/eval.csv")"
 }
 export -f run_one; export steps bin
-# Stopping the benchmark stops its runs (the learners checkpoint on SIGTERM).
-trap 'pkill -TERM -P $$ || true' TERM INT
-printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} bash -c 'run_one {}'
+# Stopping the benchmark stops its runs: no new run starts, the learners checkpoint on SIGTERM,
+# and their actors go after them.
+printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} bash -c 'run_one {}' &
+runner=$!
+trap 'pkill -KILL -P $runner; kill -KILL $runner; pkill -TERM -f "$bin/learner"; sleep 10; pkill -TERM -f "$bin/actor"; exit 143' TERM INT
+wait $runner

@@ -24,18 +24,23 @@ pub struct UpdateBench {
     pub sample_action_ms: f64,
     /// One critic + one actor update, the cost of an env step at UTD 1 with CleanRL's schedule.
     pub update_pair_ms: f64,
+    /// Update pairs per second (what the learner sustains at UTD 1).
+    pub updates_per_s: f64,
+    /// Picture observations: their side in pixels (the image encoder is in every update).
+    pub image_size: Option<usize>,
     /// Selective sampling's choice (m candidates, classify, K-means into k_a groups, softmax),
-    /// against a 32-cluster model.
-    pub selective_choice_ms: f64,
+    /// against a 32-cluster model. Not timed with pictures (clustering reads the embedding there).
+    pub selective_choice_ms: Option<f64>,
     /// `selective_choice_ms` over the plain per-step cost (sample + update pair).
-    pub selective_overhead: f64,
+    pub selective_overhead: Option<f64>,
     /// GFLOP/s of one 1024³ f32 matmul on the same pool: the practical ceiling of this machine.
     pub matmul_peak_gflops: f64,
     /// GFLOP/s of gemm alone over the update pair's matmuls at their sizes (the list
-    /// `scripts/bench-matmul-torch.py` times in torch): the ceiling at these shapes.
-    pub update_matmul_gflops: f64,
+    /// `scripts/bench-matmul-torch.py` times in torch): the ceiling at these shapes. Vector
+    /// observations only.
+    pub update_matmul_gflops: Option<f64>,
     /// The update pair's useful FLOPs (forward + backward as in `proto::nets`) per second.
-    pub update_gflops: f64,
+    pub update_gflops: Option<f64>,
 }
 
 /// FLOPs of one critic step and one policy step for `spec` at `batch`: the matmuls of
@@ -78,17 +83,43 @@ fn update_matmuls(spec: &NetSpec, batch: usize) -> Vec<(usize, usize, usize)> {
     out
 }
 
+/// GFLOP/s of one 1024³ f32 matmul on the pool.
+fn matmul_peak(
+    _iters: u32,
+    rng: &mut crate::rng::Rng64,
+    time: &dyn Fn(&mut dyn FnMut() -> anyhow::Result<()>) -> anyhow::Result<f64>,
+) -> anyhow::Result<f64> {
+    let n = 1024;
+    let a: Vec<f32> = standard_normal(rng, n * n);
+    let mut c = vec![0.0f32; n * n];
+    let peak_s = time(&mut || {
+        proto::nets::kernel::matmul(&mut c, proto::nets::kernel::View::rows(&a, n, n), proto::nets::kernel::View::rows(&a, n, n), false);
+        Ok(())
+    })? / 1e3;
+    Ok(2.0 * (n * n * n) as f64 / peak_s / 1e9)
+}
+
 pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench> {
     proto::nets::kernel::init_threads(cfg.threads);
-    let env = actor::env::make(&cfg.env)?;
-    let spec = NetSpec::for_env(env.spec(), cfg.hidden.clone(), cfg.log_std);
+    let env = actor::env::make_with(&cfg.env, &cfg.env_config)?;
+    let mut spec = NetSpec::for_env(env.spec(), cfg.hidden.clone(), cfg.log_std);
+    spec.encoder = env.picture().map(|p| cfg.encoder_spec(p));
+    let pictures = spec.encoder.is_some();
     let hyper = cfg.sac_hyper();
     let mut rng = stream(0, 0);
     let mut sac = Sac::new(spec.clone(), hyper, &mut rng)?;
-    let mut replay = ReplayBuffer::new(spec.obs_dim, spec.act_dim, 10_000);
-    for _ in 0..10_000 {
-        let obs = standard_normal(&mut rng, spec.obs_dim);
-        let next_obs = standard_normal(&mut rng, spec.obs_dim);
+    let stored = if pictures { 2 * cfg.batch_size } else { 10_000 };
+    let mut replay = ReplayBuffer::new(spec.obs_dim, spec.act_dim, stored);
+    let observation = |rng: &mut crate::rng::Rng64| -> Vec<f32> {
+        use rand::Rng;
+        match pictures {
+            true => (0..spec.obs_dim).map(|_| rng.random_range(0..=255u32) as f32).collect(),
+            false => standard_normal(rng, spec.obs_dim),
+        }
+    };
+    for _ in 0..stored {
+        let obs = observation(&mut rng);
+        let next_obs = observation(&mut rng);
         let action: Vec<f32> = standard_normal(&mut rng, spec.act_dim).iter().map(|v| v.tanh()).collect();
         replay.push(&Transition { obs, action, reward: 1.0, next_obs, terminated: false, truncated: false })?;
     }
@@ -110,11 +141,33 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         sac.update_targets();
         Ok(())
     })?;
-    let obs = vec![0.1f32; spec.obs_dim];
+    let obs = batch.obs[..spec.obs_dim].to_vec();
     let sample_action_ms = time(&mut || {
         sac.sample_action(&obs, &mut r2);
         Ok(())
     })?;
+    let update_pair_ms = critic_ms + actor_ms + target_ms;
+    let matmul_peak_gflops = matmul_peak(iters, &mut rng, &time)?;
+    if pictures {
+        return Ok(UpdateBench {
+            env: cfg.env.clone(),
+            hidden: cfg.hidden.clone(),
+            batch_size: cfg.batch_size,
+            threads: rayon::current_num_threads().to_string(),
+            critic_ms,
+            actor_ms,
+            target_ms,
+            sample_action_ms,
+            update_pair_ms,
+            updates_per_s: 1e3 / update_pair_ms,
+            image_size: spec.encoder.as_ref().map(|e| e.height),
+            selective_choice_ms: None,
+            selective_overhead: None,
+            matmul_peak_gflops,
+            update_matmul_gflops: None,
+            update_gflops: None,
+        });
+    }
     // A 32-cluster model over random buffer rows, as a rebuild would make.
     let dim = spec.obs_dim + spec.act_dim;
     let rows = standard_normal(&mut rng, 4096 * dim);
@@ -137,18 +190,6 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         std::hint::black_box(actor::select::choose(&sel, &obs, &cands, spec.act_dim, Some(&model), None, &mut r2));
         Ok(())
     })?;
-    let n = 1024;
-    let a: Vec<f32> = standard_normal(&mut rng, n * n);
-    let mut c = vec![0.0f32; n * n];
-    let peak_s = time(&mut || {
-        proto::nets::kernel::matmul(
-            &mut c,
-            proto::nets::kernel::View::rows(&a, n, n),
-            proto::nets::kernel::View::rows(&a, n, n),
-            false,
-        );
-        Ok(())
-    })? / 1e3;
     let shapes = update_matmuls(&spec, cfg.batch_size);
     let mut mats: Vec<(Vec<f32>, Vec<f32>, Vec<f32>)> = shapes
         .iter()
@@ -166,13 +207,14 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         Ok(())
     })? / 1e3;
     let list_flops = update_flops(&spec, cfg.batch_size);
-    let update_pair_ms = critic_ms + actor_ms + target_ms;
     Ok(UpdateBench {
-        selective_choice_ms,
-        selective_overhead: selective_choice_ms / (update_pair_ms + sample_action_ms),
-        matmul_peak_gflops: 2.0 * (n * n * n) as f64 / peak_s / 1e9,
-        update_matmul_gflops: list_flops / list_s / 1e9,
-        update_gflops: update_flops(&spec, cfg.batch_size) / (update_pair_ms / 1e3) / 1e9,
+        selective_choice_ms: Some(selective_choice_ms),
+        selective_overhead: Some(selective_choice_ms / (update_pair_ms + sample_action_ms)),
+        matmul_peak_gflops,
+        update_matmul_gflops: Some(list_flops / list_s / 1e9),
+        update_gflops: Some(update_flops(&spec, cfg.batch_size) / (update_pair_ms / 1e3) / 1e9),
+        updates_per_s: 1e3 / update_pair_ms,
+        image_size: None,
         env: cfg.env.clone(),
         hidden: cfg.hidden.clone(),
         batch_size: cfg.batch_size,

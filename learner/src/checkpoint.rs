@@ -29,6 +29,9 @@ pub struct LoopState {
     pub wall_s: f64,
     pub log_alpha: f64,
     pub adam_steps: [u64; 3],
+    /// The image encoder's optimiser (picture observations).
+    #[serde(default)]
+    pub encoder_adam_steps: u64,
     /// The local training env's exploration stream and state; absent in a distributed
     /// learner's checkpoint (its actors hold theirs).
     #[serde(default)]
@@ -77,7 +80,7 @@ pub fn save(run: &Path, sac: &Sac, replay: &ReplayBuffer, state: &LoopState) -> 
     check_finite(&weights, "weights.safetensors")?;
     let (opt, _) = sac.optimizer_state();
     check_finite(&opt, "optimizer.safetensors")?;
-    let rep = replay.tensors();
+    let (rep, rep_bytes) = replay.tensors();
 
     let final_dir = dir(run);
     let tmp = run.join("checkpoint.tmp");
@@ -86,7 +89,7 @@ pub fn save(run: &Path, sac: &Sac, replay: &ReplayBuffer, state: &LoopState) -> 
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
     io::save(&weights, &tmp.join("weights.safetensors"))?;
     io::save(&opt, &tmp.join("optimizer.safetensors"))?;
-    io::save(&rep, &tmp.join("replay.safetensors"))?;
+    io::save_mixed(&rep, &rep_bytes, &tmp.join("replay.safetensors"))?;
     std::fs::write(tmp.join("state.json"), serde_json::to_vec_pretty(state)?)?;
     let _ = std::fs::remove_dir_all(&old);
     if final_dir.exists() {
@@ -130,12 +133,13 @@ pub fn load(run: &Path, sac: &mut Sac, replay: &mut ReplayBuffer) -> anyhow::Res
     let w = io::load(&wpath)?;
     let opath = d.join("optimizer.safetensors");
     let o = io::load(&opath)?;
-    let scalars = SacScalars { log_alpha: state.log_alpha, adam_steps: state.adam_steps };
+    let scalars =
+        SacScalars { log_alpha: state.log_alpha, adam_steps: state.adam_steps, encoder_adam_steps: state.encoder_adam_steps };
     sac.restore(&w, &o, scalars).with_context(|| format!("{} / {}", wpath.display(), opath.display()))?;
     let rpath = d.join("replay.safetensors");
-    let r = io::load(&rpath)?;
+    let (r, r_bytes) = io::load_mixed(&rpath)?;
     replay
-        .restore(&r, state.replay_head, state.replay_inserted)
+        .restore(&r, &r_bytes, state.replay_head, state.replay_inserted)
         .with_context(|| format!("{} with {}", rpath.display(), state_path.display()))?;
     Ok(state)
 }

@@ -125,6 +125,24 @@ pub struct TrainConfig {
     /// Simulator's `url`.
     #[serde(default, skip_serializing_if = "actor::env::EnvConfig::is_empty")]
     pub env_config: actor::env::EnvConfig,
+
+    // Picture observations (an env whose observation is a camera image): the image encoder in
+    // front of the networks, SAC-AE / DrQ's architecture by default.
+    /// Filters of every convolution.
+    #[serde(default = "defaults::encoder_filters")]
+    pub encoder_filters: usize,
+    /// 3×3 convolutions, the first with stride 2.
+    #[serde(default = "defaults::encoder_layers")]
+    pub encoder_layers: usize,
+    /// Features the encoder hands to the policy and critic layers.
+    #[serde(default = "defaults::encoder_features")]
+    pub encoder_features: usize,
+    /// Polyak factor of the critics' target encoder.
+    #[serde(default = "defaults::encoder_tau")]
+    pub encoder_tau: f64,
+    /// DrQ's random shift of every training image, in pixels (0: no augmentation).
+    #[serde(default = "defaults::shift")]
+    pub shift: usize,
 }
 
 /// η(x) for a clustering-buffer member.
@@ -172,7 +190,22 @@ mod defaults {
     pub fn on_policy_degree() -> usize {
         ClusterConfig::default().on_policy_degree
     }
-    pub fn linkage() -> Linkage {
+    pub fn encoder_filters() -> usize {
+        32
+    }
+    pub fn encoder_layers() -> usize {
+        4
+    }
+    pub fn encoder_features() -> usize {
+        50
+    }
+    pub fn encoder_tau() -> f64 {
+        0.05
+    }
+    pub fn shift() -> usize {
+        4
+    }
+        pub fn linkage() -> Linkage {
         ClusterConfig::default().linkage
     }
     pub fn yes() -> bool {
@@ -195,6 +228,18 @@ impl TrainConfig {
         })
     }
 
+    /// The image encoder for an env whose observation is `picture`.
+    pub fn encoder_spec(&self, picture: actor::env::Picture) -> proto::nets::EncoderSpec {
+        proto::nets::EncoderSpec {
+            channels: picture.channels,
+            height: picture.height,
+            width: picture.width,
+            filters: self.encoder_filters,
+            layers: self.encoder_layers,
+            features: self.encoder_features,
+        }
+    }
+
     pub fn sac_hyper(&self) -> crate::sac::SacHyper {
         crate::sac::SacHyper {
             gamma: self.gamma,
@@ -203,6 +248,8 @@ impl TrainConfig {
             q_lr: self.q_lr,
             alpha: (!self.autotune).then_some(self.alpha),
             alpha_init: self.alpha,
+            encoder_tau: self.encoder_tau,
+            shift: self.shift,
         }
     }
 
@@ -264,6 +311,11 @@ impl TrainConfig {
             sacfd: false,
             expert_mix: 0.0,
             env_config: Default::default(),
+            encoder_filters: defaults::encoder_filters(),
+            encoder_layers: defaults::encoder_layers(),
+            encoder_features: defaults::encoder_features(),
+            encoder_tau: defaults::encoder_tau(),
+            shift: defaults::shift(),
         };
         match preset {
             Preset::Cleanrl => cleanrl,
@@ -329,6 +381,9 @@ impl TrainConfig {
             ("target_every", self.target_every as u64),
             ("eval_episodes", self.eval_episodes as u64),
             ("log_every", self.log_every),
+            ("encoder_filters", self.encoder_filters as u64),
+            ("encoder_layers", self.encoder_layers as u64),
+            ("encoder_features", self.encoder_features as u64),
         ];
         for (name, v) in positive {
             if v == 0 {
@@ -341,6 +396,7 @@ impl TrainConfig {
         for (name, v, lo, hi) in [
             ("gamma", self.gamma, 0.0, 1.0),
             ("tau", self.tau, 0.0, 1.0),
+            ("encoder_tau", self.encoder_tau, 0.0, 1.0),
             ("policy_lr", self.policy_lr, 0.0, 1.0),
             ("q_lr", self.q_lr, 0.0, 1.0),
         ] {

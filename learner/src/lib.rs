@@ -6,6 +6,7 @@
 
 pub mod adam;
 pub mod aggregate;
+pub mod augment;
 pub mod bench;
 pub mod checkpoint;
 pub mod config;

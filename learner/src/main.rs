@@ -77,6 +77,13 @@ enum Command {
         /// Threads (0: one per core).
         #[arg(long, default_value_t = 0)]
         threads: usize,
+        /// The env's options, as for `train` (e.g. `--env lane-change-v0 --env-config
+        /// observation=image`: the update with the image encoder).
+        #[arg(long, value_name = "KEY=VALUE")]
+        env_config: Vec<actor::env::EnvOption>,
+        /// Minibatch size (default: the preset's).
+        #[arg(long)]
+        batch_size: Option<usize>,
     },
 }
 
@@ -248,6 +255,26 @@ struct HyperFlags {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     expert_mix: Option<f64>,
+    /// Picture observations: filters of every convolution of the image encoder.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    encoder_filters: Option<usize>,
+    /// Picture observations: the encoder's 3×3 convolutions (the first with stride 2).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    encoder_layers: Option<usize>,
+    /// Picture observations: the features the encoder hands to the policy and critics.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    encoder_features: Option<usize>,
+    /// Picture observations: Polyak factor of the critics' target encoder.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    encoder_tau: Option<f64>,
+    /// Picture observations: DrQ's random shift of every training image, in pixels (0: none).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    shift: Option<usize>,
 }
 
 #[derive(Clone, Copy, clap::ValueEnum, Serialize)]
@@ -431,9 +458,11 @@ fn main() -> anyhow::Result<()> {
             print!("{}", learner::aggregate::aggregate(&out, &configs, &budgets, &thresholds, &envs)?);
             Ok(())
         }
-        Command::BenchUpdate { env, preset, iters, threads } => {
+        Command::BenchUpdate { env, preset, iters, threads, env_config, batch_size } => {
             let mut cfg = TrainConfig::preset(preset, &env);
             cfg.threads = threads;
+            cfg.env_config = actor::env::EnvConfig::from_options(&env_config).map_err(anyhow::Error::msg)?;
+            cfg.batch_size = batch_size.unwrap_or(cfg.batch_size);
             let result = learner::bench::bench_update(&cfg, iters)?;
             println!("{}", serde_json::to_string(&result)?);
             Ok(())

@@ -1,6 +1,8 @@
-//! The replay buffer: a ring of transitions in flat `f32` arrays, sampled uniformly.
+//! The replay buffer: a ring of transitions in flat arrays, sampled uniformly. Picture
+//! observations are held as bytes (100k 64×64×3 frames, obs and next obs: 2.5 GB, not 9.8).
 
 use proto::Transition;
+use proto::nets::io::{ByteArray, ByteWeights};
 use proto::nets::{Array, Weights, io};
 use rand::Rng;
 
@@ -27,11 +29,55 @@ pub struct ReplayBuffer {
     head: usize,
     /// Transitions ever inserted.
     inserted: u64,
-    obs: Vec<f32>,
+    obs: Rows,
     action: Vec<f32>,
     reward: Vec<f32>,
-    next_obs: Vec<f32>,
+    next_obs: Rows,
     done: Vec<f32>,
+}
+
+/// Observation rows: `f32`, or one byte per value for pictures (whole numbers 0–255).
+#[derive(Clone, Debug)]
+enum Rows {
+    F32(Vec<f32>),
+    U8(Vec<u8>),
+}
+
+impl Rows {
+    fn fits(&self, v: &[f32]) -> bool {
+        match self {
+            Rows::F32(_) => true,
+            Rows::U8(_) => v.iter().all(|&x| (0.0..=255.0).contains(&x) && x.fract() == 0.0),
+        }
+    }
+
+    fn push(&mut self, v: &[f32]) {
+        match self {
+            Rows::F32(d) => d.extend_from_slice(v),
+            Rows::U8(d) => d.extend(v.iter().map(|&x| x as u8)),
+        }
+    }
+
+    fn write(&mut self, start: usize, v: &[f32]) {
+        match self {
+            Rows::F32(d) => d[start..start + v.len()].copy_from_slice(v),
+            Rows::U8(d) => d[start..start + v.len()].iter_mut().zip(v).for_each(|(b, &x)| *b = x as u8),
+        }
+    }
+
+    fn extend_into(&self, start: usize, len: usize, out: &mut Vec<f32>) {
+        match self {
+            Rows::F32(d) => out.extend_from_slice(&d[start..start + len]),
+            Rows::U8(d) => out.extend(d[start..start + len].iter().map(|&b| f32::from(b))),
+        }
+    }
+
+    fn empty_like(&self) -> Rows {
+        match self {
+            Rows::F32(_) => Rows::F32(Vec::new()),
+            Rows::U8(_) => Rows::U8(Vec::new()),
+        }
+    }
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -40,10 +86,21 @@ pub enum ReplayError {
     Shape { obs: usize, next: usize, act: usize, want_obs: usize, want_act: usize },
     #[error("transition holds a non-finite value")]
     NotFinite,
+    #[error("a picture observation holds a value that is not a whole number in 0–255")]
+    NotPicture,
 }
 
 impl ReplayBuffer {
     pub fn new(obs_dim: usize, act_dim: usize, capacity: usize) -> Self {
+        Self::with_rows(obs_dim, act_dim, capacity, Rows::F32(Vec::new()))
+    }
+
+    /// A buffer for picture observations, held as bytes.
+    pub fn for_pictures(obs_dim: usize, act_dim: usize, capacity: usize) -> Self {
+        Self::with_rows(obs_dim, act_dim, capacity, Rows::U8(Vec::new()))
+    }
+
+    fn with_rows(obs_dim: usize, act_dim: usize, capacity: usize, rows: Rows) -> Self {
         // Grown on demand so a 1M-capacity buffer for a short run costs what it holds.
         Self {
             obs_dim,
@@ -52,10 +109,10 @@ impl ReplayBuffer {
             len: 0,
             head: 0,
             inserted: 0,
-            obs: Vec::new(),
+            next_obs: rows.empty_like(),
+            obs: rows,
             action: Vec::new(),
             reward: Vec::new(),
-            next_obs: Vec::new(),
             done: Vec::new(),
         }
     }
@@ -93,18 +150,21 @@ impl ReplayBuffer {
         if !finite {
             return Err(ReplayError::NotFinite);
         }
+        if !self.obs.fits(&t.obs) || !self.next_obs.fits(&t.next_obs) {
+            return Err(ReplayError::NotPicture);
+        }
         let done = if t.terminated { 1.0 } else { 0.0 };
         if self.len < self.capacity {
-            self.obs.extend_from_slice(&t.obs);
-            self.next_obs.extend_from_slice(&t.next_obs);
+            self.obs.push(&t.obs);
+            self.next_obs.push(&t.next_obs);
             self.action.extend_from_slice(&t.action);
             self.reward.push(t.reward);
             self.done.push(done);
             self.len += 1;
         } else {
             let (i, o, a) = (self.head, self.obs_dim, self.act_dim);
-            self.obs[i * o..(i + 1) * o].copy_from_slice(&t.obs);
-            self.next_obs[i * o..(i + 1) * o].copy_from_slice(&t.next_obs);
+            self.obs.write(i * o, &t.obs);
+            self.next_obs.write(i * o, &t.next_obs);
             self.action[i * a..(i + 1) * a].copy_from_slice(&t.action);
             self.reward[i] = t.reward;
             self.done[i] = done;
@@ -114,22 +174,29 @@ impl ReplayBuffer {
         Ok(())
     }
 
-    /// The stored transitions as `obs`, `action`, `reward`, `next_obs`, `done` (rows in ring order).
-    pub fn tensors(&self) -> Weights {
+    /// The stored transitions as `obs`, `action`, `reward`, `next_obs`, `done` (rows in ring
+    /// order): the `f32` ones, and the observations as bytes where the buffer holds pictures.
+    pub fn tensors(&self) -> (Weights, ByteWeights) {
         let (o, a, n) = (self.obs_dim, self.act_dim, self.len);
         let array = |shape: Vec<usize>, data: &Vec<f32>| Array { shape, data: data.clone() };
-        Weights::from([
-            ("obs".to_string(), array(vec![n, o], &self.obs)),
+        let mut f32s = Weights::from([
             ("action".to_string(), array(vec![n, a], &self.action)),
             ("reward".to_string(), array(vec![n], &self.reward)),
-            ("next_obs".to_string(), array(vec![n, o], &self.next_obs)),
             ("done".to_string(), array(vec![n], &self.done)),
-        ])
+        ]);
+        let mut u8s = ByteWeights::new();
+        for (name, rows) in [("obs", &self.obs), ("next_obs", &self.next_obs)] {
+            match rows {
+                Rows::F32(d) => f32s.insert(name.into(), array(vec![n, o], d)).map(|_| ()),
+                Rows::U8(d) => u8s.insert(name.into(), ByteArray { shape: vec![n, o], data: d.clone() }).map(|_| ()),
+            };
+        }
+        (f32s, u8s)
     }
 
     /// Puts back what [`ReplayBuffer::tensors`] returned, with the ring's `head` and count of
     /// insertions; a buffer that does not fit this one (dims, capacity, head) is refused whole.
-    pub fn restore(&mut self, t: &Weights, head: usize, inserted: u64) -> anyhow::Result<()> {
+    pub fn restore(&mut self, t: &Weights, bytes: &ByteWeights, head: usize, inserted: u64) -> anyhow::Result<()> {
         let n = t.get("reward").map(|r| r.data.len()).ok_or_else(|| anyhow::anyhow!("missing tensor 'reward'"))?;
         anyhow::ensure!(n <= self.capacity, "holds {n} transitions, more than buffer_size {}", self.capacity);
         // The replay fills in order and then wraps, so a head anywhere else is an edited or
@@ -142,13 +209,18 @@ impl ReplayBuffer {
         );
         let (o, a) = (self.obs_dim, self.act_dim);
         let take = |name: &str, shape: &[usize]| -> anyhow::Result<Vec<f32>> { Ok(io::take(t, name, shape, true)?.data.clone()) };
-        let (obs, action, reward, next_obs, done) = (
-            take("obs", &[n, o])?,
-            take("action", &[n, a])?,
-            take("reward", &[n])?,
-            take("next_obs", &[n, o])?,
-            take("done", &[n])?,
-        );
+        let rows = |name: &str| -> anyhow::Result<Rows> {
+            Ok(match &self.obs {
+                Rows::F32(_) => Rows::F32(take(name, &[n, o])?),
+                Rows::U8(_) => {
+                    let b = bytes.get(name).ok_or_else(|| anyhow::anyhow!("missing byte tensor '{name}' (a picture replay)"))?;
+                    anyhow::ensure!(b.shape == [n, o], "tensor '{name}' has shape {:?}, expected {:?}", b.shape, [n, o]);
+                    Rows::U8(b.data.clone())
+                }
+            })
+        };
+        let (obs, action, reward, next_obs, done) =
+            (rows("obs")?, take("action", &[n, a])?, take("reward", &[n])?, rows("next_obs")?, take("done", &[n])?);
         (self.obs, self.action, self.reward, self.next_obs, self.done) = (obs, action, reward, next_obs, done);
         (self.len, self.head, self.inserted) = (n, head, inserted);
         Ok(())
@@ -169,12 +241,19 @@ impl ReplayBuffer {
             }
             out
         };
+        let obs_rows = |src: &Rows| -> Vec<f32> {
+            let mut out = Vec::with_capacity(n * o);
+            for &i in idx {
+                src.extend_into(i * o, o, &mut out);
+            }
+            out
+        };
         Batch {
             len: n,
-            obs: rows(&self.obs, o),
+            obs: obs_rows(&self.obs),
             action: rows(&self.action, a),
             reward: rows(&self.reward, 1),
-            next_obs: rows(&self.next_obs, o),
+            next_obs: obs_rows(&self.next_obs),
             done: rows(&self.done, 1),
         }
     }
@@ -219,7 +298,7 @@ impl clusterer::build::Pool for ReplayBuffer {
 
     fn item(&self, i: usize, out: &mut Vec<f32>) -> f32 {
         let slot = if self.len < self.capacity { i } else { (self.head + i) % self.capacity };
-        out.extend_from_slice(&self.obs[slot * self.obs_dim..(slot + 1) * self.obs_dim]);
+        self.obs.extend_into(slot * self.obs_dim, self.obs_dim, out);
         out.extend_from_slice(&self.action[slot * self.act_dim..(slot + 1) * self.act_dim]);
         self.reward[slot]
     }
@@ -279,5 +358,37 @@ mod tests {
         bad.reward = f32::NAN;
         assert!(matches!(b.push(&bad), Err(ReplayError::NotFinite)));
         assert!(b.is_empty());
+    }
+
+    #[test]
+    fn pictures_are_held_as_bytes_and_come_back_as_they_went_in() {
+        let mut b = ReplayBuffer::for_pictures(3, 1, 4);
+        let pic = |x: f32| Transition {
+            obs: vec![0.0, x, 255.0],
+            action: vec![0.5],
+            reward: x,
+            next_obs: vec![x, 1.0, 2.0],
+            terminated: false,
+            truncated: false,
+        };
+        for x in [7.0, 200.0] {
+            b.push(&pic(x)).unwrap();
+        }
+        let batch = b.gather(&[1, 0]);
+        assert_eq!(batch.obs, vec![0.0, 200.0, 255.0, 0.0, 7.0, 255.0]);
+        assert_eq!(batch.next_obs[..3], [200.0, 1.0, 2.0]);
+        for bad in [256.0, -1.0, 3.5] {
+            let mut t = pic(1.0);
+            t.obs[1] = bad;
+            assert!(matches!(b.push(&t), Err(ReplayError::NotPicture)), "{bad}");
+        }
+        let (f32s, u8s) = b.tensors();
+        assert!(!f32s.contains_key("obs") && u8s["obs"].data == [0, 7, 255, 0, 200, 255]);
+        let mut back = ReplayBuffer::for_pictures(3, 1, 4);
+        back.restore(&f32s, &u8s, b.head(), b.inserted()).unwrap();
+        assert_eq!(back.gather(&[0, 1]).obs, b.gather(&[0, 1]).obs);
+        // A vector replay's checkpoint is not a picture replay's.
+        let mut vector = ReplayBuffer::new(3, 1, 4);
+        assert!(vector.restore(&f32s, &u8s, b.head(), b.inserted()).is_err());
     }
 }

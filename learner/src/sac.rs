@@ -4,7 +4,9 @@
 //! The networks and their backward passes are [`proto::nets`]' (the ones actors run); this
 //! module is the losses, the optimisers and the order of the steps.
 
-use proto::nets::{NetError, NetSpec, QRole, TanhGaussian, TwinQ, Weights, kernel, standard_normal};
+use std::borrow::Cow;
+
+use proto::nets::{Encoder, EncoderPass, NetError, NetSpec, QRole, TanhGaussian, TwinQ, Weights, kernel, pixels_to_input, standard_normal};
 use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamConfig};
@@ -21,6 +23,16 @@ pub struct SacHyper {
     /// `None`: auto-tuned towards entropy `-|A|`, starting at `alpha_init`. `Some(a)`: fixed.
     pub alpha: Option<f64>,
     pub alpha_init: f64,
+    /// Picture observations: the encoder target's Polyak factor (SAC-AE, DrQ: 0.05) and the
+    /// random shift of every training image, in pixels (DrQ: 4; 0 = none).
+    #[serde(default = "default_encoder_tau")]
+    pub encoder_tau: f64,
+    #[serde(default)]
+    pub shift: usize,
+}
+
+fn default_encoder_tau() -> f64 {
+    0.05
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -84,12 +96,24 @@ pub struct SacScalars {
     pub log_alpha: f64,
     /// Adam steps taken by the policy, critic and temperature optimisers.
     pub adam_steps: [u64; 3],
+    /// And by the encoder's (picture observations).
+    #[serde(default)]
+    pub encoder_adam_steps: u64,
+}
+
+/// What picture observations add: the critics' encoder lives in the policy (which reads it
+/// detached); its target copy and optimiser live here.
+struct Pixels {
+    target: Encoder,
+    opt: Adam,
+    names: Vec<String>,
 }
 
 pub struct Sac {
     spec: NetSpec,
     hyper: SacHyper,
     policy: TanhGaussian,
+    pixels: Option<Pixels>,
     q: TwinQ,
     q_target: TwinQ,
     /// Tensor names in the order of `tensors()`, for errors and the optimiser state.
@@ -114,7 +138,16 @@ impl Sac {
     pub fn new(spec: NetSpec, hyper: SacHyper, rng: &mut Rng64) -> Result<Self, UpdateError> {
         let policy = TanhGaussian::init(&spec, rng)?;
         let q = TwinQ::init(&spec, rng)?;
+        let pixels = match (policy.encoder(), &spec.encoder) {
+            (Some(e), Some(es)) => Some(Pixels {
+                target: e.clone(),
+                opt: Adam::new(AdamConfig::with_lr(hyper.q_lr), &sizes(e.tensors())),
+                names: es.parameters().into_iter().map(|(n, _, _)| n).collect(),
+            }),
+            _ => None,
+        };
         Ok(Self {
+            pixels,
             policy_opt: Adam::new(AdamConfig::with_lr(hyper.policy_lr), &sizes(policy.tensors())),
             q_opt: Adam::new(AdamConfig::with_lr(hyper.q_lr), &sizes(q.tensors())),
             alpha_opt: Adam::new(AdamConfig::with_lr(hyper.q_lr), &[1]),
@@ -153,6 +186,9 @@ impl Sac {
         let mut w = self.policy.weights(&self.spec);
         w.extend(self.q.weights(&self.spec, QRole::Online));
         w.extend(self.q_target.weights(&self.spec, QRole::Target));
+        if let Some(px) = &self.pixels {
+            w.extend(px.target.weights_named(proto::nets::conv::TARGET));
+        }
         w
     }
 
@@ -173,6 +209,9 @@ impl Sac {
         let shapes = self.weights();
         moments("policy_opt", &self.policy_opt, &self.policy_names, &shapes, &mut out);
         moments("q_opt", &self.q_opt, &self.q_names, &shapes, &mut out);
+        if let Some(px) = &self.pixels {
+            moments("encoder_opt", &px.opt, &px.names, &shapes, &mut out);
+        }
         for (kind, data) in [("m", &self.alpha_opt.m[0]), ("v", &self.alpha_opt.v[0])] {
             out.insert(format!("alpha_opt.{kind}.log_alpha"), proto::nets::Array { shape: vec![1], data: data.clone() });
         }
@@ -180,7 +219,11 @@ impl Sac {
     }
 
     pub fn scalars(&self) -> SacScalars {
-        SacScalars { log_alpha: self.log_alpha, adam_steps: [self.policy_opt.step, self.q_opt.step, self.alpha_opt.step] }
+        SacScalars {
+            log_alpha: self.log_alpha,
+            adam_steps: [self.policy_opt.step, self.q_opt.step, self.alpha_opt.step],
+            encoder_adam_steps: self.pixels.as_ref().map_or(0, |p| p.opt.step),
+        }
     }
 
     /// Puts back what [`Sac::weights`] and [`Sac::optimizer_state`] returned; every tensor
@@ -189,6 +232,10 @@ impl Sac {
         let policy = TanhGaussian::from_weights(&self.spec, weights, true)?;
         let q = TwinQ::from_weights(&self.spec, weights, QRole::Online, true)?;
         let q_target = TwinQ::from_weights(&self.spec, weights, QRole::Target, true)?;
+        let encoder_target = match &self.spec.encoder {
+            Some(e) => Some(Encoder::from_weights_named(e, weights, proto::nets::conv::TARGET, true)?),
+            None => None,
+        };
         let moments = |prefix: &str, names: &[String], opt: &mut Adam| -> Result<(), NetError> {
             for (i, name) in names.iter().enumerate() {
                 let shape = &weights[name].shape;
@@ -199,6 +246,11 @@ impl Sac {
         };
         moments("policy_opt", &self.policy_names, &mut self.policy_opt)?;
         moments("q_opt", &self.q_names, &mut self.q_opt)?;
+        if let (Some(px), Some(target)) = (self.pixels.as_mut(), encoder_target) {
+            moments("encoder_opt", &px.names, &mut px.opt)?;
+            px.opt.step = scalars.encoder_adam_steps;
+            px.target = target;
+        }
         self.alpha_opt.m[0] = proto::nets::io::take(optimizer, "alpha_opt.m.log_alpha", &[1], true)?.data.clone();
         self.alpha_opt.v[0] = proto::nets::io::take(optimizer, "alpha_opt.v.log_alpha", &[1], true)?.data.clone();
         [self.policy_opt.step, self.q_opt.step, self.alpha_opt.step] = scalars.adam_steps;
@@ -215,8 +267,22 @@ impl Sac {
     fn critic_step(&mut self, batch: &Batch, rng: &mut Rng64) -> Result<CriticStats, UpdateError> {
         let b = batch.len;
         let eps = standard_normal(rng, b * self.spec.act_dim);
-        let next = self.policy.forward(batch.next_obs.clone(), b, eps);
-        let (q1t, q2t) = self.q_target.forward(&batch.next_obs, &next.action, b);
+        // Pictures: the augmented batch through the encoder (kept for its backward pass), the
+        // next pictures through it for the policy (detached) and through its target for Q.
+        let (obs, next_policy, next_target, pass): (Cow<[f32]>, Cow<[f32]>, Cow<[f32]>, Option<EncoderPass>) =
+            match (self.policy.encoder(), &self.pixels) {
+                (Some(enc), Some(px)) => {
+                    let obs_img = self.images(&batch.obs, b, rng);
+                    let next_img = self.images(&batch.next_obs, b, rng);
+                    let pass = enc.forward(&obs_img, b);
+                    let next_policy = enc.forward(&next_img, b).features;
+                    let next_target = px.target.forward(&next_img, b).features;
+                    (Cow::Owned(pass.features.clone()), Cow::Owned(next_policy), Cow::Owned(next_target), Some(pass))
+                }
+                _ => (Cow::Borrowed(&batch.obs[..]), Cow::Borrowed(&batch.next_obs[..]), Cow::Borrowed(&batch.next_obs[..]), None),
+            };
+        let next = self.policy.forward_features(next_policy.into_owned(), b, eps);
+        let (q1t, q2t) = self.q_target.forward(&next_target, &next.action, b);
         let (alpha, gamma) = (self.alpha() as f32, self.hyper.gamma as f32);
         let target: Vec<f32> = (0..b)
             .map(|i| {
@@ -238,12 +304,35 @@ impl Sac {
                 .collect();
             (d, (loss, q_sum))
         };
-        let ((l1, q_sum), (l2, _)) = self.q.forward_backward(&batch.obs, &batch.action, b, regress, &mut grads);
+        let (((l1, q_sum), (l2, _)), d_obs) = match pass {
+            None => (self.q.forward_backward(&obs, &batch.action, b, regress, &mut grads), None),
+            Some(_) => {
+                let (losses, d_obs) = self.q.forward_backward_obs(&obs, &batch.action, b, regress, &mut grads);
+                (losses, Some(d_obs))
+            }
+        };
         let q_loss = ((l1 + l2) / b as f64) as f32;
         if !q_loss.is_finite() {
             return Err(UpdateError::Rejected { what: "critic", reason: format!("loss is {q_loss}") });
         }
+        // The encoder's gradient is checked with the critics' before either steps.
+        let enc_grads = match (self.policy.encoder(), pass, d_obs) {
+            (Some(enc), Some(pass), Some(d_obs)) => {
+                let mut g = enc.zeros_like();
+                enc.backward(&pass, &d_obs, &mut g);
+                Some(g)
+            }
+            _ => None,
+        };
+        if let (Some(g), Some(px)) = (&enc_grads, &self.pixels) {
+            if let Some(i) = g.tensors().position(|t| t.iter().any(|x| !(x.abs() <= G_MAX))) {
+                return Err(UpdateError::Rejected { what: "critic", reason: format!("gradient of {} is not finite or too large", px.names[i]) });
+            }
+        }
         apply("critic", &self.q_names, self.q.tensors_mut(), grads.tensors(), &mut self.q_opt)?;
+        if let (Some(g), Some(px), Some(enc)) = (enc_grads, self.pixels.as_mut(), self.policy.encoder_mut()) {
+            apply("encoder", &px.names, enc.tensors_mut(), g.tensors(), &mut px.opt)?;
+        }
         Ok(CriticStats { q_loss, q_mean: (q_sum / b as f64) as f32 })
     }
 
@@ -255,8 +344,13 @@ impl Sac {
     fn actor_step(&mut self, batch: &Batch, rng: &mut Rng64) -> Result<ActorStats, UpdateError> {
         let (b, a) = (batch.len, self.spec.act_dim);
         let eps = standard_normal(rng, b * a);
-        let pi = self.policy.forward(batch.obs.clone(), b, eps);
-        let (p1, p2) = self.q.forward(&batch.obs, &pi.action, b);
+        // Pictures: the policy and critics read the encoder's features, detached.
+        let obs: Cow<[f32]> = match self.policy.encoder() {
+            Some(enc) => Cow::Owned(enc.forward(&self.images(&batch.obs, b, rng), b).features),
+            None => Cow::Borrowed(&batch.obs[..]),
+        };
+        let pi = self.policy.forward_features(obs.to_vec(), b, eps);
+        let (p1, p2) = self.q.forward(&obs, &pi.action, b);
         let alpha = self.alpha() as f32;
         let (mut loss, mut log_pi_sum) = (0.0f64, 0.0f64);
         let mut d1 = vec![0.0; b];
@@ -295,6 +389,20 @@ impl Sac {
     /// `target ← (1 - tau) target + tau online` for both critics.
     pub fn update_targets(&mut self) {
         self.q_target.polyak(&self.q, self.hyper.tau as f32);
+        if let (Some(px), Some(enc)) = (self.pixels.as_mut(), self.policy.encoder()) {
+            px.target.polyak(enc, self.hyper.encoder_tau as f32);
+        }
+    }
+
+    /// Picture observations as the encoder's training input: channels first in [0, 1], each
+    /// shifted by up to `shift` pixels (DrQ's augmentation).
+    fn images(&self, obs: &[f32], b: usize, rng: &mut Rng64) -> Vec<f32> {
+        let Some(enc) = self.policy.encoder() else { return obs.to_vec() };
+        let mut img = pixels_to_input(enc.spec(), obs, b);
+        if self.hyper.shift > 0 {
+            crate::augment::random_shift(&mut img, enc.spec(), b, self.hyper.shift, rng);
+        }
+        img
     }
 
     /// `m` stochastic actions for one observation (`m × act_dim`): the candidate set.
@@ -309,7 +417,15 @@ impl Sac {
 
     /// min(Q1, Q2) of `n` observation/action rows, from the online critics or the targets.
     pub fn q_min(&self, obs: &[f32], action: &[f32], n: usize, target: bool) -> Vec<f32> {
-        if target { self.q_target.q_min(obs, action, n) } else { self.q.q_min(obs, action, n) }
+        let encoder = match (target, &self.pixels) {
+            (true, Some(px)) => Some(&px.target),
+            _ => self.policy.encoder(),
+        };
+        let features: Cow<[f32]> = match encoder {
+            Some(e) => Cow::Owned(e.encode(obs, n)),
+            None => Cow::Borrowed(obs),
+        };
+        if target { self.q_target.q_min(&features, action, n) } else { self.q.q_min(&features, action, n) }
     }
 
     /// A stochastic action for one observation (exploration).
@@ -333,8 +449,18 @@ mod tests {
             log_std: mode,
             action_low: vec![-1.0, -2.0],
             action_high: vec![1.0, 2.0],
+            encoder: None,
         };
-        let hyper = SacHyper { gamma: 0.99, tau: 0.005, policy_lr: 3e-4, q_lr: 1e-3, alpha: None, alpha_init: 0.5 };
+        let hyper = SacHyper {
+            gamma: 0.99,
+            tau: 0.005,
+            policy_lr: 3e-4,
+            q_lr: 1e-3,
+            alpha: None,
+            alpha_init: 0.5,
+            encoder_tau: 0.05,
+            shift: 0,
+        };
         Sac::new(spec, hyper, &mut stream(3, 0)).unwrap()
     }
 
@@ -440,6 +566,112 @@ mod tests {
             close(&sac.policy_opt.m, &want_p, "policy");
             assert_ne!(sac.policy, before_p);
         }
+    }
+
+    /// Pictures of 9×9×3 through a 2-layer encoder with 5 features.
+    fn pixel_small() -> Sac {
+        let mut sac = small(LogStdMode::TanhRescale);
+        let enc = proto::nets::EncoderSpec { channels: 3, height: 9, width: 9, filters: 4, layers: 2, features: 5 };
+        let spec = NetSpec { obs_dim: enc.input_len(), encoder: Some(enc), ..sac.spec.clone() };
+        sac = Sac::new(spec, sac.hyper.clone(), &mut stream(3, 1)).unwrap();
+        sac
+    }
+
+    fn pixel_batch(rng: &mut Rng64, b: usize, o: usize) -> Batch {
+        let mut bt = batch(rng, b);
+        let pixels = |rng: &mut Rng64| (0..b * o).map(|_| rng.random_range(0..=255u32) as f32).collect::<Vec<f32>>();
+        use rand::Rng;
+        bt.obs = pixels(rng);
+        bt.next_obs = pixels(rng);
+        bt
+    }
+
+    /// The critic step with an encoder in front: candle's autograd on the critic loss, with
+    /// the encoder's features as its input, gives the critics' gradients and the loss's
+    /// gradient at the features; the encoder's backward pass (itself held to candle in
+    /// proto::nets) carries that to the encoder's weights. Our step must give all of them.
+    #[test]
+    fn pixel_critic_gradients_match_candle_through_the_encoder() {
+        let mut sac = pixel_small();
+        let (b, o) = (16, sac.spec.obs_dim);
+        let bt = pixel_batch(&mut stream(8, 8), b, o);
+        let mut r1 = stream(5, 5);
+        let eps_next = standard_normal(&mut r1.clone(), b * 2);
+        let enc = sac.policy.encoder().unwrap().clone();
+        let target = sac.pixels.as_ref().unwrap().target.clone();
+        let img = pixels_to_input(enc.spec(), &bt.obs, b);
+        let next_img = pixels_to_input(enc.spec(), &bt.next_obs, b);
+        let pass = enc.forward(&img, b);
+        let (nf, nft) = (enc.forward(&next_img, b).features, target.forward(&next_img, b).features);
+
+        let dev = Device::Cpu;
+        let f = 5;
+        let t = |v: &[f32], c: usize| Tensor::from_slice(v, (b, c), &dev).unwrap();
+        let all = oracle::from_engine(&sac.weights()).unwrap();
+        let spec = &sac.spec;
+        let qv: Vec<Var> = sac
+            .q_names
+            .iter()
+            .map(|n| Var::from_tensor(&Tensor::from_slice(&sac.weights()[n].data, sac.weights()[n].shape.as_slice(), &dev).unwrap()).unwrap())
+            .collect();
+        let qw: oracle::Weights = sac.q_names.iter().cloned().zip(qv.iter().map(|v| v.as_tensor().clone())).collect();
+        let policy = oracle::Policy::load(spec, &all).unwrap();
+        let q = |w: &oracle::Weights, p: &str| oracle::QNet::load(spec, p, w).unwrap();
+        let (q1, q2, q1t, q2t) = (q(&qw, "q1"), q(&qw, "q2"), q(&all, "q1_target"), q(&all, "q2_target"));
+        let feats = Var::from_tensor(&t(&pass.features, f)).unwrap();
+        let next = policy.sample(&t(&nf, f), &t(&eps_next, 2)).unwrap();
+        let nft = t(&nft, f);
+        let soft = (q1t.forward(&nft, &next.action).unwrap().minimum(&q2t.forward(&nft, &next.action).unwrap()).unwrap()
+            - (next.log_prob * sac.alpha()).unwrap())
+        .unwrap();
+        let nd = (1.0 - t(&bt.done, 1)).unwrap();
+        let y = (t(&bt.reward, 1) + (nd * soft).unwrap().affine(sac.hyper.gamma, 0.0).unwrap()).unwrap().detach();
+        let act = t(&bt.action, 2);
+        let l1 = q1.forward(feats.as_tensor(), &act).unwrap().sub(&y).unwrap().sqr().unwrap().mean_all().unwrap();
+        let l2 = q2.forward(feats.as_tensor(), &act).unwrap().sub(&y).unwrap().sqr().unwrap().mean_all().unwrap();
+        let g = (l1 + l2).unwrap().backward().unwrap();
+        let grad = |v: &Var| g.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap();
+        let want_q = tensors(qv.iter().map(grad));
+        let mut want_enc = enc.zeros_like();
+        enc.backward(&pass, &grad(&feats), &mut want_enc);
+
+        let recording = AdamConfig { lr: 1e-6, beta1: 0.0, beta2: 0.0, eps: 1e-30 };
+        sac.q_opt = Adam::new(recording.clone(), &sizes(sac.q.tensors()));
+        let px = sac.pixels.as_mut().unwrap();
+        px.opt = Adam::new(recording, &sizes(enc.tensors()));
+        sac.update_critic(&bt, &mut r1).unwrap();
+        close(&sac.q_opt.m, &want_q, "critic");
+        close(&sac.pixels.as_ref().unwrap().opt.m, &tensors(want_enc.tensors().cloned()), "encoder");
+        assert_ne!(sac.policy.encoder(), Some(&enc), "the critic step trains the encoder");
+        // The policy step reads the encoder but never moves it.
+        let trained = sac.policy.encoder().cloned();
+        sac.update_actor(&bt, &mut r1).unwrap();
+        assert_eq!(sac.policy.encoder().cloned(), trained);
+    }
+
+    #[test]
+    fn pixel_state_round_trips_encoder_and_target_included() {
+        let mut sac = pixel_small();
+        let o = sac.spec.obs_dim;
+        let mut rng = stream(4, 4);
+        let bt = pixel_batch(&mut rng, 8, o);
+        sac.update_critic(&bt, &mut rng).unwrap();
+        sac.update_actor(&bt, &mut rng).unwrap();
+        sac.update_targets();
+        let (weights, (opt, scalars)) = (sac.weights(), sac.optimizer_state());
+        assert!(weights.contains_key("encoder.conv0.weight") && weights.contains_key("encoder_target.ln.bias"));
+        assert!(opt.contains_key("encoder_opt.v.encoder.fc.weight"));
+        assert_eq!(scalars.encoder_adam_steps, 1);
+        let mut fresh = pixel_small();
+        fresh.restore(&weights, &opt, scalars).unwrap();
+        assert_eq!((fresh.weights(), fresh.optimizer_state()), (weights.clone(), (opt.clone(), scalars)));
+        // Acting: the same actions from the restored networks and the same noise.
+        let a = sac.sample_actions(bt.obs.clone(), 8, &mut stream(1, 1));
+        assert_eq!(fresh.sample_actions(bt.obs.clone(), 8, &mut stream(1, 1)), a);
+        let mut partial = weights.clone();
+        partial.remove("encoder_target.conv1.bias");
+        let err = fresh.restore(&partial, &opt, scalars).unwrap_err().to_string();
+        assert!(err.contains("encoder_target.conv1.bias"), "{err}");
     }
 
     #[test]

@@ -212,10 +212,14 @@ impl Trainer {
         // A remote run's one env is for evaluation; a local run's is for training (evaluation
         // gets a second unless the env is exclusive, like a simulator connection).
         let first_env = env::make_with(&cfg.env, &cfg.env_config)?;
-        let spec = NetSpec::for_env(first_env.spec(), cfg.hidden.clone(), cfg.log_std);
+        let mut spec = NetSpec::for_env(first_env.spec(), cfg.hidden.clone(), cfg.log_std);
+        spec.encoder = first_env.picture().map(|p| cfg.encoder_spec(p));
         let hyper = cfg.sac_hyper();
         let mut sac = Sac::new(spec.clone(), hyper, &mut stream(cfg.seed, STREAM_INIT))?;
-        let mut replay = ReplayBuffer::new(spec.obs_dim, spec.act_dim, cfg.buffer_size);
+        let mut replay = match spec.encoder {
+            Some(_) => ReplayBuffer::for_pictures(spec.obs_dim, spec.act_dim, cfg.buffer_size),
+            None => ReplayBuffer::new(spec.obs_dim, spec.act_dim, cfg.buffer_size),
+        };
         let (mut source, eval_env) = match connect {
             None => {
                 let collector = Collector::new(first_env, cfg.seed).with_context(|| format!("starting {}", cfg.env))?;
@@ -374,6 +378,7 @@ impl Trainer {
             wall_s,
             log_alpha: self.sac.scalars().log_alpha,
             adam_steps: self.sac.scalars().adam_steps,
+            encoder_adam_steps: self.sac.scalars().encoder_adam_steps,
             explore_rng: self.rollout().map(|r| r.explorer().streams().0.clone()),
             sample_rng: self.sample_rng.clone(),
             update_rng: self.update_rng.clone(),

@@ -508,3 +508,64 @@ fn expert_mix_puts_expert_rows_into_every_minibatch_and_is_checked() {
         .unwrap();
     assert!(!none.status.success() && String::from_utf8_lossy(&none.stderr).contains("expert_mix needs --expert-dataset"));
 }
+
+/// Picture observations end to end: the lane-change camera through the image encoder, the
+/// replay holding bytes, and a stopped run resuming to the same returns.
+#[test]
+fn picture_runs_train_the_encoder_checkpoint_it_and_resume_exactly() {
+    let (whole, parts) = (tempdir("pixels-whole"), tempdir("pixels-parts"));
+    let run = |out: &Path, steps: &str| {
+        let args = [
+            "train",
+            "--env",
+            "lane-change-v0",
+            "--env-config",
+            "observation=image",
+            "--env-config",
+            "image_size=16",
+            "--hidden",
+            "32,32",
+            "--batch-size",
+            "16",
+            "--learning-starts",
+            "200",
+            "--eval-every",
+            "200",
+            "--eval-episodes",
+            "1",
+            "--log-every",
+            "100",
+            "--encoder-filters",
+            "8",
+            "--encoder-features",
+            "16",
+            "--seed",
+            "3",
+            "--steps",
+            steps,
+        ];
+        Command::new(BIN).args(args).arg("--out").arg(out).output().unwrap()
+    };
+    ok(run(&whole, "500"));
+    ok(run(&parts, "300"));
+    ok(Command::new(BIN).args(["train", "--resume", "--steps", "500", "--out"]).arg(&parts).output().unwrap());
+    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("300,")).collect();
+    assert_eq!(resumed, returns(&whole));
+    assert_eq!(returns(&whole).len(), 1 + 3, "header and evaluations at 200, 400, 500");
+    // The checkpoint holds the encoder, its target and its optimiser; the replay, bytes.
+    let ck = whole.join("checkpoint");
+    let w = proto::nets::io::load(&ck.join("weights.safetensors")).unwrap();
+    let conv = &w["encoder.conv0.weight"];
+    assert_eq!(conv.shape, vec![8, 3, 3, 3]);
+    assert!(w.contains_key("encoder_target.fc.weight"));
+    let opt = proto::nets::io::load(&ck.join("optimizer.safetensors")).unwrap();
+    assert!(opt.contains_key("encoder_opt.m.encoder.conv0.weight"));
+    let (f32s, bytes) = proto::nets::io::load_mixed(&ck.join("replay.safetensors")).unwrap();
+    assert!(!f32s.contains_key("obs"));
+    assert_eq!(bytes["obs"].shape, vec![500, 16 * 16 * 3]);
+    // Training moved the encoder away from its initialisation in the early checkpoint.
+    let early = tempdir("pixels-early");
+    ok(run(&early, "200"));
+    let w0 = proto::nets::io::load(&early.join("checkpoint/weights.safetensors")).unwrap();
+    assert_ne!(w0["encoder.conv0.weight"], *conv);
+}

@@ -266,6 +266,13 @@ impl Env for LaneChange {
         &self.spec
     }
 
+    fn picture(&self) -> Option<super::Picture> {
+        match self.observation {
+            Observation::Image { size } => Some(super::Picture { height: size as usize, width: size as usize, channels: 3 }),
+            Observation::Vector => None,
+        }
+    }
+
     fn reset(&mut self, seed: Option<u64>) -> Result<&[f64], EnvError> {
         if let Some(seed) = seed {
             self.rng = EnvRng::seed_from_u64(seed);

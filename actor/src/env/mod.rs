@@ -165,6 +165,21 @@ pub trait Env: Send {
     fn exclusive(&self) -> bool {
         false
     }
+
+    /// The observation is a picture, `height × width × channels` values in 0–255, channels
+    /// last: learners put an image encoder in front of their networks, and replays store it
+    /// as bytes.
+    fn picture(&self) -> Option<Picture> {
+        None
+    }
+}
+
+/// The shape of a picture observation.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct Picture {
+    pub height: usize,
+    pub width: usize,
+    pub channels: usize,
 }
 
 /// Builds an environment by its command-line name, with no options.

@@ -7,7 +7,9 @@ use rand::Rng;
 use serde::{Deserialize, Serialize};
 
 use super::io::{Array, Weights, take};
-use super::kernel::{View, matmul};
+use rayon::prelude::*;
+
+use super::kernel::{View, matmul, serial};
 use super::layers::Linear;
 use super::{NetError, Result};
 
@@ -27,6 +29,12 @@ pub struct EncoderSpec {
 }
 
 const KERNEL: usize = 3;
+/// Images per parallel piece of a convolution: a matmul wide enough for gemm, and pieces
+/// enough to share among the cores.
+const CHUNK: usize = 8;
+/// Tensor-name prefixes of the encoder and of its target copy.
+pub const ONLINE: &str = "encoder";
+pub const TARGET: &str = "encoder_target";
 const LN_EPS: f32 = 1e-5;
 
 impl EncoderSpec {
@@ -52,6 +60,16 @@ impl EncoderSpec {
         if sizes.contains(&0) {
             return Err(NetError::Spec(format!("encoder sizes must all be at least 1, got {self:?}")));
         }
+        // Bounds well above any real encoder, so that a spec from a file or the network cannot
+        // overflow the shape arithmetic or ask for an absurd allocation before its tensors are
+        // checked.
+        let limits = [("channels", self.channels, 64), ("height", self.height, 2048), ("width", self.width, 2048)];
+        let limits = limits.into_iter().chain([("filters", self.filters, 1024), ("layers", self.layers, 16), ("features", self.features, 4096)]);
+        for (name, v, max) in limits {
+            if v > max {
+                return Err(NetError::Spec(format!("encoder {name} {v} is above {max}")));
+            }
+        }
         // Each convolution needs a full kernel's worth of input.
         let (mut h, mut w) = (self.height, self.width);
         for l in 0..self.layers {
@@ -64,22 +82,49 @@ impl EncoderSpec {
         Ok(())
     }
 
+    /// Values of one observation: a `height × width × channels` picture.
+    pub fn input_len(&self) -> usize {
+        self.channels * self.height * self.width
+    }
+
     /// `(name, shape, fan_in)` of every parameter, in the order [`Encoder::tensors`] gives them.
     pub fn parameters(&self) -> Vec<(String, Vec<usize>, usize)> {
+        self.parameters_named(ONLINE)
+    }
+
+    /// As [`EncoderSpec::parameters`], under `prefix` (`encoder`, or `encoder_target` for the
+    /// critics' Polyak-averaged copy).
+    pub fn parameters_named(&self, prefix: &str) -> Vec<(String, Vec<usize>, usize)> {
         let mut out = Vec::new();
         let mut cin = self.channels;
         for i in 0..self.layers {
             let fan_in = cin * KERNEL * KERNEL;
-            out.push((format!("encoder.conv{i}.weight"), vec![self.filters, cin, KERNEL, KERNEL], fan_in));
-            out.push((format!("encoder.conv{i}.bias"), vec![self.filters], fan_in));
+            out.push((format!("{prefix}.conv{i}.weight"), vec![self.filters, cin, KERNEL, KERNEL], fan_in));
+            out.push((format!("{prefix}.conv{i}.bias"), vec![self.filters], fan_in));
             cin = self.filters;
         }
-        out.push(("encoder.fc.weight".into(), vec![self.features, self.flat()], self.flat()));
-        out.push(("encoder.fc.bias".into(), vec![self.features], self.flat()));
-        out.push(("encoder.ln.weight".into(), vec![self.features], 0));
-        out.push(("encoder.ln.bias".into(), vec![self.features], 0));
+        out.push((format!("{prefix}.fc.weight"), vec![self.features, self.flat()], self.flat()));
+        out.push((format!("{prefix}.fc.bias"), vec![self.features], self.flat()));
+        out.push((format!("{prefix}.ln.weight"), vec![self.features], 0));
+        out.push((format!("{prefix}.ln.bias"), vec![self.features], 0));
         out
     }
+}
+
+/// The encoder's input from `batch` picture observations as envs give them — rows of
+/// `height × width × channels` values in 0–255, channels last (the lane-change camera, the SVL
+/// Simulator's) — as PyTorch lays images out: channels first, scaled to [0, 1].
+pub fn pixels_to_input(spec: &EncoderSpec, obs: &[f32], batch: usize) -> Vec<f32> {
+    let (c, hw) = (spec.channels, spec.height * spec.width);
+    let mut out = vec![0.0; batch * c * hw];
+    for (img, dst) in obs.chunks_exact(c * hw).take(batch).zip(out.chunks_exact_mut(c * hw)) {
+        for (p, px) in img.chunks_exact(c).enumerate() {
+            for (ch, v) in px.iter().enumerate() {
+                dst[ch * hw + p] = v * (1.0 / 255.0);
+            }
+        }
+    }
+    out
 }
 
 /// A 3×3 convolution without padding.
@@ -102,48 +147,67 @@ impl Conv2d {
         ((h - KERNEL) / self.stride + 1, (w - KERNEL) / self.stride + 1)
     }
 
-    /// The patches of one image as columns: `[cin·k·k, oh·ow]`.
-    fn im2col(&self, x: &[f32], h: usize, w: usize, cols: &mut Vec<f32>) {
+    /// The patches of `images` as columns, image after image: `[cin·k·k, images·oh·ow]`.
+    fn im2col(&self, x: &[f32], images: usize, h: usize, w: usize, cols: &mut Vec<f32>) {
         let (oh, ow) = self.out_hw(h, w);
+        let (n, width) = (oh * ow, images * oh * ow);
         cols.clear();
-        cols.reserve(self.patch() * oh * ow);
-        for c in 0..self.cin {
-            let plane = &x[c * h * w..(c + 1) * h * w];
-            for ki in 0..KERNEL {
-                for kj in 0..KERNEL {
-                    for oy in 0..oh {
-                        let row = &plane[(oy * self.stride + ki) * w..];
-                        cols.extend((0..ow).map(|ox| row[ox * self.stride + kj]));
+        cols.resize(self.patch() * width, 0.0);
+        for (i, img) in x.chunks_exact(self.cin * h * w).take(images).enumerate() {
+            for c in 0..self.cin {
+                let plane = &img[c * h * w..(c + 1) * h * w];
+                for ki in 0..KERNEL {
+                    for kj in 0..KERNEL {
+                        let row = ((c * KERNEL + ki) * KERNEL + kj) * width + i * n;
+                        let dst = &mut cols[row..row + n];
+                        for oy in 0..oh {
+                            let src = &plane[(oy * self.stride + ki) * w + kj..];
+                            let out = &mut dst[oy * ow..(oy + 1) * ow];
+                            if self.stride == 1 {
+                                out.copy_from_slice(&src[..ow]);
+                            } else {
+                                out.iter_mut().enumerate().for_each(|(ox, v)| *v = src[ox * self.stride]);
+                            }
+                        }
                     }
                 }
             }
         }
     }
 
-    /// `batch` images `[cin, h, w]` → `[cout, oh, ow]` each, with every image's columns kept.
-    fn forward(&self, x: &[f32], batch: usize, h: usize, w: usize) -> (Vec<f32>, Vec<Vec<f32>>) {
+    /// `batch` images `[cin, h, w]` → `[cout, oh, ow]` each. Chunks of images run in parallel,
+    /// each as one matmul over its images' patches (a matmul per image is too small to use the
+    /// cores, and the columns are not kept: the backward pass rebuilds them, which costs less
+    /// than holding ~0.7 GB for a 256-batch of 64×64 pictures).
+    fn forward(&self, x: &[f32], batch: usize, h: usize, w: usize) -> Vec<f32> {
         let (oh, ow) = self.out_hw(h, w);
-        let (n, p) = (oh * ow, self.patch());
-        let mut y = Vec::with_capacity(batch * self.cout * n);
-        let mut all_cols = Vec::with_capacity(batch);
-        for img in x.chunks_exact(self.cin * h * w).take(batch) {
-            let mut cols = Vec::new();
-            self.im2col(img, h, w, &mut cols);
-            let start = y.len();
-            for b in &self.bias {
-                y.extend(std::iter::repeat_n(*b, n));
-            }
-            matmul(&mut y[start..], View::rows(&self.weight, self.cout, p), View::rows(&cols, p, n), true);
-            all_cols.push(cols);
-        }
-        (y, all_cols)
+        let (n, p, img_in) = (oh * ow, self.patch(), self.cin * h * w);
+        let mut y = vec![0.0; batch * self.cout * n];
+        y.par_chunks_mut(CHUNK * self.cout * n).zip(x[..batch * img_in].par_chunks(CHUNK * img_in)).for_each(|(yc, xc)| {
+            serial(|| {
+                let images = xc.len() / img_in;
+                let mut cols = Vec::new();
+                self.im2col(xc, images, h, w, &mut cols);
+                let mut out = vec![0.0; self.cout * images * n];
+                matmul(&mut out, View::rows(&self.weight, self.cout, p), View::rows(&cols, p, images * n), false);
+                for i in 0..images {
+                    for co in 0..self.cout {
+                        let src = &out[co * images * n + i * n..][..n];
+                        let b = self.bias[co];
+                        yc[(i * self.cout + co) * n..][..n].iter_mut().zip(src).for_each(|(d, s)| *d = s + b);
+                    }
+                }
+            })
+        });
+        y
     }
 
-    /// Adds the parameter gradients of output gradient `d` into `grad`; returns the input
-    /// gradient when `want_input`.
+    /// Adds the parameter gradients of output gradient `d` into `grad`, for the `batch` images
+    /// `x` the forward pass read; returns the input gradient when `want_input`.
     fn backward(
         &self,
-        cols: &[Vec<f32>],
+        x: &[f32],
+        batch: usize,
         d: &[f32],
         h: usize,
         w: usize,
@@ -151,41 +215,71 @@ impl Conv2d {
         want_input: bool,
     ) -> Option<Vec<f32>> {
         let (oh, ow) = self.out_hw(h, w);
-        let (n, p) = (oh * ow, self.patch());
-        let mut dx = want_input.then(|| vec![0.0; cols.len() * self.cin * h * w]);
-        let mut dcols = vec![0.0; p * n];
-        for (i, (c, dy)) in cols.iter().zip(d.chunks_exact(self.cout * n)).enumerate() {
-            matmul(&mut grad.weight, View::rows(dy, self.cout, n), View::transposed(c, p, n), true);
-            for (g, row) in grad.bias.iter_mut().zip(dy.chunks_exact(n)) {
-                *g += row.iter().sum::<f32>();
-            }
-            let Some(dx) = dx.as_mut() else { continue };
-            matmul(&mut dcols, View::transposed(&self.weight, self.cout, p), View::rows(dy, self.cout, n), false);
-            let img = &mut dx[i * self.cin * h * w..(i + 1) * self.cin * h * w];
-            // col2im: every patch value goes back where im2col took it from.
-            let mut k = 0;
-            for c in 0..self.cin {
-                for ki in 0..KERNEL {
-                    for kj in 0..KERNEL {
-                        for oy in 0..oh {
-                            let base = c * h * w + (oy * self.stride + ki) * w + kj;
-                            for ox in 0..ow {
-                                img[base + ox * self.stride] += dcols[k];
-                                k += 1;
+        let (n, p, img_in, img_out) = (oh * ow, self.patch(), self.cin * h * w, self.cout * oh * ow);
+        let mut dx = vec![0.0; if want_input { batch * img_in } else { 0 }];
+        let chunks = batch.div_ceil(CHUNK);
+        let work = |c: usize, dxc: Option<&mut [f32]>| -> (Vec<f32>, Vec<f32>) {
+            serial(|| {
+                let (first, images) = (c * CHUNK, CHUNK.min(batch - c * CHUNK));
+                let width = images * n;
+                let mut cols = Vec::new();
+                self.im2col(&x[first * img_in..(first + images) * img_in], images, h, w, &mut cols);
+                // The output gradient as `[cout, images·n]`, the layout of the columns.
+                let mut dy = vec![0.0; self.cout * width];
+                let mut db = vec![0.0; self.cout];
+                for i in 0..images {
+                    for co in 0..self.cout {
+                        let src = &d[(first + i) * img_out + co * n..][..n];
+                        dy[co * width + i * n..][..n].copy_from_slice(src);
+                        db[co] += src.iter().sum::<f32>();
+                    }
+                }
+                let mut dw = vec![0.0; self.cout * p];
+                matmul(&mut dw, View::rows(&dy, self.cout, width), View::transposed(&cols, p, width), false);
+                if let Some(dxc) = dxc {
+                    // The columns' gradient, then col2im: every patch value goes back where
+                    // im2col took it from.
+                    let mut dcols = cols;
+                    matmul(&mut dcols, View::transposed(&self.weight, self.cout, p), View::rows(&dy, self.cout, width), false);
+                    for (i, img) in dxc.chunks_exact_mut(img_in).enumerate() {
+                        for c in 0..self.cin {
+                            for ki in 0..KERNEL {
+                                for kj in 0..KERNEL {
+                                    let row = &dcols[((c * KERNEL + ki) * KERNEL + kj) * width + i * n..][..n];
+                                    for oy in 0..oh {
+                                        let base = c * h * w + (oy * self.stride + ki) * w + kj;
+                                        for (ox, v) in row[oy * ow..(oy + 1) * ow].iter().enumerate() {
+                                            img[base + ox * self.stride] += v;
+                                        }
+                                    }
+                                }
                             }
                         }
                     }
                 }
-            }
+                (dw, db)
+            })
+        };
+        // Each chunk's weight and bias gradient, summed in chunk order afterwards: the same
+        // bits whatever the thread count.
+        let partials: Vec<(Vec<f32>, Vec<f32>)> = if want_input {
+            dx.par_chunks_mut(CHUNK * img_in).enumerate().map(|(c, dxc)| work(c, Some(dxc))).collect()
+        } else {
+            (0..chunks).into_par_iter().map(|c| work(c, None)).collect()
+        };
+        for (dw, db) in &partials {
+            grad.weight.iter_mut().zip(dw).for_each(|(g, v)| *g += v);
+            grad.bias.iter_mut().zip(db).for_each(|(g, v)| *g += v);
         }
-        dx
+        want_input.then_some(dx)
     }
 }
 
 /// What a pass keeps for the backward pass.
 pub struct EncoderPass {
-    /// Per convolution: its input images' columns, and its output after ReLU.
-    cols: Vec<Vec<Vec<f32>>>,
+    /// The first convolution's input (the later ones read `acts`), and every convolution's
+    /// output after ReLU.
+    input: Vec<f32>,
     acts: Vec<Vec<f32>>,
     /// Layer norm's normalised input and 1/σ per row.
     xhat: Vec<f32>,
@@ -225,8 +319,13 @@ impl Encoder {
     }
 
     pub fn from_weights(spec: &EncoderSpec, weights: &Weights, check_finite: bool) -> Result<Self> {
+        Self::from_weights_named(spec, weights, ONLINE, check_finite)
+    }
+
+    /// The encoder whose tensors carry `prefix` in `weights`.
+    pub fn from_weights_named(spec: &EncoderSpec, weights: &Weights, prefix: &str, check_finite: bool) -> Result<Self> {
         spec.validate()?;
-        let params = spec.parameters();
+        let params = spec.parameters_named(prefix);
         let get = |i: usize| -> Result<Vec<f32>> { Ok(take(weights, &params[i].0, &params[i].1, check_finite)?.data.clone()) };
         let mut convs = Vec::with_capacity(spec.layers);
         let mut cin = spec.channels;
@@ -247,8 +346,13 @@ impl Encoder {
 
     /// Every tensor by its name in [`EncoderSpec::parameters`].
     pub fn weights(&self) -> Weights {
+        self.weights_named(ONLINE)
+    }
+
+    /// Every tensor by its name in [`EncoderSpec::parameters_named`]`(prefix)`.
+    pub fn weights_named(&self, prefix: &str) -> Weights {
         self.spec
-            .parameters()
+            .parameters_named(prefix)
             .into_iter()
             .zip(self.tensors())
             .map(|((name, shape, _), data)| (name, Array { shape, data: data.clone() }))
@@ -261,21 +365,34 @@ impl Encoder {
         z
     }
 
-    /// `batch` images (`[channels, height, width]` each, values as the env gives them, e.g.
-    /// pixels / 255) → features.
+    /// `self ← (1 - tau)·self + tau·online`.
+    pub fn polyak(&mut self, online: &Encoder, tau: f32) {
+        for (t, o) in self.tensors_mut().zip(online.tensors()) {
+            for (t, o) in t.iter_mut().zip(o) {
+                *t = (1.0 - tau) * *t + tau * o;
+            }
+        }
+    }
+
+    /// Features of `batch` observations as envs give them (pixels: see [`pixels_to_input`]).
+    pub fn encode(&self, obs: &[f32], batch: usize) -> Vec<f32> {
+        self.forward(&pixels_to_input(&self.spec, obs, batch), batch).features
+    }
+
+    /// `batch` images (`[channels, height, width]` each, scaled to [0, 1]: what
+    /// [`pixels_to_input`] makes of an observation) → features.
     pub fn forward(&self, images: &[f32], batch: usize) -> EncoderPass {
         let (mut h, mut w) = (self.spec.height, self.spec.width);
-        let mut x = images[..batch * self.spec.channels * h * w].to_vec();
-        let (mut cols, mut acts) = (Vec::new(), Vec::new());
+        let input = images[..batch * self.spec.channels * h * w].to_vec();
+        let mut acts: Vec<Vec<f32>> = Vec::with_capacity(self.convs.len());
         for conv in &self.convs {
-            let (mut y, c) = conv.forward(&x, batch, h, w);
+            let x = acts.last().unwrap_or(&input);
+            let mut y = conv.forward(x, batch, h, w);
             y.iter_mut().for_each(|v| *v = v.max(0.0));
             (h, w) = conv.out_hw(h, w);
-            cols.push(c);
-            acts.push(y.clone());
-            x = y;
+            acts.push(y);
         }
-        let z = self.fc.forward(&x, batch);
+        let z = self.fc.forward(acts.last().unwrap_or(&input), batch);
         let f = self.spec.features;
         let (mut xhat, mut rstd, mut features) =
             (Vec::with_capacity(z.len()), Vec::with_capacity(batch), Vec::with_capacity(z.len()));
@@ -290,7 +407,7 @@ impl Encoder {
                 features.push((xh * self.ln_weight[j] + self.ln_bias[j]).tanh());
             }
         }
-        EncoderPass { cols, acts, xhat, rstd, features, batch }
+        EncoderPass { input, acts, xhat, rstd, features, batch }
     }
 
     /// Adds into `grads` the gradient of `Σ d·features` over `pass`'s batch.
@@ -330,7 +447,8 @@ impl Encoder {
             }
             let (h, w) = if l == 0 { (self.spec.height, self.spec.width) } else { self.spec.spatial(l - 1) };
             let (conv, gconv) = (&self.convs[l], &mut grads.convs[l]);
-            match conv.backward(&pass.cols[l], &dx, h, w, gconv, l > 0) {
+            let x = if l == 0 { &pass.input } else { &pass.acts[l - 1] };
+            match conv.backward(x, b, &dx, h, w, gconv, l > 0) {
                 Some(next) => dx = next,
                 None => break,
             }
@@ -364,15 +482,16 @@ mod tests {
         for stride in [1, 2] {
             // 9×11: candle's conv2d backward gets the input shape wrong where (size - 3) is odd at
             // stride 2, so the comparison stays on sizes it handles.
-            let (cin, cout, h, w, b) = (2, 3, 9, 11, 2);
+            // 11 images: two parallel chunks, the second partial.
+            let (cin, cout, h, w, b) = (2, 3, 9, 11, 11);
             let v =
                 |n: usize, s: usize| -> Vec<f32> { (0..n).map(|i| (((i * 31 + s * 17) % 23) as f32 - 11.0) / 13.0).collect() };
             let conv = Conv2d { cin, cout, stride, weight: v(cout * cin * 9, 1), bias: v(cout, 2) };
             let x = v(b * cin * h * w, 3);
-            let (y, cols) = conv.forward(&x, b, h, w);
+            let y = conv.forward(&x, b, h, w);
             let d = v(y.len(), 4);
             let mut g = Conv2d { weight: vec![0.0; conv.weight.len()], bias: vec![0.0; cout], ..conv.clone() };
-            let dx = conv.backward(&cols, &d, h, w, &mut g, true).unwrap();
+            let dx = conv.backward(&x, b, &d, h, w, &mut g, true).unwrap();
 
             let dev = Device::Cpu;
             let xv = Var::from_tensor(&Tensor::from_slice(&x, (b, cin, h, w), &dev).unwrap()).unwrap();

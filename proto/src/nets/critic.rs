@@ -56,7 +56,7 @@ impl TwinQ {
         let mlp = |prefix| -> Result<Mlp> {
             Ok(Mlp { layers: super::linears(spec, prefix, weights, check_finite)?, relu_last: false })
         };
-        Ok(Self { q1: mlp(p1)?, q2: mlp(p2)?, obs_dim: spec.obs_dim })
+        Ok(Self { q1: mlp(p1)?, q2: mlp(p2)?, obs_dim: spec.features() })
     }
 
     /// Every tensor by name, with `role`'s prefixes.
@@ -113,6 +113,32 @@ impl TwinQ {
         };
         let (g1, g2) = (&mut grads.q1, &mut grads.q2);
         join(|| one(&self.q1, g1), || one(&self.q2, g2))
+    }
+
+    /// As [`TwinQ::forward_backward`], and also the gradient of both losses with respect to
+    /// `obs` (`batch × obs_dim`, the two networks' summed): what trains an encoder in front.
+    pub fn forward_backward_obs<T: Send>(
+        &self,
+        obs: &[f32],
+        action: &[f32],
+        batch: usize,
+        loss_grad: impl Fn(&[f32]) -> (Vec<f32>, T) + Sync,
+        grads: &mut TwinQ,
+    ) -> ((T, T), Vec<f32>) {
+        let one = |net: &Mlp, g: &mut Mlp| {
+            let pass = self.forward_one(net, obs, action, batch);
+            let (d, out) = loss_grad(pass.output());
+            let dx = net.backward(&pass.tape, d, batch, Some(g), true).unwrap_or_default();
+            (out, dx)
+        };
+        let (g1, g2) = (&mut grads.q1, &mut grads.q2);
+        let ((o1, dx1), (o2, dx2)) = join(|| one(&self.q1, g1), || one(&self.q2, g2));
+        let (width, o) = (self.q1.input_dim(), self.obs_dim);
+        let mut d_obs = Vec::with_capacity(batch * o);
+        for r in 0..batch {
+            d_obs.extend((0..o).map(|j| dx1[r * width + j] + dx2[r * width + j]));
+        }
+        ((o1, o2), d_obs)
     }
 
     /// Adds into `grads` the weight gradients of `Σ d1·Q1 + Σ d2·Q2` (`d`: one per row), the

@@ -69,6 +69,14 @@ pub fn join<A: Send, B: Send>(a: impl FnOnce() -> A + Send, b: impl FnOnce() -> 
     rayon::join(|| marked(a), || marked(b))
 }
 
+/// Runs `f` with its matmuls on this thread alone: for work already split across the pool.
+pub fn serial<T>(f: impl FnOnce() -> T) -> T {
+    let outer = IN_JOIN.with(|c| c.replace(true));
+    let out = f();
+    IN_JOIN.with(|c| c.set(outer));
+    out
+}
+
 /// Runs `f` on a worker of the pool. Every `join` and parallel matmul entered from outside
 /// the pool parks the calling thread and wakes a worker (a futex round trip, ~10 per update);
 /// entered once per update, the ones inside are worker-to-worker hand-offs.

@@ -8,6 +8,8 @@
 //! - `policy.mean.weight|bias`, `policy.log_std.weight|bias` — the Gaussian heads
 //! - `q{1,2}.fc{i}.weight|bias` — twin critics on `concat(obs, action)`, last layer has 1 output
 //! - targets use the prefixes `q1_target.` / `q2_target.`
+//! - with picture observations, `encoder.conv{i}.weight|bias`, `encoder.fc.*`, `encoder.ln.*`
+//!   (the critics' encoder, which the policy reads too) and `encoder_target.*`
 //!
 //! The maths runs on flat `f32` buffers with hand-written backward passes, calling the same
 //! `gemm` kernels candle uses ([`kernel`]). Why not candle's autograd: profiling a Hopper update
@@ -20,7 +22,7 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
-mod conv;
+pub mod conv;
 mod critic;
 pub mod io;
 pub mod kernel;
@@ -29,7 +31,7 @@ mod layers;
 pub mod oracle;
 mod policy;
 
-pub use conv::{Encoder, EncoderPass, EncoderSpec};
+pub use conv::{Encoder, EncoderPass, EncoderSpec, pixels_to_input};
 pub use critic::{QPass, QRole, TwinQ};
 pub use io::{Array, Weights};
 use layers::Linear;
@@ -75,6 +77,10 @@ pub struct NetSpec {
     /// Action bounds: the policy's tanh output is mapped onto `[low, high]`.
     pub action_low: Vec<f64>,
     pub action_high: Vec<f64>,
+    /// Picture observations go through this encoder first; the policy and critic layers then
+    /// read its features. The critics train it; the policy reads its output detached.
+    #[serde(default)]
+    pub encoder: Option<EncoderSpec>,
 }
 
 impl NetSpec {
@@ -87,7 +93,13 @@ impl NetSpec {
             log_std,
             action_low: env.action.low().to_vec(),
             action_high: env.action.high().to_vec(),
+            encoder: None,
         }
+    }
+
+    /// What the policy and critic layers read: the encoder's features, or the observation.
+    pub fn features(&self) -> usize {
+        self.encoder.as_ref().map_or(self.obs_dim, |e| e.features)
     }
 
     /// Checks what a spec from a file or the network must hold before networks are built from it.
@@ -110,6 +122,19 @@ impl NetSpec {
         if self.action_low.iter().zip(&self.action_high).any(|(l, h)| !(l.is_finite() && h.is_finite() && l < h)) {
             return bad("action bounds must be finite with low < high".into());
         }
+        if let Some(e) = &self.encoder {
+            e.validate()?;
+            if e.input_len() != self.obs_dim {
+                return bad(format!(
+                    "the encoder reads {}×{}×{} = {} values, the observation has {}",
+                    e.height,
+                    e.width,
+                    e.channels,
+                    e.input_len(),
+                    self.obs_dim
+                ));
+            }
+        }
         Ok(())
     }
 
@@ -117,7 +142,7 @@ impl NetSpec {
     /// `policy`, `q1`, `q2`, `q1_target`, `q2_target`.
     pub fn parameters(&self, prefix: &str) -> Vec<(String, Vec<usize>, usize)> {
         let mut out = Vec::new();
-        let input = if prefix == "policy" { self.obs_dim } else { self.obs_dim + self.act_dim };
+        let input = if prefix == "policy" { self.features() } else { self.features() + self.act_dim };
         let mut fan_in = input;
         for (i, &h) in self.hidden.iter().enumerate() {
             out.push((format!("{prefix}.fc{i}.weight"), vec![h, fan_in], fan_in));

@@ -5,6 +5,7 @@
 use rand::Rng;
 use rand_distr::{Distribution, StandardNormal};
 
+use super::conv::Encoder;
 use super::io::Weights;
 use super::layers::{Linear, Mlp, Tape};
 use super::{LogStdMode, NetSpec, Result};
@@ -20,9 +21,13 @@ pub fn standard_normal<R: Rng + ?Sized>(rng: &mut R, n: usize) -> Vec<f32> {
     (0..n).map(|_| StandardNormal.sample(rng)).collect()
 }
 
-/// The policy `obs → tanh(mean + std·ε)` mapped onto the action bounds.
+/// The policy `obs → tanh(mean + std·ε)` mapped onto the action bounds; with picture
+/// observations, the encoder's features in place of `obs`.
 #[derive(Clone, Debug, PartialEq)]
 pub struct TanhGaussian {
+    /// The critics' encoder (picture observations only). The policy's own gradient never
+    /// reaches it (`tensors()` leaves it out): the critic loss trains it, as in DrQ.
+    encoder: Option<Encoder>,
     trunk: Mlp,
     mean: Linear,
     log_std: Linear,
@@ -49,37 +54,76 @@ impl TanhGaussian {
     /// Weights drawn as torch.nn.Linear draws them, `U(-1/√fan_in, 1/√fan_in)`, in
     /// [`NetSpec::parameters`] order.
     pub fn init(spec: &NetSpec, rng: &mut impl Rng) -> Result<Self> {
-        Self::from_weights(spec, &super::init_weights(spec, "policy", rng), false)
+        let mut policy = Self::layers(spec, &super::init_weights(spec, "policy", rng), false)?;
+        policy.encoder = spec.encoder.as_ref().map(|e| Encoder::init(e, rng)).transpose()?;
+        Ok(policy)
     }
 
     /// The policy from tensors named as in [`NetSpec::parameters`]`("policy")`. `check_finite`
     /// refuses NaN/inf: set it for anything from a file or the network.
     pub fn from_weights(spec: &NetSpec, weights: &Weights, check_finite: bool) -> Result<Self> {
+        let mut policy = Self::layers(spec, weights, check_finite)?;
+        policy.encoder = spec.encoder.as_ref().map(|e| Encoder::from_weights(e, weights, check_finite)).transpose()?;
+        Ok(policy)
+    }
+
+    /// The layers after the encoder, without it.
+    fn layers(spec: &NetSpec, weights: &Weights, check_finite: bool) -> Result<Self> {
         spec.validate()?;
         let mut linears = super::linears(spec, "policy", weights, check_finite)?;
         let log_std = linears.pop().ok_or_else(|| super::NetError::Spec("no log_std head".into()))?;
         let mean = linears.pop().ok_or_else(|| super::NetError::Spec("no mean head".into()))?;
         let (scale, shift) =
             spec.action_low.iter().zip(&spec.action_high).map(|(l, h)| (((h - l) / 2.0) as f32, ((h + l) / 2.0) as f32)).unzip();
-        Ok(Self { trunk: Mlp { layers: linears, relu_last: true }, mean, log_std, mode: spec.log_std, scale, shift })
+        Ok(Self { encoder: None, trunk: Mlp { layers: linears, relu_last: true }, mean, log_std, mode: spec.log_std, scale, shift })
     }
 
-    /// Every tensor by its name in [`NetSpec::parameters`]`("policy")`.
+    /// Every tensor by its name in [`NetSpec::parameters`]`("policy")`, and the encoder's.
     pub fn weights(&self, spec: &NetSpec) -> Weights {
-        super::named(spec, "policy", self.tensors())
+        let mut w = super::named(spec, "policy", self.tensors());
+        if let Some(e) = &self.encoder {
+            w.extend(e.weights());
+        }
+        w
     }
 
+    /// Values per observation (a picture's, with an encoder).
     pub fn obs_dim(&self) -> usize {
-        self.trunk.input_dim()
+        self.encoder.as_ref().map_or(self.trunk.input_dim(), |e| e.spec().input_len())
+    }
+
+    pub fn encoder(&self) -> Option<&Encoder> {
+        self.encoder.as_ref()
+    }
+
+    pub fn encoder_mut(&mut self) -> Option<&mut Encoder> {
+        self.encoder.as_mut()
+    }
+
+    /// What the layers after the encoder read: its features of `obs`, or `obs` itself.
+    pub fn features(&self, obs: Vec<f32>, batch: usize) -> Vec<f32> {
+        match &self.encoder {
+            Some(e) => e.encode(&obs, batch),
+            None => obs,
+        }
     }
 
     pub fn act_dim(&self) -> usize {
         self.scale.len()
     }
 
-    /// A zeroed policy of the same shape: the buffer a gradient is added into.
+    /// A zeroed policy of the same shape: the buffer a gradient is added into (no encoder:
+    /// the policy's gradient stops before it).
     pub fn zeros_like(&self) -> Self {
-        Self { trunk: self.trunk.zeros_like(), mean: self.mean.zeros_like(), log_std: self.log_std.zeros_like(), ..self.clone() }
+        Self {
+            encoder: None,
+            trunk: self.trunk.zeros_like(),
+            mean: self.mean.zeros_like(),
+            log_std: self.log_std.zeros_like(),
+            mode: self.mode,
+            scale: self.scale.clone(),
+            shift: self.shift.clone(),
+        }
     }
 
     fn hidden(&self) -> usize {
@@ -88,6 +132,14 @@ impl TanhGaussian {
 
     /// The policy on `obs` (`batch × obs_dim`) with standard-normal `eps` (`batch × act_dim`).
     pub fn forward(&self, obs: Vec<f32>, batch: usize, eps: Vec<f32>) -> PolicyPass {
+        let features = self.features(obs, batch);
+        self.forward_features(features, batch, eps)
+    }
+
+    /// The policy on features already encoded ([`TanhGaussian::features`]): training encodes a
+    /// batch once for the critics and the policy.
+    pub fn forward_features(&self, features: Vec<f32>, batch: usize, eps: Vec<f32>) -> PolicyPass {
+        let obs = features;
         let a = self.act_dim();
         let mut tape = Tape::default();
         self.trunk.forward(obs, batch, &mut tape);
@@ -169,15 +221,19 @@ impl TanhGaussian {
     /// `per_row` stochastic actions for each row of `obs` (`n × obs_dim`), rows repeated in
     /// place: `n·per_row × act_dim`. With one row, the candidate set of selective sampling.
     pub fn sample_repeated(&self, obs: &[f32], per_row: usize, rng: &mut (impl Rng + ?Sized)) -> Vec<f32> {
-        let o = self.obs_dim();
-        let rows: Vec<f32> = obs.chunks_exact(o).flat_map(|r| std::iter::repeat_n(r, per_row).flatten().copied()).collect();
-        self.sample(rows, obs.len() / o * per_row, rng)
+        let n = obs.len() / self.obs_dim();
+        // Encoded once per row, then repeated: the candidates share their state.
+        let features = self.features(obs.to_vec(), n);
+        let f = features.len() / n.max(1);
+        let rows: Vec<f32> = features.chunks_exact(f.max(1)).flat_map(|r| std::iter::repeat_n(r, per_row).flatten().copied()).collect();
+        let eps = standard_normal(rng, n * per_row * self.act_dim());
+        self.forward_features(rows, n * per_row, eps).action
     }
 
     /// The deterministic action `tanh(mean)` on the bounds for `n` rows (evaluation).
     pub fn mode(&self, obs: &[f32], n: usize) -> Vec<f32> {
         let mut tape = Tape::default();
-        self.trunk.forward(obs.to_vec(), n, &mut tape);
+        self.trunk.forward(self.features(obs.to_vec(), n), n, &mut tape);
         let mean = self.mean.forward(tape.output(), n);
         let a = self.act_dim();
         mean.iter().enumerate().map(|(k, m)| m.tanh() * self.scale[k % a] + self.shift[k % a]).collect()

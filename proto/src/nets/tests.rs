@@ -12,6 +12,7 @@ fn spec(mode: LogStdMode) -> NetSpec {
         log_std: mode,
         action_low: vec![-2.0, 0.0],
         action_high: vec![2.0, 1.0],
+        encoder: None,
     }
 }
 
@@ -208,7 +209,8 @@ fn weights_survive_safetensors_and_bad_files_are_named() {
 fn encoder_forward_and_gradients_match_candle_autograd() {
     let spec = EncoderSpec { channels: 3, height: 15, width: 13, filters: 4, layers: 3, features: 6 };
     let enc = Encoder::init(&spec, &mut rng(3)).unwrap();
-    let b = 2;
+    // More than one parallel chunk of images.
+    let b = 10;
     let x: Vec<f32> = (0..b * 3 * 15 * 13).map(|i| ((i * 37) % 101) as f32 / 101.0).collect();
     let pass = enc.forward(&x, b);
     let d = standard_normal(&mut rng(5), b * 6);

@@ -33,6 +33,7 @@ fn samples() -> Vec<Body> {
                 log_std: crate::nets::LogStdMode::TanhRescale,
                 action_low: vec![-2.0],
                 action_high: vec![2.0],
+                encoder: None,
             },
             sent_unix_ns: 1_700_000_000_000_000_000,
             safetensors: (0..=255).collect(),
@@ -65,6 +66,7 @@ fn samples() -> Vec<Body> {
                 log_std: crate::nets::LogStdMode::TanhRescale,
                 action_low: vec![-1.0; 3],
                 action_high: vec![1.0; 3],
+                encoder: None,
             },
         }),
     ]

@@ -106,6 +106,7 @@ pub fn small_spec() -> NetSpec {
         log_std: Default::default(),
         action_low: vec![-1.0; 3],
         action_high: vec![1.0; 3],
+        encoder: None,
     }
 }
 
