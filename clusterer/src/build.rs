@@ -19,6 +19,37 @@ pub trait Pool {
     fn item(&self, i: usize, out: &mut Vec<f32>) -> f32;
 }
 
+/// A fixed set of `concat(obs, action)` rows with their rewards: the expert demonstrations as
+/// the buffer's expert source, for the trainer and the clusterer service alike.
+pub struct Rows {
+    dim: usize,
+    rows: Vec<f32>,
+    rewards: Vec<f32>,
+}
+
+impl Rows {
+    pub fn from_transitions(transitions: &[proto::Transition]) -> Self {
+        let dim = transitions.first().map_or(0, |t| t.obs.len() + t.action.len());
+        let mut rows = Vec::with_capacity(transitions.len() * dim);
+        for t in transitions {
+            rows.extend_from_slice(&t.obs);
+            rows.extend_from_slice(&t.action);
+        }
+        Self { dim, rows, rewards: transitions.iter().map(|t| t.reward).collect() }
+    }
+}
+
+impl Pool for Rows {
+    fn len(&self) -> usize {
+        self.rewards.len()
+    }
+
+    fn item(&self, i: usize, out: &mut Vec<f32>) -> f32 {
+        out.extend_from_slice(&self.rows[i * self.dim..(i + 1) * self.dim]);
+        self.rewards[i]
+    }
+}
+
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ClusterConfig {

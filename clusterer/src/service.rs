@@ -17,7 +17,7 @@ use proto::telemetry as tm;
 use proto::wire::{self, Body, Role, RunId};
 use rand::SeedableRng;
 
-use crate::build::{ClusterConfig, Pool};
+use crate::build::{ClusterConfig, Pool, Rows};
 use crate::rebuild::{Rebuilder, Rebuilt, Schedule};
 
 #[derive(Clone, Debug)]
@@ -76,37 +76,13 @@ impl Pool for Recent {
     }
 }
 
-/// Expert rows for the buffer's expert part.
-struct Expert {
-    dim: usize,
-    rows: Vec<f32>,
-    rewards: Vec<f32>,
-}
-
-impl Pool for Expert {
-    fn len(&self) -> usize {
-        self.rewards.len()
-    }
-
-    fn item(&self, i: usize, out: &mut Vec<f32>) -> f32 {
-        out.extend_from_slice(&self.rows[i * self.dim..(i + 1) * self.dim]);
-        self.rewards[i]
-    }
-}
-
-fn load_expert(path: &std::path::Path) -> anyhow::Result<(usize, usize, Expert)> {
+fn load_expert(path: &std::path::Path) -> anyhow::Result<(usize, usize, Rows)> {
     let data = dataset::Dataset::load(path)?;
     let transitions = data.transitions();
     let first = transitions.first().with_context(|| format!("{}: the dataset holds no transitions", path.display()))?;
     let (o, a) = (first.obs.len(), first.action.len());
     data.check_dims(path, o, a)?;
-    let mut e = Expert { dim: o + a, rows: Vec::with_capacity(transitions.len() * (o + a)), rewards: Vec::new() };
-    for t in &transitions {
-        e.rows.extend_from_slice(&t.obs);
-        e.rows.extend_from_slice(&t.action);
-        e.rewards.push(t.reward);
-    }
-    Ok((o, a, e))
+    Ok((o, a, Rows::from_transitions(&transitions)))
 }
 
 pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {

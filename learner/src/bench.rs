@@ -93,7 +93,12 @@ fn matmul_peak(
     let a: Vec<f32> = standard_normal(rng, n * n);
     let mut c = vec![0.0f32; n * n];
     let peak_s = time(&mut || {
-        proto::nets::kernel::matmul(&mut c, proto::nets::kernel::View::rows(&a, n, n), proto::nets::kernel::View::rows(&a, n, n), false);
+        proto::nets::kernel::matmul(
+            &mut c,
+            proto::nets::kernel::View::rows(&a, n, n),
+            proto::nets::kernel::View::rows(&a, n, n),
+            false,
+        );
         Ok(())
     })? / 1e3;
     Ok(2.0 * (n * n * n) as f64 / peak_s / 1e9)

@@ -205,7 +205,7 @@ mod defaults {
     pub fn shift() -> usize {
         4
     }
-        pub fn linkage() -> Linkage {
+    pub fn linkage() -> Linkage {
         ClusterConfig::default().linkage
     }
     pub fn yes() -> bool {

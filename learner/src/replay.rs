@@ -272,24 +272,6 @@ impl Batch {
     }
 }
 
-/// Expert transitions as the clusterer's expert source.
-pub struct ExpertPool {
-    pub transitions: Vec<Transition>,
-}
-
-impl clusterer::build::Pool for ExpertPool {
-    fn len(&self) -> usize {
-        self.transitions.len()
-    }
-
-    fn item(&self, i: usize, out: &mut Vec<f32>) -> f32 {
-        let t = &self.transitions[i];
-        out.extend_from_slice(&t.obs);
-        out.extend_from_slice(&t.action);
-        t.reward
-    }
-}
-
 /// The replay as the clusterer's off- and on-policy source, oldest transition first.
 impl clusterer::build::Pool for ReplayBuffer {
     fn len(&self) -> usize {

@@ -6,7 +6,9 @@
 
 use std::borrow::Cow;
 
-use proto::nets::{Encoder, EncoderPass, NetError, NetSpec, QRole, TanhGaussian, TwinQ, Weights, kernel, pixels_to_input, standard_normal};
+use proto::nets::{
+    Encoder, EncoderPass, NetError, NetSpec, QRole, TanhGaussian, TwinQ, Weights, kernel, pixels_to_input, standard_normal,
+};
 use serde::{Deserialize, Serialize};
 
 use crate::adam::{Adam, AdamConfig};
@@ -279,7 +281,9 @@ impl Sac {
                     let next_target = px.target.forward(&next_img, b).features;
                     (Cow::Owned(pass.features.clone()), Cow::Owned(next_policy), Cow::Owned(next_target), Some(pass))
                 }
-                _ => (Cow::Borrowed(&batch.obs[..]), Cow::Borrowed(&batch.next_obs[..]), Cow::Borrowed(&batch.next_obs[..]), None),
+                _ => {
+                    (Cow::Borrowed(&batch.obs[..]), Cow::Borrowed(&batch.next_obs[..]), Cow::Borrowed(&batch.next_obs[..]), None)
+                }
             };
         let next = self.policy.forward_features(next_policy.into_owned(), b, eps);
         let (q1t, q2t) = self.q_target.forward(&next_target, &next.action, b);
@@ -326,7 +330,10 @@ impl Sac {
         };
         if let (Some(g), Some(px)) = (&enc_grads, &self.pixels) {
             if let Some(i) = g.tensors().position(|t| t.iter().any(|x| !(x.abs() <= G_MAX))) {
-                return Err(UpdateError::Rejected { what: "critic", reason: format!("gradient of {} is not finite or too large", px.names[i]) });
+                return Err(UpdateError::Rejected {
+                    what: "critic",
+                    reason: format!("gradient of {} is not finite or too large", px.names[i]),
+                });
             }
         }
         apply("critic", &self.q_names, self.q.tensors_mut(), grads.tensors(), &mut self.q_opt)?;
@@ -612,7 +619,10 @@ mod tests {
         let qv: Vec<Var> = sac
             .q_names
             .iter()
-            .map(|n| Var::from_tensor(&Tensor::from_slice(&sac.weights()[n].data, sac.weights()[n].shape.as_slice(), &dev).unwrap()).unwrap())
+            .map(|n| {
+                Var::from_tensor(&Tensor::from_slice(&sac.weights()[n].data, sac.weights()[n].shape.as_slice(), &dev).unwrap())
+                    .unwrap()
+            })
             .collect();
         let qw: oracle::Weights = sac.q_names.iter().cloned().zip(qv.iter().map(|v| v.as_tensor().clone())).collect();
         let policy = oracle::Policy::load(spec, &all).unwrap();

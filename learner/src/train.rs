@@ -161,7 +161,7 @@ fn critic_values(sac: &Sac, members: &clusterer::build::Members, (o, a): (usize,
 
 /// The state selective sampling adds to a run.
 struct Selective {
-    expert: Option<crate::replay::ExpertPool>,
+    expert: Option<clusterer::build::Rows>,
     model: Option<ClusterModel>,
     rebuilder: Rebuilder<Rng64>,
     last_build: Option<clusterer::build::BuildStats>,
@@ -267,7 +267,7 @@ impl Trainer {
                     }
                     expert_replay = Some(buf);
                 }
-                Some(crate::replay::ExpertPool { transitions })
+                Some(clusterer::build::Rows::from_transitions(&transitions))
             }
         };
         let selective = match cfg.exploration {

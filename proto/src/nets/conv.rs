@@ -64,7 +64,11 @@ impl EncoderSpec {
         // overflow the shape arithmetic or ask for an absurd allocation before its tensors are
         // checked.
         let limits = [("channels", self.channels, 64), ("height", self.height, 2048), ("width", self.width, 2048)];
-        let limits = limits.into_iter().chain([("filters", self.filters, 1024), ("layers", self.layers, 16), ("features", self.features, 4096)]);
+        let limits = limits.into_iter().chain([
+            ("filters", self.filters, 1024),
+            ("layers", self.layers, 16),
+            ("features", self.features, 4096),
+        ]);
         for (name, v, max) in limits {
             if v > max {
                 return Err(NetError::Spec(format!("encoder {name} {v} is above {max}")));

@@ -75,7 +75,15 @@ impl TanhGaussian {
         let mean = linears.pop().ok_or_else(|| super::NetError::Spec("no mean head".into()))?;
         let (scale, shift) =
             spec.action_low.iter().zip(&spec.action_high).map(|(l, h)| (((h - l) / 2.0) as f32, ((h + l) / 2.0) as f32)).unzip();
-        Ok(Self { encoder: None, trunk: Mlp { layers: linears, relu_last: true }, mean, log_std, mode: spec.log_std, scale, shift })
+        Ok(Self {
+            encoder: None,
+            trunk: Mlp { layers: linears, relu_last: true },
+            mean,
+            log_std,
+            mode: spec.log_std,
+            scale,
+            shift,
+        })
     }
 
     /// Every tensor by its name in [`NetSpec::parameters`]`("policy")`, and the encoder's.
@@ -225,7 +233,8 @@ impl TanhGaussian {
         // Encoded once per row, then repeated: the candidates share their state.
         let features = self.features(obs.to_vec(), n);
         let f = features.len() / n.max(1);
-        let rows: Vec<f32> = features.chunks_exact(f.max(1)).flat_map(|r| std::iter::repeat_n(r, per_row).flatten().copied()).collect();
+        let rows: Vec<f32> =
+            features.chunks_exact(f.max(1)).flat_map(|r| std::iter::repeat_n(r, per_row).flatten().copied()).collect();
         let eps = standard_normal(rng, n * per_row * self.act_dim());
         self.forward_features(rows, n * per_row, eps).action
     }

@@ -131,6 +131,19 @@ mod seeds {
         }
     }
 
+    /// 9×9 pictures through a 2-layer encoder: small enough for a seed.
+    fn picture_spec() -> proto::nets::NetSpec {
+        let encoder = proto::nets::EncoderSpec { channels: 3, height: 9, width: 9, filters: 2, layers: 2, features: 3 };
+        proto::nets::NetSpec {
+            obs_dim: encoder.input_len(),
+            act_dim: 2,
+            action_low: vec![-1.0; 2],
+            action_high: vec![1.0; 2],
+            encoder: Some(encoder),
+            ..fuzz::small_spec()
+        }
+    }
+
     fn weights() -> io::Weights {
         let spec = fuzz::small_spec();
         let mut rng = actor::explore::stream(3, 1);
@@ -178,6 +191,21 @@ mod seeds {
             ("ack", Body::Ack(Ack { actor_id: 3, seq: 11, learner_steps: 8192, policy_version: 17 })),
             ("heartbeat", Body::Heartbeat(Heartbeat { role: Role::Clusterer, id: 0, uptime_s: 12.5 })),
             ("hello", Body::Hello(Hello { env: "hopper-v3".into(), spec: spec.clone() })),
+            (
+                // A policy with an image encoder in front, as a picture run publishes it.
+                "weights-pictures",
+                Body::Weights(PolicyWeights {
+                    version: 2,
+                    updates: 10,
+                    env: "lane-change-v0".into(),
+                    spec: picture_spec(),
+                    sent_unix_ns: 1_700_000_000_000_000_000,
+                    safetensors: io::to_bytes(
+                        &TanhGaussian::init(&picture_spec(), &mut actor::explore::stream(4, 4)).unwrap().weights(&picture_spec()),
+                    )
+                    .unwrap(),
+                }),
+            ),
         ];
         for (name, body) in &bodies {
             let frame = wire::encode(run, body).unwrap();
