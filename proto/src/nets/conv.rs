@@ -184,6 +184,9 @@ impl Conv2d {
     /// cores, and the columns are not kept: the backward pass rebuilds them, which costs less
     /// than holding ~0.7 GB for a 256-batch of 64×64 pictures).
     fn forward(&self, x: &[f32], batch: usize, h: usize, w: usize) -> Vec<f32> {
+        if self.stride == 1 {
+            return self.forward_s1(x, batch, h, w);
+        }
         let (oh, ow) = self.out_hw(h, w);
         let (n, p, img_in) = (oh * ow, self.patch(), self.cin * h * w);
         let mut y = vec![0.0; batch * self.cout * n];
@@ -218,6 +221,9 @@ impl Conv2d {
         grad: &mut Conv2d,
         want_input: bool,
     ) -> Option<Vec<f32>> {
+        if self.stride == 1 {
+            return self.backward_s1(x, batch, d, h, w, grad, want_input);
+        }
         let (oh, ow) = self.out_hw(h, w);
         let (n, p, img_in, img_out) = (oh * ow, self.patch(), self.cin * h * w, self.cout * oh * ow);
         let mut dx = vec![0.0; if want_input { batch * img_in } else { 0 }];
@@ -276,6 +282,162 @@ impl Conv2d {
             grad.bias.iter_mut().zip(db).for_each(|(g, v)| *g += v);
         }
         want_input.then_some(dx)
+    }
+
+    /// The `[cout × cin]` kernel slice at tap `(ki, kj)`.
+    fn tap(&self, ki: usize, kj: usize) -> View<'_> {
+        View { data: &self.weight[ki * KERNEL + kj..], rows: self.cout, cols: self.cin, rs: self.cin * 9, cs: 9 }
+    }
+
+    /// The `[cin × cout]` slice at tap `(2 - ki, 2 - kj)`: the kernel of the input gradient
+    /// (a full correlation of the output gradient with the flipped, transposed kernel).
+    fn tap_flipped(&self, ki: usize, kj: usize) -> View<'_> {
+        let t = (KERNEL - 1 - ki) * KERNEL + (KERNEL - 1 - kj);
+        View { data: &self.weight[t..], rows: self.cin, cols: self.cout, rs: 9, cs: self.cin * 9 }
+    }
+
+    /// Stride 1 without im2col: 9 matmuls per chunk of images, one per kernel tap, on the
+    /// chunk's channels laid out channel-major (see [`correlate`]).
+    fn forward_s1(&self, x: &[f32], batch: usize, h: usize, w: usize) -> Vec<f32> {
+        let (oh, ow) = self.out_hw(h, w);
+        let (hw, img_in, img_out) = (h * w, self.cin * h * w, self.cout * oh * ow);
+        let mut y = vec![0.0; batch * img_out];
+        y.par_chunks_mut(CHUNK * img_out).zip(x[..batch * img_in].par_chunks(CHUNK * img_in)).for_each(|(yc, xc)| {
+            serial(|| {
+                let images = xc.len() / img_in;
+                let xt = channel_major(xc, images, self.cin, hw);
+                let (len, n) = (images * hw, images * hw - 2 * w - 2);
+                let mut wide = vec![0.0; self.cout * n];
+                correlate(&xt, self.cin, len, w, n, &|ki, kj| self.tap(ki, kj), &mut wide);
+                for i in 0..images {
+                    for co in 0..self.cout {
+                        let b = self.bias[co];
+                        for oy in 0..oh {
+                            let src = &wide[co * n + i * hw + oy * w..][..ow];
+                            let dst = &mut yc[i * img_out + (co * oh + oy) * ow..][..ow];
+                            dst.iter_mut().zip(src).for_each(|(d, s)| *d = s + b);
+                        }
+                    }
+                }
+            })
+        });
+        y
+    }
+
+    #[allow(clippy::too_many_arguments)]
+    fn backward_s1(
+        &self,
+        x: &[f32],
+        batch: usize,
+        d: &[f32],
+        h: usize,
+        w: usize,
+        grad: &mut Conv2d,
+        want_input: bool,
+    ) -> Option<Vec<f32>> {
+        let (oh, ow) = self.out_hw(h, w);
+        let (hw, img_in, img_out) = (h * w, self.cin * h * w, self.cout * oh * ow);
+        // The output gradient padded by 2 on every side, for the full correlation.
+        let (hp, wp) = (h + 2, w + 2);
+        let mut dx = vec![0.0; if want_input { batch * img_in } else { 0 }];
+        let work = |c: usize, dxc: Option<&mut [f32]>| -> (Vec<f32>, Vec<f32>) {
+            serial(|| {
+                let (first, images) = (c * CHUNK, CHUNK.min(batch - c * CHUNK));
+                let xt = channel_major(&x[first * img_in..(first + images) * img_in], images, self.cin, hw);
+                let (len, n) = (images * hw, images * hw - 2 * w - 2);
+                // The output gradient on the input's grid, channel-major, zero where the wide
+                // grid has no output.
+                let mut dyw = vec![0.0; self.cout * len];
+                let mut db = vec![0.0; self.cout];
+                for i in 0..images {
+                    for co in 0..self.cout {
+                        for oy in 0..oh {
+                            let src = &d[(first + i) * img_out + (co * oh + oy) * ow..][..ow];
+                            dyw[co * len + i * hw + oy * w..][..ow].copy_from_slice(src);
+                            db[co] += src.iter().sum::<f32>();
+                        }
+                    }
+                }
+                // dW at tap (ki, kj) = dY · X(shifted)ᵀ, into `[tap][cout][cin]`, then laid out
+                // as the kernel is.
+                let mut taps = vec![0.0; 9 * self.cout * self.cin];
+                for ki in 0..KERNEL {
+                    for kj in 0..KERNEL {
+                        let t = ki * KERNEL + kj;
+                        let a = View { data: &dyw, rows: self.cout, cols: n, rs: len, cs: 1 };
+                        let b = View { data: &xt[ki * w + kj..], rows: n, cols: self.cin, rs: 1, cs: len };
+                        matmul(&mut taps[t * self.cout * self.cin..(t + 1) * self.cout * self.cin], a, b, false);
+                    }
+                }
+                let mut dw = vec![0.0; self.weight.len()];
+                for (t, tap) in taps.chunks_exact(self.cout * self.cin).enumerate() {
+                    for (k, v) in tap.iter().enumerate() {
+                        dw[k * 9 + t] = *v;
+                    }
+                }
+                if let Some(dxc) = dxc {
+                    let plen = images * hp * wp;
+                    let mut dyp = vec![0.0; self.cout * plen];
+                    for i in 0..images {
+                        for co in 0..self.cout {
+                            for oy in 0..oh {
+                                let src = &d[(first + i) * img_out + (co * oh + oy) * ow..][..ow];
+                                dyp[co * plen + i * hp * wp + (oy + 2) * wp + 2..][..ow].copy_from_slice(src);
+                            }
+                        }
+                    }
+                    let n2 = plen - 2 * wp - 2;
+                    let mut wide = vec![0.0; self.cin * n2];
+                    correlate(&dyp, self.cout, plen, wp, n2, &|ki, kj| self.tap_flipped(ki, kj), &mut wide);
+                    for i in 0..images {
+                        for c in 0..self.cin {
+                            for y in 0..h {
+                                let src = &wide[c * n2 + i * hp * wp + y * wp..][..w];
+                                dxc[i * img_in + (c * h + y) * w..][..w].copy_from_slice(src);
+                            }
+                        }
+                    }
+                }
+                (dw, db)
+            })
+        };
+        let chunks = batch.div_ceil(CHUNK);
+        let partials: Vec<(Vec<f32>, Vec<f32>)> = if want_input {
+            dx.par_chunks_mut(CHUNK * img_in).enumerate().map(|(c, dxc)| work(c, Some(dxc))).collect()
+        } else {
+            (0..chunks).into_par_iter().map(|c| work(c, None)).collect()
+        };
+        for (dw, db) in &partials {
+            grad.weight.iter_mut().zip(dw).for_each(|(g, v)| *g += v);
+            grad.bias.iter_mut().zip(db).for_each(|(g, v)| *g += v);
+        }
+        want_input.then_some(dx)
+    }
+}
+
+/// `images` images of `channels × hw` values → `channels × (images·hw)`: each channel's planes
+/// back to back, so one matmul can read a channel across the whole chunk.
+fn channel_major(x: &[f32], images: usize, channels: usize, hw: usize) -> Vec<f32> {
+    let mut out = vec![0.0; channels * images * hw];
+    for i in 0..images {
+        for c in 0..channels {
+            out[(c * images + i) * hw..][..hw].copy_from_slice(&x[(i * channels + c) * hw..][..hw]);
+        }
+    }
+    out
+}
+
+/// The 3×3 stride-1 correlation of `k` channel-major rows of `len` values (planes of width `w`
+/// back to back) with the kernel taps `tap(ki, kj)` (`m × k` each), on the "wide" grid: output
+/// `t` reads inputs `t + ki·w + kj`, for `t < n`. Outputs whose window runs off the right edge
+/// of a row or into the next plane are computed and thrown away by the caller; `n` stops
+/// where the last plane's windows end, so every read stays inside `x`.
+fn correlate<'w>(x: &[f32], k: usize, len: usize, w: usize, n: usize, tap: &dyn Fn(usize, usize) -> View<'w>, out: &mut [f32]) {
+    for ki in 0..KERNEL {
+        for kj in 0..KERNEL {
+            let b = View { data: &x[ki * w + kj..], rows: k, cols: n, rs: len, cs: 1 };
+            matmul(out, tap(ki, kj), b, ki + kj > 0);
+        }
     }
 }
 
