@@ -151,6 +151,7 @@ impl Sender {
     }
 
     pub fn put_raw(&self, frame: Vec<u8>) -> Result<(), BusError> {
+        metrics::counter!(telemetry::BYTES_SENT, "kind" => crate::keys::kind_of(&self.key)).increment(frame.len() as u64);
         self.session
             .put(&self.key, frame)
             .congestion_control(CongestionControl::Block)

@@ -59,6 +59,20 @@ pub fn hello(run: RunId) -> String {
 pub const ANY_HELLO: &str = "ss/*/hello";
 
 /// Everything of one run (for the fault-injection tests and debugging subscribers).
+/// What a key carries (its third segment: `transitions`, `weights`, …), for labelling
+/// traffic; `other` for a key outside this layout.
+pub fn kind_of(key: &str) -> &'static str {
+    match key.split('/').nth(2) {
+        Some("transitions") => "transitions",
+        Some("weights") => "weights",
+        Some("cluster_model") => "cluster_model",
+        Some("heartbeat") => "heartbeat",
+        Some("ack") => "ack",
+        Some("hello") => "hello",
+        _ => "other",
+    }
+}
+
 pub fn everything(run: RunId) -> String {
     format!("ss/{run}/**")
 }

@@ -10,6 +10,8 @@ use metrics_exporter_prometheus::{Matcher, PrometheusBuilder};
 
 pub const REJECTED: &str = "ss_messages_rejected_total";
 pub const DROPPED: &str = "ss_messages_dropped_total";
+/// Frame bytes this process published, by what they carry (`kind`).
+pub const BYTES_SENT: &str = "ss_bytes_sent_total";
 
 pub const LEARNER_ENV_STEPS: &str = "ss_learner_env_steps_total";
 pub const LEARNER_INGESTED: &str = "ss_learner_transitions_ingested_total";
@@ -50,6 +52,7 @@ pub struct TelemetryError {
 fn describe() {
     describe_counter!(REJECTED, "Frames refused: foreign, old schema, truncated, oversized, another run or an unexpected kind");
     describe_counter!(DROPPED, "Frames lost on the way (unacknowledged batches given up on)");
+    describe_counter!(BYTES_SENT, Unit::Bytes, "Frame bytes published, by what they carry");
     describe_counter!(LEARNER_ENV_STEPS, "Env steps the learner has inserted into its replay");
     describe_counter!(LEARNER_INGESTED, "Transitions received from actors");
     describe_counter!(LEARNER_UPDATES, "Critic updates done");

@@ -639,3 +639,68 @@ fn an_actor_cut_off_by_a_partition_resumes_after_it_heals_with_bounded_counted_d
     assert!(dropped > 0.0, "the far actor counted no drops during a {partitioned_s:.0} s partition");
     assert!(dropped <= bound, "the far actor dropped {dropped} batches in {partitioned_s:.0} s (bound {bound:.0})");
 }
+
+/// Two actors on the lane-change camera feed a learner with an image encoder: the weights they
+/// act with carry the encoder, their pictures fit the frames, and the traffic is counted by kind.
+#[test]
+fn two_picture_actors_train_a_learner_with_an_image_encoder() {
+    let _t = turn();
+    let dir = scratch("pictures");
+    let net = Net::new();
+    let out = dir.join("run");
+    let pictures = ["--env", "lane-change-v0", "--env-config", "observation=image", "--env-config", "image_size=16"];
+    let mut args = strings(&["--listen", &net.endpoint, "--out", &out.display().to_string(), "--metrics", &net.learner_metrics]);
+    args.extend(strings(&pictures));
+    args.extend(strings(&[
+        "--steps",
+        "1500",
+        "--hidden",
+        "32,32",
+        "--batch-size",
+        "32",
+        "--learning-starts",
+        "300",
+        "--eval-every",
+        "0",
+        "--eval-episodes",
+        "1",
+        "--encoder-filters",
+        "8",
+        "--encoder-features",
+        "16",
+    ]));
+    let mut l = Proc::start(&dir, "learner", &bin("learner"), &args);
+    let actor_metrics: Vec<String> = (0..2).map(|_| format!("127.0.0.1:{}", free_port())).collect();
+    let actors: Vec<Proc> = (0..2)
+        .map(|i| {
+            let mut a = strings(&["--connect", &net.endpoint, "--id", &i.to_string(), "--metrics", &actor_metrics[i]]);
+            a.extend(strings(&pictures));
+            Proc::start(&dir, &format!("actor{i}"), &bin("actor"), &a)
+        })
+        .collect();
+    // Mid-run: both actors act with published weights (which hold the encoder).
+    let both_have_weights = || actor_metrics.iter().all(|m| metric(&scrape(m), "ss_actor_policy_version") >= 2.0);
+    if !wait_until(Duration::from_secs(120), both_have_weights) {
+        fail("the picture actors never acted with published weights", &[&l, &actors[0], &actors[1]]);
+    }
+    let sent = |m: &str, kind: &str| -> f64 {
+        scrape(m)
+            .lines()
+            .filter(|x| x.starts_with(&format!("ss_bytes_sent_total{{kind=\"{kind}\"}}")))
+            .filter_map(|x| x.rsplit_once(' ')?.1.parse::<f64>().ok())
+            .sum()
+    };
+    let steps = metric(&scrape(&actor_metrics[0]), "ss_actor_env_steps_total");
+    let bytes = sent(&actor_metrics[0], "transitions");
+    // Two 16×16×3 pictures (obs and next obs) per transition, as f32.
+    let per_step = bytes / steps.max(1.0);
+    assert!(per_step >= 2.0 * 768.0 * 4.0, "{bytes} transition bytes for {steps} steps");
+    assert!(sent(&net.learner_metrics, "weights") > 0.0, "the learner's weights traffic is not counted");
+    if !l.wait_exit(Duration::from_secs(300)).is_some_and(|s| s.success()) {
+        fail("the picture learner did not finish", &[&l, &actors[0], &actors[1]]);
+    }
+    let last = eval_rows(&out).last().map(|r| r.0);
+    assert_eq!(last, Some(1500), "the picture run did not reach its final evaluation");
+    let w = proto::nets::io::load(&out.join("checkpoint/weights.safetensors")).expect("the final checkpoint");
+    assert!(w.contains_key("encoder.conv0.weight") && w.contains_key("encoder_target.conv0.weight"));
+}
