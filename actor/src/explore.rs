@@ -4,7 +4,7 @@
 //! both act through [`Explorer`], so from the same weights and seeds they make the same choices.
 
 use proto::cluster::ClusterModel;
-use proto::nets::{TanhGaussian, TwinQ};
+use proto::nets::{Encoder, TanhGaussian, TwinQ};
 use rand::SeedableRng;
 
 use crate::collect::uniform_action;
@@ -75,7 +75,9 @@ impl Explorer {
     }
 
     /// One action per env, each `act_dim` long, for the envs' observations `obs` (row after
-    /// row). `policy: None` acts uniformly; `critic` is needed only by arg-max-Q.
+    /// row). `policy: None` acts uniformly; `critic` is needed only by arg-max-Q. `embed` is
+    /// the encoder a picture model's clusters were built with: candidates are classified with
+    /// its features of the observation.
     pub fn act(
         &mut self,
         envs: &[&dyn Env],
@@ -83,6 +85,7 @@ impl Explorer {
         policy: Option<&TanhGaussian>,
         model: Option<&ClusterModel>,
         critic: Option<&TwinQ>,
+        embed: Option<&Encoder>,
     ) -> Result<(Vec<f32>, Vec<Decision>), NeedsCritic> {
         let n = envs.len();
         let Some(policy) = policy else {
@@ -98,18 +101,26 @@ impl Explorer {
         let (a, o, m) = (policy.act_dim(), policy.obs_dim(), self.cfg.candidates);
         // Every env's candidates in one pass of the policy.
         let candidates = policy.sample_repeated(obs, m, &mut self.explore_rng);
+        let embedded = embed.map(|e| e.encode(obs, n));
         let mut actions = Vec::with_capacity(n * a);
         let mut decisions = Vec::with_capacity(n);
         for (i, row) in obs.chunks_exact(o).enumerate() {
+            let f = embedded.as_ref().map(|e| e.len() / n.max(1));
+            let state = match (&embedded, f) {
+                (Some(e), Some(f)) => &e[i * f..(i + 1) * f],
+                _ => row,
+            };
             let cands = &candidates[i * m * a..(i + 1) * m * a];
             let q = match mode {
                 Exploration::ArgmaxQ => {
-                    let rows: Vec<f32> = (0..m).flat_map(|_| row.iter().copied()).collect();
+                    // The critics read what the policy reads: a picture's features.
+                    let base = policy.features(row.to_vec(), 1);
+                    let rows: Vec<f32> = (0..m).flat_map(|_| base.iter().copied()).collect();
                     Some(critic.ok_or(NeedsCritic)?.q_min(&rows, cands, m))
                 }
                 _ => None,
             };
-            let choice = choose(&self.cfg, row, cands, a, model, q.as_deref(), &mut self.select_rng);
+            let choice = choose(&self.cfg, state, cands, a, model, q.as_deref(), &mut self.select_rng);
             actions.extend_from_slice(&cands[choice.index * a..(choice.index + 1) * a]);
             decisions.push(Decision::Chosen(choice));
         }

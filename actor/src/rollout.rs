@@ -84,11 +84,12 @@ impl Rollout {
         policy: Option<&TanhGaussian>,
         model: Option<&ClusterModel>,
         critic: Option<&TwinQ>,
+        embed: Option<&proto::nets::Encoder>,
     ) -> anyhow::Result<Stepped> {
         let obs = self.observations();
         let envs: Vec<&dyn Env> = self.collectors.iter().map(|c| c.env()).collect();
         let clock = std::time::Instant::now();
-        let (actions, decisions) = self.explorer.act(&envs, &obs, policy, model, critic)?;
+        let (actions, decisions) = self.explorer.act(&envs, &obs, policy, model, critic, embed)?;
         let act_dim = actions.len() / self.collectors.len();
         let mut out = Stepped { decisions, act_s: clock.elapsed().as_secs_f64(), ..Stepped::default() };
         for (c, a) in self.collectors.iter_mut().zip(actions.chunks_exact(act_dim.max(1))) {

@@ -82,20 +82,23 @@ impl<R: Rng> Rebuilder<R> {
         step >= self.next && items >= self.min_items
     }
 
-    /// Draws the buffer from `pool` (and `expert`), values its members with `eta`, and builds
-    /// the model of the next version, as of env step `step`.
+    /// Draws the buffer from `pool` (and `expert`), values its members with `eta` (which may
+    /// also rewrite their rows, e.g. pictures into their embedding: the model's observation
+    /// part is then whatever `members.dim - act_dim` it leaves), and builds the model of the
+    /// next version, as of env step `step`.
     pub fn rebuild(
         &mut self,
         step: u64,
         dims: (usize, usize),
         pool: &dyn Pool,
         expert: Option<&dyn Pool>,
-        eta: impl FnOnce(&Members, &mut R) -> anyhow::Result<Vec<f32>>,
+        eta: impl FnOnce(&mut Members, &mut R) -> anyhow::Result<Vec<f32>>,
     ) -> Result<Rebuilt, RebuildError> {
         let (obs_dim, act_dim) = dims;
-        let members = build::draw(&self.cfg, obs_dim + act_dim, pool, expert, &mut self.rng)?;
-        let values = eta(&members, &mut self.rng).map_err(RebuildError::Eta)?;
-        let (model, stats) = build::build(&self.cfg, &members, &values, obs_dim, self.version + 1, step, &mut self.rng)?;
+        let mut members = build::draw(&self.cfg, obs_dim + act_dim, pool, expert, &mut self.rng)?;
+        let values = eta(&mut members, &mut self.rng).map_err(RebuildError::Eta)?;
+        let features = members.dim.saturating_sub(act_dim);
+        let (model, stats) = build::build(&self.cfg, &members, &values, features, self.version + 1, step, &mut self.rng)?;
         self.version += 1;
         self.next = self.schedule.next_at_or_after(step + 1);
         Ok(Rebuilt { model, stats })

@@ -100,6 +100,13 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     // first cannot fix them for everyone.
     let hello = bus::announced(&session, run, Duration::from_secs(24 * 3600))?;
     hello.spec.validate().with_context(|| format!("the learner of run {run} announced an unusable spec"))?;
+    // Picture runs are clustered by the encoder's embedding, which only the learner holds.
+    anyhow::ensure!(
+        hello.spec.encoder.is_none(),
+        "run {run} ({}) has picture observations: the clusterer holds no image encoder to embed them; \
+         run selective sampling on pictures in `learner train`",
+        hello.env
+    );
     let (o, a) = (hello.spec.obs_dim, hello.spec.act_dim);
     if let Some((eo, ea, _)) = &expert {
         if (*eo, *ea) != (o, a) {

@@ -61,6 +61,10 @@ pub struct LoopState {
     pub select_returns: Option<actor::informed::ReturnCorrelation>,
     #[serde(default)]
     pub select_margins: Option<actor::informed::ReturnCorrelation>,
+    /// With pictures, the encoder the cluster model was built with (`cluster_encoder.*`, in
+    /// `cluster_encoder.safetensors` beside the state).
+    #[serde(skip)]
+    pub cluster_encoder: Option<Weights>,
 }
 
 pub fn dir(run: &Path) -> PathBuf {
@@ -91,6 +95,9 @@ pub fn save(run: &Path, sac: &Sac, replay: &ReplayBuffer, state: &LoopState) -> 
     io::save(&opt, &tmp.join("optimizer.safetensors"))?;
     io::save_mixed(&rep, &rep_bytes, &tmp.join("replay.safetensors"))?;
     std::fs::write(tmp.join("state.json"), serde_json::to_vec_pretty(state)?)?;
+    if let Some(e) = &state.cluster_encoder {
+        io::save(e, &tmp.join("cluster_encoder.safetensors"))?;
+    }
     let _ = std::fs::remove_dir_all(&old);
     if final_dir.exists() {
         std::fs::rename(&final_dir, &old)?;
@@ -111,20 +118,24 @@ pub fn load(run: &Path, sac: &mut Sac, replay: &mut ReplayBuffer) -> anyhow::Res
     }
     let state_path = d.join("state.json");
     let text = std::fs::read_to_string(&state_path).with_context(|| format!("cannot read {}", state_path.display()))?;
-    let state: LoopState = serde_json::from_str(&text).with_context(|| format!("{} is malformed", state_path.display()))?;
+    let mut state: LoopState = serde_json::from_str(&text).with_context(|| format!("{} is malformed", state_path.display()))?;
+    let encoder_path = d.join("cluster_encoder.safetensors");
+    if encoder_path.exists() {
+        state.cluster_encoder = Some(io::load(&encoder_path)?);
+    }
     if state.format_version != FORMAT_VERSION {
         bail!("{}: checkpoint format {} but this build reads {FORMAT_VERSION}", state_path.display(), state.format_version);
     }
     if let Some(m) = &state.cluster_model {
         let spec = sac.spec();
         m.validate().with_context(|| format!("{}: cluster_model", state_path.display()))?;
-        if (m.obs_dim, m.act_dim) != (spec.obs_dim, spec.act_dim) {
+        if (m.obs_dim, m.act_dim) != (spec.features(), spec.act_dim) {
             bail!(
                 "{}: cluster_model is for {}+{} dims, the run's env has {}+{}",
                 state_path.display(),
                 m.obs_dim,
                 m.act_dim,
-                spec.obs_dim,
+                spec.features(),
                 spec.act_dim
             );
         }

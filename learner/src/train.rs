@@ -95,6 +95,9 @@ pub struct Summary {
     pub final_eval: Option<(f64, f64)>,
 }
 
+/// Tensor-name prefix of the encoder a picture run's cluster model was built with.
+const CLUSTER_ENCODER: &str = "cluster_encoder";
+
 /// Independent RNG streams of a run (2 and 6, exploring and selecting, are the actors' too:
 /// `actor::explore`).
 const STREAM_INIT: u64 = 1;
@@ -159,10 +162,33 @@ fn critic_values(sac: &Sac, members: &clusterer::build::Members, (o, a): (usize,
     q
 }
 
+/// Replaces each member's picture by the encoder's features of it (rows `[features | action]`).
+fn embed_members(enc: &proto::nets::Encoder, members: &mut clusterer::build::Members, act_dim: usize) {
+    let (dim, n) = (members.dim, members.rewards.len());
+    let o = dim - act_dim;
+    let f = enc.spec().features;
+    let mut rows = Vec::with_capacity(n * (f + act_dim));
+    // A few hundred at a time: the encoder's activations for 4096 pictures would be gigabytes.
+    for chunk in members.rows.chunks(256 * dim) {
+        let k = chunk.len() / dim;
+        let obs: Vec<f32> = chunk.chunks_exact(dim).flat_map(|r| r[..o].iter().copied()).collect();
+        let features = enc.encode(&obs, k);
+        for (r, feat) in chunk.chunks_exact(dim).zip(features.chunks_exact(f)) {
+            rows.extend_from_slice(feat);
+            rows.extend_from_slice(&r[o..]);
+        }
+    }
+    members.rows = rows;
+    members.dim = f + act_dim;
+}
+
 /// The state selective sampling adds to a run.
 struct Selective {
     expert: Option<clusterer::build::Rows>,
     model: Option<ClusterModel>,
+    /// With pictures: the encoder the model's clusters were built with, which candidates are
+    /// classified through.
+    embed: Option<proto::nets::Encoder>,
     rebuilder: Rebuilder<Rng64>,
     last_build: Option<clusterer::build::BuildStats>,
     // Since the last `selection.csv` row:
@@ -275,6 +301,13 @@ impl Trainer {
             _ => Some(Selective {
                 expert,
                 model: state.as_ref().and_then(|s| s.cluster_model.clone()),
+                embed: match (&spec.encoder, state.as_ref().and_then(|s| s.cluster_encoder.as_ref())) {
+                    (Some(es), Some(w)) => Some(
+                        proto::nets::Encoder::from_weights_named(es, w, CLUSTER_ENCODER, true)
+                            .context("the checkpoint's cluster_encoder")?,
+                    ),
+                    _ => None,
+                },
                 rebuilder: Rebuilder::new(
                     cfg.cluster_config()?,
                     Schedule {
@@ -393,6 +426,7 @@ impl Trainer {
             cluster_stats: self.selective.as_ref().and_then(|s| s.last_build.clone()),
             select_returns: self.selective.as_ref().map(|s| s.returns.clone()),
             select_margins: self.selective.as_ref().map(|s| s.margins.clone()),
+            cluster_encoder: self.selective.as_ref().and_then(|s| s.embed.as_ref()).map(|e| e.weights_named(CLUSTER_ENCODER)),
         }
     }
 
@@ -437,12 +471,20 @@ impl Trainer {
         let (o, a) = (self.sac.spec().obs_dim, self.sac.spec().act_dim);
         let expert = sel.expert.as_ref().map(|e| e as &dyn clusterer::build::Pool);
         let (sac, eta) = (&self.sac, self.cfg.eta);
+        // Pictures are clustered by the encoder's embedding of the state, joined with the
+        // action; the model is then read with this very encoder, kept beside it until the next
+        // rebuild (the live one moves with every update).
+        let embed = sac.policy().encoder().cloned();
         let built = sel.rebuilder.rebuild(self.step, (o, a), &self.replay, expert, |members, rng| {
-            Ok(match eta {
+            let values = match eta {
                 Eta::Reward => members.rewards.clone(),
                 Eta::Expert => members.sources.iter().map(|&s| if s == Source::Expert { 1.0 } else { 0.0 }).collect(),
                 Eta::Q | Eta::TargetQ | Eta::Advantage => critic_values(sac, members, (o, a), eta, rng),
-            })
+            };
+            if let Some(enc) = &embed {
+                embed_members(enc, members, a);
+            }
+            Ok(values)
         })?;
         let stats = built.stats;
         tracing::debug!(
@@ -460,6 +502,7 @@ impl Trainer {
             ],
         )?;
         sel.model = Some(built.model);
+        sel.embed = embed;
         sel.last_build = Some(stats);
         Ok(())
     }
@@ -590,7 +633,8 @@ impl Trainer {
         let critic = (self.cfg.exploration == Exploration::ArgmaxQ).then(|| self.sac.critics());
         let model = self.selective.as_ref().and_then(|s| s.model.as_ref());
         let Experience::Local(rollout) = &mut self.experience else { unreachable!("only local runs step an env") };
-        let stepped = rollout.step(policy, model, critic)?;
+        let embed = self.selective.as_ref().and_then(|s| s.embed.as_ref());
+        let stepped = rollout.step(policy, model, critic, embed)?;
         if learning {
             for d in &stepped.decisions {
                 self.note_decision(d, stepped.act_s);

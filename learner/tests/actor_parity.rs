@@ -72,7 +72,7 @@ fn compare(cfg: TrainConfig, dir: &Path) -> (usize, usize) {
     for i in 0..cfg.steps as usize {
         // An actor acts uniformly until the learner's first weights arrive: here, at learning_starts.
         let acting = (i as u64 >= cfg.learning_starts).then_some(&policy);
-        let stepped = rollout.step(acting, model.as_ref(), None).unwrap();
+        let stepped = rollout.step(acting, model.as_ref(), None, None).unwrap();
         let [t] = stepped.transitions.as_slice() else { panic!("step {i}: {} transitions", stepped.transitions.len()) };
         let row = |name: &str, w: usize| bits(&replay[name].data[i * w..(i + 1) * w]);
         assert_eq!(bits(&t.obs), row("obs", o), "obs at step {i}");

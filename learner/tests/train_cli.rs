@@ -569,3 +569,70 @@ fn picture_runs_train_the_encoder_checkpoint_it_and_resume_exactly() {
     let w0 = proto::nets::io::load(&early.join("checkpoint/weights.safetensors")).unwrap();
     assert_ne!(w0["encoder.conv0.weight"], *conv);
 }
+
+/// Selective sampling on pictures: the cluster model is built on the encoder's embedding of the
+/// state joined with the action, candidates are classified through the encoder it was built
+/// with (kept in the checkpoint), and a stopped run resumes to the same returns and choices.
+#[test]
+fn picture_runs_select_by_the_encoders_embedding_and_resume_exactly() {
+    let (whole, parts) = (tempdir("pixels-ss-whole"), tempdir("pixels-ss-parts"));
+    let run = |out: &Path, steps: &str| {
+        let args = [
+            "train",
+            "--env",
+            "lane-change-v0",
+            "--env-config",
+            "observation=image",
+            "--env-config",
+            "image_size=16",
+            "--hidden",
+            "32,32",
+            "--batch-size",
+            "16",
+            "--learning-starts",
+            "200",
+            "--eval-every",
+            "200",
+            "--eval-episodes",
+            "1",
+            "--log-every",
+            "100",
+            "--encoder-filters",
+            "8",
+            "--encoder-features",
+            "16",
+            "--seed",
+            "3",
+            "--exploration",
+            "softmax",
+            "--ratio",
+            "110",
+            "--cluster-every",
+            "100",
+            "--cluster-size",
+            "256",
+            "--on-policy-degree",
+            "128",
+            "--steps",
+            steps,
+        ];
+        Command::new(BIN).args(args).arg("--out").arg(out).output().unwrap()
+    };
+    ok(run(&whole, "600"));
+    ok(run(&parts, "350"));
+    assert!(parts.join("checkpoint/cluster_encoder.safetensors").is_file());
+    ok(Command::new(BIN).args(["train", "--resume", "--steps", "600", "--out"]).arg(&parts).output().unwrap());
+    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("350,")).collect();
+    assert_eq!(resumed, returns(&whole));
+    // Models of the embedding (16 features + 2 actions), used without falling back.
+    let text = std::fs::read_to_string(whole.join("selection.csv")).unwrap();
+    let rows: Vec<Vec<f64>> =
+        text.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect()).collect();
+    let last = rows.last().unwrap();
+    assert!(last[8] >= 3.0, "model_version {}", last[8]);
+    assert!(rows.iter().all(|r| r[7] == 0.0), "fallbacks: {text}");
+    assert!(rows.iter().any(|r| r[9] < 1.0), "every choice fell in one cluster: {text}");
+    let state: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(whole.join("checkpoint/state.json")).unwrap()).unwrap();
+    assert_eq!(state["cluster_model"]["obs_dim"].as_u64(), Some(16));
+}

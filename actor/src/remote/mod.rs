@@ -130,7 +130,7 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             }
             using_model = Some(model.is_some());
         }
-        let stepped = rollout.step(policy.as_ref().map(|(_, p)| p.as_ref()), model.as_deref(), None)?;
+        let stepped = rollout.step(policy.as_ref().map(|(_, p)| p.as_ref()), model.as_deref(), None, None)?;
         for d in &stepped.decisions {
             match d {
                 Decision::Sample { fallback: true } => {
