@@ -120,17 +120,6 @@ mod tests {
         assert_eq!(s.next_at_or_after(2001), 3000);
     }
 
-    struct Rows(Vec<(Vec<f32>, f32)>);
-    impl Pool for Rows {
-        fn len(&self) -> usize {
-            self.0.len()
-        }
-        fn item(&self, i: usize, out: &mut Vec<f32>) -> f32 {
-            out.extend_from_slice(&self.0[i].0);
-            self.0[i].1
-        }
-    }
-
     #[test]
     fn a_rebuild_numbers_its_model_and_moves_the_schedule_on() {
         let cfg = ClusterConfig {
@@ -140,7 +129,17 @@ mod tests {
             count: crate::linkage::ClusterCount::Fixed { n: 4 },
             ..ClusterConfig::default()
         };
-        let rows = Rows((0..100).map(|i| (vec![i as f32, (i % 7) as f32, 0.5], i as f32)).collect());
+        let transitions: Vec<proto::Transition> = (0..100)
+            .map(|i| proto::Transition {
+                obs: vec![i as f32, (i % 7) as f32],
+                action: vec![0.5],
+                reward: i as f32,
+                next_obs: vec![0.0; 2],
+                terminated: false,
+                truncated: false,
+            })
+            .collect();
+        let rows = crate::build::Rows::from_transitions(&transitions);
         let schedule = Schedule { first: 100, every: NonZeroU64::new(50).unwrap() };
         let mut r = Rebuilder::new(cfg, schedule, 32, 0, 0, rand_pcg::Pcg64::seed_from_u64(1));
         assert!(!r.due(99, 100));

@@ -153,25 +153,26 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
     })?;
     let update_pair_ms = critic_ms + actor_ms + target_ms;
     let matmul_peak_gflops = matmul_peak(iters, &mut rng, &time)?;
+    let mut result = UpdateBench {
+        env: cfg.env.clone(),
+        hidden: cfg.hidden.clone(),
+        batch_size: cfg.batch_size,
+        threads: rayon::current_num_threads().to_string(),
+        critic_ms,
+        actor_ms,
+        target_ms,
+        sample_action_ms,
+        update_pair_ms,
+        updates_per_s: 1e3 / update_pair_ms,
+        image_size: spec.encoder.as_ref().map(|e| e.height),
+        selective_choice_ms: None,
+        selective_overhead: None,
+        matmul_peak_gflops,
+        update_matmul_gflops: None,
+        update_gflops: None,
+    };
     if pictures {
-        return Ok(UpdateBench {
-            env: cfg.env.clone(),
-            hidden: cfg.hidden.clone(),
-            batch_size: cfg.batch_size,
-            threads: rayon::current_num_threads().to_string(),
-            critic_ms,
-            actor_ms,
-            target_ms,
-            sample_action_ms,
-            update_pair_ms,
-            updates_per_s: 1e3 / update_pair_ms,
-            image_size: spec.encoder.as_ref().map(|e| e.height),
-            selective_choice_ms: None,
-            selective_overhead: None,
-            matmul_peak_gflops,
-            update_matmul_gflops: None,
-            update_gflops: None,
-        });
+        return Ok(result);
     }
     // A 32-cluster model over random buffer rows, as a rebuild would make.
     let dim = spec.obs_dim + spec.act_dim;
@@ -212,22 +213,9 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         Ok(())
     })? / 1e3;
     let list_flops = update_flops(&spec, cfg.batch_size);
-    Ok(UpdateBench {
-        selective_choice_ms: Some(selective_choice_ms),
-        selective_overhead: Some(selective_choice_ms / (update_pair_ms + sample_action_ms)),
-        matmul_peak_gflops,
-        update_matmul_gflops: Some(list_flops / list_s / 1e9),
-        update_gflops: Some(update_flops(&spec, cfg.batch_size) / (update_pair_ms / 1e3) / 1e9),
-        updates_per_s: 1e3 / update_pair_ms,
-        image_size: None,
-        env: cfg.env.clone(),
-        hidden: cfg.hidden.clone(),
-        batch_size: cfg.batch_size,
-        threads: rayon::current_num_threads().to_string(),
-        critic_ms,
-        actor_ms,
-        target_ms,
-        sample_action_ms,
-        update_pair_ms,
-    })
+    result.selective_choice_ms = Some(selective_choice_ms);
+    result.selective_overhead = Some(selective_choice_ms / (update_pair_ms + sample_action_ms));
+    result.update_matmul_gflops = Some(list_flops / list_s / 1e9);
+    result.update_gflops = Some(update_flops(&spec, cfg.batch_size) / (update_pair_ms / 1e3) / 1e9);
+    Ok(result)
 }

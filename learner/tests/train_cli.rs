@@ -509,43 +509,46 @@ fn expert_mix_puts_expert_rows_into_every_minibatch_and_is_checked() {
     assert!(!none.status.success() && String::from_utf8_lossy(&none.stderr).contains("expert_mix needs --expert-dataset"));
 }
 
+/// The lane-change camera at 16×16 through a small encoder: quick, but every picture path runs.
+const PICTURES: [&str; 26] = [
+    "--env",
+    "lane-change-v0",
+    "--env-config",
+    "observation=image",
+    "--env-config",
+    "image_size=16",
+    "--hidden",
+    "32,32",
+    "--batch-size",
+    "16",
+    "--learning-starts",
+    "200",
+    "--eval-every",
+    "200",
+    "--eval-episodes",
+    "1",
+    "--log-every",
+    "100",
+    "--encoder-filters",
+    "8",
+    "--encoder-features",
+    "16",
+    "--seed",
+    "3",
+    "--shift",
+    "4",
+];
+
+fn train_pictures(out: &Path, extra: &[&str]) -> Output {
+    Command::new(BIN).arg("train").args(PICTURES).args(extra).arg("--out").arg(out).output().unwrap()
+}
+
 /// Picture observations end to end: the lane-change camera through the image encoder, the
 /// replay holding bytes, and a stopped run resuming to the same returns.
 #[test]
 fn picture_runs_train_the_encoder_checkpoint_it_and_resume_exactly() {
     let (whole, parts) = (tempdir("pixels-whole"), tempdir("pixels-parts"));
-    let run = |out: &Path, steps: &str| {
-        let args = [
-            "train",
-            "--env",
-            "lane-change-v0",
-            "--env-config",
-            "observation=image",
-            "--env-config",
-            "image_size=16",
-            "--hidden",
-            "32,32",
-            "--batch-size",
-            "16",
-            "--learning-starts",
-            "200",
-            "--eval-every",
-            "200",
-            "--eval-episodes",
-            "1",
-            "--log-every",
-            "100",
-            "--encoder-filters",
-            "8",
-            "--encoder-features",
-            "16",
-            "--seed",
-            "3",
-            "--steps",
-            steps,
-        ];
-        Command::new(BIN).args(args).arg("--out").arg(out).output().unwrap()
-    };
+    let run = |out: &Path, steps: &str| train_pictures(out, &["--steps", steps]);
     ok(run(&whole, "500"));
     ok(run(&parts, "300"));
     ok(Command::new(BIN).args(["train", "--resume", "--steps", "500", "--out"]).arg(&parts).output().unwrap());
@@ -576,47 +579,9 @@ fn picture_runs_train_the_encoder_checkpoint_it_and_resume_exactly() {
 #[test]
 fn picture_runs_select_by_the_encoders_embedding_and_resume_exactly() {
     let (whole, parts) = (tempdir("pixels-ss-whole"), tempdir("pixels-ss-parts"));
+    let selective = ["--exploration", "softmax", "--ratio", "110", "--cluster-every", "100", "--cluster-size", "256"];
     let run = |out: &Path, steps: &str| {
-        let args = [
-            "train",
-            "--env",
-            "lane-change-v0",
-            "--env-config",
-            "observation=image",
-            "--env-config",
-            "image_size=16",
-            "--hidden",
-            "32,32",
-            "--batch-size",
-            "16",
-            "--learning-starts",
-            "200",
-            "--eval-every",
-            "200",
-            "--eval-episodes",
-            "1",
-            "--log-every",
-            "100",
-            "--encoder-filters",
-            "8",
-            "--encoder-features",
-            "16",
-            "--seed",
-            "3",
-            "--exploration",
-            "softmax",
-            "--ratio",
-            "110",
-            "--cluster-every",
-            "100",
-            "--cluster-size",
-            "256",
-            "--on-policy-degree",
-            "128",
-            "--steps",
-            steps,
-        ];
-        Command::new(BIN).args(args).arg("--out").arg(out).output().unwrap()
+        train_pictures(out, &[&selective[..], &["--on-policy-degree", "128", "--steps", steps]].concat())
     };
     ok(run(&whole, "600"));
     ok(run(&parts, "350"));

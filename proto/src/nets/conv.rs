@@ -226,8 +226,6 @@ impl Conv2d {
         }
         let (oh, ow) = self.out_hw(h, w);
         let (n, p, img_in, img_out) = (oh * ow, self.patch(), self.cin * h * w, self.cout * oh * ow);
-        let mut dx = vec![0.0; if want_input { batch * img_in } else { 0 }];
-        let chunks = batch.div_ceil(CHUNK);
         let work = |c: usize, dxc: Option<&mut [f32]>| -> (Vec<f32>, Vec<f32>) {
             serial(|| {
                 let (first, images) = (c * CHUNK, CHUNK.min(batch - c * CHUNK));
@@ -270,18 +268,7 @@ impl Conv2d {
                 (dw, db)
             })
         };
-        // Each chunk's weight and bias gradient, summed in chunk order afterwards: the same
-        // bits whatever the thread count.
-        let partials: Vec<(Vec<f32>, Vec<f32>)> = if want_input {
-            dx.par_chunks_mut(CHUNK * img_in).enumerate().map(|(c, dxc)| work(c, Some(dxc))).collect()
-        } else {
-            (0..chunks).into_par_iter().map(|c| work(c, None)).collect()
-        };
-        for (dw, db) in &partials {
-            grad.weight.iter_mut().zip(dw).for_each(|(g, v)| *g += v);
-            grad.bias.iter_mut().zip(db).for_each(|(g, v)| *g += v);
-        }
-        want_input.then_some(dx)
+        by_chunks(batch, img_in, want_input, grad, &work)
     }
 
     /// The `[cout × cin]` kernel slice at tap `(ki, kj)`.
@@ -339,7 +326,6 @@ impl Conv2d {
         let (hw, img_in, img_out) = (h * w, self.cin * h * w, self.cout * oh * ow);
         // The output gradient padded by 2 on every side, for the full correlation.
         let (hp, wp) = (h + 2, w + 2);
-        let mut dx = vec![0.0; if want_input { batch * img_in } else { 0 }];
         let work = |c: usize, dxc: Option<&mut [f32]>| -> (Vec<f32>, Vec<f32>) {
             serial(|| {
                 let (first, images) = (c * CHUNK, CHUNK.min(batch - c * CHUNK));
@@ -401,18 +387,31 @@ impl Conv2d {
                 (dw, db)
             })
         };
-        let chunks = batch.div_ceil(CHUNK);
-        let partials: Vec<(Vec<f32>, Vec<f32>)> = if want_input {
-            dx.par_chunks_mut(CHUNK * img_in).enumerate().map(|(c, dxc)| work(c, Some(dxc))).collect()
-        } else {
-            (0..chunks).into_par_iter().map(|c| work(c, None)).collect()
-        };
-        for (dw, db) in &partials {
-            grad.weight.iter_mut().zip(dw).for_each(|(g, v)| *g += v);
-            grad.bias.iter_mut().zip(db).for_each(|(g, v)| *g += v);
-        }
-        want_input.then_some(dx)
+        by_chunks(batch, img_in, want_input, grad, &work)
     }
+}
+
+/// Runs a convolution's backward `work` over the batch's chunks in parallel (each writing its
+/// images' input gradient, when wanted), then adds the chunks' weight and bias gradients into
+/// `grad` in chunk order: the same bits whatever the thread count.
+fn by_chunks(
+    batch: usize,
+    img_in: usize,
+    want_input: bool,
+    grad: &mut Conv2d,
+    work: &(dyn Fn(usize, Option<&mut [f32]>) -> (Vec<f32>, Vec<f32>) + Sync),
+) -> Option<Vec<f32>> {
+    let mut dx = vec![0.0; if want_input { batch * img_in } else { 0 }];
+    let partials: Vec<(Vec<f32>, Vec<f32>)> = if want_input {
+        dx.par_chunks_mut(CHUNK * img_in).enumerate().map(|(c, dxc)| work(c, Some(dxc))).collect()
+    } else {
+        (0..batch.div_ceil(CHUNK)).into_par_iter().map(|c| work(c, None)).collect()
+    };
+    for (dw, db) in &partials {
+        grad.weight.iter_mut().zip(dw).for_each(|(g, v)| *g += v);
+        grad.bias.iter_mut().zip(db).for_each(|(g, v)| *g += v);
+    }
+    want_input.then_some(dx)
 }
 
 /// `images` images of `channels × hw` values → `channels × (images·hw)`: each channel's planes

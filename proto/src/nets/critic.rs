@@ -105,14 +105,7 @@ impl TwinQ {
         loss_grad: impl Fn(&[f32]) -> (Vec<f32>, T) + Sync,
         grads: &mut TwinQ,
     ) -> (T, T) {
-        let one = |net: &Mlp, g: &mut Mlp| {
-            let pass = self.forward_one(net, obs, action, batch);
-            let (d, out) = loss_grad(pass.output());
-            net.backward(&pass.tape, d, batch, Some(g), false);
-            out
-        };
-        let (g1, g2) = (&mut grads.q1, &mut grads.q2);
-        join(|| one(&self.q1, g1), || one(&self.q2, g2))
+        self.fit(obs, action, batch, loss_grad, grads, false).0
     }
 
     /// As [`TwinQ::forward_backward`], and also the gradient of both losses with respect to
@@ -125,19 +118,40 @@ impl TwinQ {
         loss_grad: impl Fn(&[f32]) -> (Vec<f32>, T) + Sync,
         grads: &mut TwinQ,
     ) -> ((T, T), Vec<f32>) {
+        let (out, d_obs) = self.fit(obs, action, batch, loss_grad, grads, true);
+        (out, d_obs.unwrap_or_default())
+    }
+
+    /// Both networks forward and backward; the obs gradient only when `want_obs` (it costs
+    /// the first layer's input-gradient matmul).
+    fn fit<T: Send>(
+        &self,
+        obs: &[f32],
+        action: &[f32],
+        batch: usize,
+        loss_grad: impl Fn(&[f32]) -> (Vec<f32>, T) + Sync,
+        grads: &mut TwinQ,
+        want_obs: bool,
+    ) -> ((T, T), Option<Vec<f32>>) {
         let one = |net: &Mlp, g: &mut Mlp| {
             let pass = self.forward_one(net, obs, action, batch);
             let (d, out) = loss_grad(pass.output());
-            let dx = net.backward(&pass.tape, d, batch, Some(g), true).unwrap_or_default();
+            let dx = net.backward(&pass.tape, d, batch, Some(g), want_obs);
             (out, dx)
         };
         let (g1, g2) = (&mut grads.q1, &mut grads.q2);
         let ((o1, dx1), (o2, dx2)) = join(|| one(&self.q1, g1), || one(&self.q2, g2));
-        let (width, o) = (self.q1.input_dim(), self.obs_dim);
-        let mut d_obs = Vec::with_capacity(batch * o);
-        for r in 0..batch {
-            d_obs.extend((0..o).map(|j| dx1[r * width + j] + dx2[r * width + j]));
-        }
+        let d_obs = match (dx1, dx2) {
+            (Some(dx1), Some(dx2)) if want_obs => {
+                let (width, o) = (self.q1.input_dim(), self.obs_dim);
+                let mut d = Vec::with_capacity(batch * o);
+                for r in 0..batch {
+                    d.extend((0..o).map(|j| dx1[r * width + j] + dx2[r * width + j]));
+                }
+                Some(d)
+            }
+            _ => None,
+        };
         ((o1, o2), d_obs)
     }
 
