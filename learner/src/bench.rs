@@ -83,12 +83,11 @@ fn update_matmuls(spec: &NetSpec, batch: usize) -> Vec<(usize, usize, usize)> {
     out
 }
 
+/// Milliseconds per call of a closure, as `bench_update` times them.
+type Timer<'a> = dyn Fn(&mut dyn FnMut() -> anyhow::Result<()>) -> anyhow::Result<f64> + 'a;
+
 /// GFLOP/s of one 1024³ f32 matmul on the pool.
-fn matmul_peak(
-    _iters: u32,
-    rng: &mut crate::rng::Rng64,
-    time: &dyn Fn(&mut dyn FnMut() -> anyhow::Result<()>) -> anyhow::Result<f64>,
-) -> anyhow::Result<f64> {
+fn matmul_peak(rng: &mut crate::rng::Rng64, time: &Timer<'_>) -> anyhow::Result<f64> {
     let n = 1024;
     let a: Vec<f32> = standard_normal(rng, n * n);
     let mut c = vec![0.0f32; n * n];
@@ -152,7 +151,7 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         Ok(())
     })?;
     let update_pair_ms = critic_ms + actor_ms + target_ms;
-    let matmul_peak_gflops = matmul_peak(iters, &mut rng, &time)?;
+    let matmul_peak_gflops = matmul_peak(&mut rng, &time)?;
     let mut result = UpdateBench {
         env: cfg.env.clone(),
         hidden: cfg.hidden.clone(),

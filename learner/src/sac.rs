@@ -103,6 +103,10 @@ pub struct SacScalars {
     pub encoder_adam_steps: u64,
 }
 
+/// A critic step's inputs: the observations' features, the next observations' for the policy
+/// and for the target critics, and the encoder pass to train through (pictures only).
+type CriticInputs<'a> = (Cow<'a, [f32]>, Cow<'a, [f32]>, Cow<'a, [f32]>, Option<EncoderPass>);
+
 /// What picture observations add: the critics' encoder lives in the policy (which reads it
 /// detached); its target copy and optimiser live here.
 struct Pixels {
@@ -271,20 +275,17 @@ impl Sac {
         let eps = standard_normal(rng, b * self.spec.act_dim);
         // Pictures: the augmented batch through the encoder (kept for its backward pass), the
         // next pictures through it for the policy (detached) and through its target for Q.
-        let (obs, next_policy, next_target, pass): (Cow<[f32]>, Cow<[f32]>, Cow<[f32]>, Option<EncoderPass>) =
-            match (self.policy.encoder(), &self.pixels) {
-                (Some(enc), Some(px)) => {
-                    let obs_img = self.images(&batch.obs, b, rng);
-                    let next_img = self.images(&batch.next_obs, b, rng);
-                    let pass = enc.forward(&obs_img, b);
-                    let next_policy = enc.forward(&next_img, b).features;
-                    let next_target = px.target.forward(&next_img, b).features;
-                    (Cow::Owned(pass.features.clone()), Cow::Owned(next_policy), Cow::Owned(next_target), Some(pass))
-                }
-                _ => {
-                    (Cow::Borrowed(&batch.obs[..]), Cow::Borrowed(&batch.next_obs[..]), Cow::Borrowed(&batch.next_obs[..]), None)
-                }
-            };
+        let (obs, next_policy, next_target, pass): CriticInputs<'_> = match (self.policy.encoder(), &self.pixels) {
+            (Some(enc), Some(px)) => {
+                let obs_img = self.images(&batch.obs, b, rng);
+                let next_img = self.images(&batch.next_obs, b, rng);
+                let pass = enc.forward(&obs_img, b);
+                let next_policy = enc.forward(&next_img, b).features;
+                let next_target = px.target.forward(&next_img, b).features;
+                (Cow::Owned(pass.features.clone()), Cow::Owned(next_policy), Cow::Owned(next_target), Some(pass))
+            }
+            _ => (Cow::Borrowed(&batch.obs[..]), Cow::Borrowed(&batch.next_obs[..]), Cow::Borrowed(&batch.next_obs[..]), None),
+        };
         let next = self.policy.forward_features(next_policy.into_owned(), b, eps);
         let (q1t, q2t) = self.q_target.forward(&next_target, &next.action, b);
         let (alpha, gamma) = (self.alpha() as f32, self.hyper.gamma as f32);
@@ -328,13 +329,13 @@ impl Sac {
             }
             _ => None,
         };
-        if let (Some(g), Some(px)) = (&enc_grads, &self.pixels) {
-            if let Some(i) = g.tensors().position(|t| t.iter().any(|x| !(x.abs() <= G_MAX))) {
-                return Err(UpdateError::Rejected {
-                    what: "critic",
-                    reason: format!("gradient of {} is not finite or too large", px.names[i]),
-                });
-            }
+        if let (Some(g), Some(px)) = (&enc_grads, &self.pixels)
+            && let Some(i) = g.tensors().position(|t| t.iter().any(|x| x.is_nan() || x.abs() > G_MAX))
+        {
+            return Err(UpdateError::Rejected {
+                what: "critic",
+                reason: format!("gradient of {} is not finite or too large", px.names[i]),
+            });
         }
         apply("critic", &self.q_names, self.q.tensors_mut(), grads.tensors(), &mut self.q_opt)?;
         if let (Some(g), Some(px), Some(enc)) = (enc_grads, self.pixels.as_mut(), self.policy.encoder_mut()) {

@@ -211,6 +211,7 @@ impl Conv2d {
 
     /// Adds the parameter gradients of output gradient `d` into `grad`, for the `batch` images
     /// `x` the forward pass read; returns the input gradient when `want_input`.
+    #[allow(clippy::too_many_arguments)]
     fn backward(
         &self,
         x: &[f32],
@@ -391,16 +392,14 @@ impl Conv2d {
     }
 }
 
+/// One chunk's backward pass: chunk index and, when wanted, its images' input gradient to
+/// write; returns the chunk's weight and bias gradients.
+type ChunkWork<'a> = dyn Fn(usize, Option<&mut [f32]>) -> (Vec<f32>, Vec<f32>) + Sync + 'a;
+
 /// Runs a convolution's backward `work` over the batch's chunks in parallel (each writing its
 /// images' input gradient, when wanted), then adds the chunks' weight and bias gradients into
 /// `grad` in chunk order: the same bits whatever the thread count.
-fn by_chunks(
-    batch: usize,
-    img_in: usize,
-    want_input: bool,
-    grad: &mut Conv2d,
-    work: &(dyn Fn(usize, Option<&mut [f32]>) -> (Vec<f32>, Vec<f32>) + Sync),
-) -> Option<Vec<f32>> {
+fn by_chunks(batch: usize, img_in: usize, want_input: bool, grad: &mut Conv2d, work: &ChunkWork<'_>) -> Option<Vec<f32>> {
     let mut dx = vec![0.0; if want_input { batch * img_in } else { 0 }];
     let partials: Vec<(Vec<f32>, Vec<f32>)> = if want_input {
         dx.par_chunks_mut(CHUNK * img_in).enumerate().map(|(c, dxc)| work(c, Some(dxc))).collect()
