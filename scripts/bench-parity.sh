@@ -5,7 +5,8 @@
 #   scripts/bench-parity.sh [STEPS] ["SEED ..."] ["MODE ..."]
 # Modes: sync (`learner train`, same binary and machine as the others); dist-N (N actors, window 1,
 # batch 32, publish every 128 updates); dist-1-nolag (1 actor, window 1, batch 1, publish every
-# update: no policy lag beyond one step). Actor 0 explores from the run's own seed and streams,
+# update: no policy lag beyond one step); dist-N-lowlag (N actors, batch 8, publish every 32
+# updates: with 4, 32 transitions in flight and fresher weights than dist-1's). Actor 0 explores from the run's own seed and streams,
 # so dist-1-nolag differs from sync only by when weights arrive.
 # Aggregate: learner aggregate --out results/distributed/parity --budgets 50000,100000 \
 #   --threshold hopper-v3=2000 --envs hopper-v3 sync=results/distributed/parity/sync \
@@ -34,9 +35,11 @@ run_one() {
   if [ "$mode" = sync ]; then
     "$bin/learner" train "${common[@]}" "${resume[@]}" >> "$dir/log.txt" 2>&1 || echo "FAILED: $dir"
   else
-    local actors=${mode#dist-}; actors=${actors%-nolag}
+    local actors=${mode#dist-}; actors=${actors%-nolag}; actors=${actors%-lowlag}
     local publish=128 batch=32
     [[ $mode == *-nolag ]] && { publish=1; batch=1; }
+    # N actors with one actor's lag: a quarter of the batch, weights 4x as often.
+    [[ $mode == *-lowlag ]] && { publish=32; batch=8; }
     port=$((17100 + seed * 16 + ${#mode} + actors))
     "$bin/learner" --listen "tcp/127.0.0.1:$port" --publish-every "$publish" "${common[@]}" "${resume[@]}" >> "$dir/log.txt" 2>&1 &
     local learner=$!
