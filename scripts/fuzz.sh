@@ -10,6 +10,10 @@
 # not ours to fix. With debug assertions (-a), so an integer overflow is a finding.
 # FUZZ_MAX_SECONDS=N stops each target after N seconds instead (the file-backed targets, dataset
 # and checkpoint, run some 10^3 inputs per second): the log then says how many runs it made.
+# FUZZ_FORK=1 runs libFuzzer's fork mode, which goes on past a crash: for `dataset`, whose inputs
+# can segfault Debian's libhdf5 itself. Each crash it keeps is then replayed alone and must be a
+# signal inside libhdf5 (those go to target/fuzz-$t-libhdf5/); a panic or a crash in any other
+# code is a finding, and the script fails.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -21,13 +25,36 @@ scripts/setup-deps.sh
 # The frame limit (proto::wire::MAX_FRAME, 64 MiB) plus the decoder's working space: an
 # allocation past this is a finding.
 rss_mb=512
+fork=()
+# Fork mode would also pass over timeouts and out-of-memory inputs by default: those are findings.
+[ -z "${FUZZ_FORK:-}" ] || fork=(-fork=1 -ignore_crashes=1 -ignore_timeouts=0 -ignore_ooms=0)
+[ -z "${FUZZ_FORK:-}" ] || command -v gdb > /dev/null || { echo "FUZZ_FORK needs gdb to tell libhdf5's crashes from findings (apt-get install gdb)" >&2; exit 1; }
 for t in "${targets[@]}"; do
-  echo "== $t: $runs runs"
-  mkdir -p "tests/fuzz/corpus/$t"
+  echo "== $t: $runs runs${fork:+ (fork mode)}"
+  mkdir -p "tests/fuzz/corpus/$t" "tests/fuzz/artifacts/$t"
+  stamp=$(mktemp)
   cargo +nightly fuzz run --fuzz-dir tests/fuzz -s none -a -O "$t" "tests/fuzz/corpus/$t" "tests/fuzz/seeds/$t" -- \
-    -runs="$runs" -max_total_time="${FUZZ_MAX_SECONDS:-0}" -rss_limit_mb=$rss_mb -malloc_limit_mb=$rss_mb -timeout=30 -print_final_stats=1 2>&1 |
-    tee "target/fuzz-$t.log" | grep -E "^(#[0-9]+ +DONE|stat::|==[0-9]+== ERROR|SUMMARY|Done)" || true
-  grep -qE "^Done [0-9]+ runs" "target/fuzz-$t.log" || { echo "$t stopped early (a finding?): see target/fuzz-$t.log" >&2; exit 1; }
-  [ -n "${FUZZ_MAX_SECONDS:-}" ] || grep -q "^Done $runs runs" "target/fuzz-$t.log" || { echo "$t did not make its $runs runs" >&2; exit 1; }
+    -runs="$runs" -max_total_time="${FUZZ_MAX_SECONDS:-0}" -rss_limit_mb=$rss_mb -malloc_limit_mb=$rss_mb -timeout=30 -print_final_stats=1 "${fork[@]}" 2>&1 |
+    tee "target/fuzz-$t.log" | grep -E "^(#[0-9]+ +DONE|stat::|==[0-9]+== ERROR|SUMMARY|Done|INFO: fuzzed for|INFO: exiting)" || true
+  if [ ${#fork[@]} -eq 0 ]; then
+    grep -qE "^Done [0-9]+ runs" "target/fuzz-$t.log" || { echo "$t stopped early (a finding?): see target/fuzz-$t.log" >&2; exit 1; }
+    [ -n "${FUZZ_MAX_SECONDS:-}" ] || grep -q "^Done $runs runs" "target/fuzz-$t.log" || { echo "$t did not make its $runs runs" >&2; exit 1; }
+  else
+    made=$(sed -n 's/^INFO: fuzzed for \([0-9]*\) iterations.*/\1/p' "target/fuzz-$t.log" | tail -1)
+    [ -n "${FUZZ_MAX_SECONDS:-}" ] || [ "${made:-0}" -ge "$runs" ] || { echo "$t did not make its $runs runs (${made:-no count}): see target/fuzz-$t.log" >&2; exit 1; }
+    mkdir -p "target/fuzz-$t-libhdf5"
+    for f in $(find "tests/fuzz/artifacts/$t" -type f -newer "$stamp"); do
+      # Without a sanitizer libFuzzer prints no stack; gdb's names where the signal hit. The
+      # innermost frame outside libc must be libhdf5's.
+      out=$(timeout 120 gdb -batch -ex run -ex bt --args target/x86_64-unknown-linux-gnu/release/"$t" "$f" 2>&1 || true)
+      first=$(grep -E "^#[0-9]+ " <<<"$out" | grep -v -E "libc\.so|sysdeps|memcpy|memmove" | head -1)
+      if grep -q "panicked at" <<<"$out" || ! grep -q "libhdf5" <<<"$first"; then
+        echo "$t: $f is a finding, not a libhdf5 crash:" >&2; tail -30 <<<"$out" >&2; exit 1
+      fi
+      mv "$f" "target/fuzz-$t-libhdf5/"
+    done
+    echo "$t: $(ls "target/fuzz-$t-libhdf5" | wc -l) inputs crash libhdf5 itself (kept in target/fuzz-$t-libhdf5/)"
+  fi
+  rm -f "$stamp"
   cargo +nightly fuzz cmin --fuzz-dir tests/fuzz -s none -a -O "$t" "tests/fuzz/corpus/$t" > "target/fuzz-$t-cmin.log" 2>&1
 done

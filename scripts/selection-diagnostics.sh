@@ -5,14 +5,15 @@
 # (std of the candidates' values at a state / std of η over the buffer), return_corr (Spearman
 # of the chosen value vs the discounted return of the next 100 steps), margin_corr (the same for
 # the chosen candidate's value less the candidates' mean: the state's own value taken out) and
-# select_us. A column a run's CSV does not have shows as –.
+# proposed_frac (choices that took an expert proposal) and select_us. A column a run's CSV does
+# not have shows as –.
 # Usage: scripts/selection-diagnostics.sh [--from STEP] DIR...   (prints a Markdown table)
 set -euo pipefail
 from=6000
 if [ "${1:-}" = "--from" ]; then from=$2; shift 2; fi
 [ $# -gt 0 ] || { echo "usage: $0 [--from STEP] DIR..." >&2; exit 2; }
-echo "| run | rows | one_cluster_frac | value_spread | return_corr | margin_corr | select µs | last eval |"
-echo "|---|---|---|---|---|---|---|---|"
+echo "| run | rows | one_cluster_frac | value_spread | return_corr | margin_corr | proposed_frac | select µs | last eval |"
+echo "|---|---|---|---|---|---|---|---|---|"
 find "$@" -name selection.csv | sort | while read -r f; do
   run=$(dirname "$f")
   eval_last=$(tail -n 1 "$run/eval.csv" | cut -d, -f3)
@@ -23,11 +24,12 @@ find "$@" -name selection.csv | sort | while read -r f; do
       if ("value_spread" in col && $col["value_spread"] != "") { sn++; sp += $col["value_spread"] }
       if ("return_corr" in col && $col["return_corr"] != "") { rn++; rc += $col["return_corr"] }
       if ("margin_corr" in col && $col["margin_corr"] != "") { mn++; mc += $col["margin_corr"] }
+      if ("proposed_frac" in col && $col["proposed_frac"] != "") { pn++; pf += $col["proposed_frac"] }
     }
     END {
-      if (n == 0) { printf "| %s | 0 | | | | | | |\n", run; exit }
-      printf "| %s | %d | %.3f | %s | %s | %s | %.0f | %.0f |\n", run, n, oc / n,
+      if (n == 0) { printf "| %s | 0 | | | | | | | |\n", run; exit }
+      printf "| %s | %d | %.3f | %s | %s | %s | %s | %.0f | %.0f |\n", run, n, oc / n,
         sn ? sprintf("%.3f", sp / sn) : "–", rn ? sprintf("%.3f", rc / rn) : "–",
-        mn ? sprintf("%.3f", mc / mn) : "–", us / n, ev
+        mn ? sprintf("%.3f", mc / mn) : "–", pn ? sprintf("%.3f", pf / pn) : "–", us / n, ev
     }' "$f"
 done

@@ -110,20 +110,88 @@ impl Explorer {
                 (Some(e), Some(f)) => &e[i * f..(i + 1) * f],
                 _ => row,
             };
-            let cands = &candidates[i * m * a..(i + 1) * m * a];
+            let mut cands = candidates[i * m * a..(i + 1) * m * a].to_vec();
+            if let Some(model) = model.filter(|_| self.cfg.proposals > 0) {
+                // A model's actions are stepped as they are, so they are held to the env's box.
+                let space = &envs[i].spec().action;
+                let proposed = model.propose(state, self.cfg.proposals);
+                cands.extend(proposed.chunks_exact(a).flat_map(|p| {
+                    p.iter().zip(space.low().iter().zip(space.high())).map(|(&v, (&l, &h))| v.clamp(l as f32, h as f32))
+                }));
+            }
+            let n_cands = cands.len() / a;
             let q = match mode {
                 Exploration::ArgmaxQ => {
                     // The critics read what the policy reads: a picture's features.
                     let base = policy.features(row.to_vec(), 1);
-                    let rows: Vec<f32> = (0..m).flat_map(|_| base.iter().copied()).collect();
-                    Some(critic.ok_or(NeedsCritic)?.q_min(&rows, cands, m))
+                    let rows: Vec<f32> = (0..n_cands).flat_map(|_| base.iter().copied()).collect();
+                    Some(critic.ok_or(NeedsCritic)?.q_min(&rows, &cands, n_cands))
                 }
                 _ => None,
             };
-            let choice = choose(&self.cfg, state, cands, a, model, q.as_deref(), &mut self.select_rng);
+            let mut choice = choose(&self.cfg, state, &cands, a, model, q.as_deref(), &mut self.select_rng);
+            choice.proposed = choice.index >= m;
             actions.extend_from_slice(&cands[choice.index * a..(choice.index + 1) * a]);
             decisions.push(Decision::Chosen(choice));
         }
         Ok((actions, decisions))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::cluster::Proposals;
+    use proto::nets::NetSpec;
+
+    /// An expert who always pushed the pendulum's torque to 5 (clamped to the box's 2).
+    fn expert_model(obs_dim: usize) -> ClusterModel {
+        let n = 8;
+        ClusterModel {
+            version: 1,
+            env_steps: 0,
+            obs_dim,
+            act_dim: 1,
+            scaler: None,
+            centroids: vec![0.0; obs_dim + 1],
+            values: vec![0.0],
+            expert_fraction_top5: 1.0,
+            eta_std: 0.0,
+            neighbours: None,
+            proposals: Some(Proposals { states: (0..n * obs_dim).map(|i| i as f32 * 0.1).collect(), actions: vec![5.0; n] }),
+        }
+    }
+
+    /// The exploration half of IBRL: the critic picks between the policy's one sample and the
+    /// expert's nearest action, and the diagnostics know which it took.
+    #[test]
+    fn the_critic_chooses_between_the_policy_and_the_expert_proposal() {
+        let env = crate::env::make("pendulum-v1").unwrap();
+        let spec = NetSpec::for_env(env.spec(), vec![16, 16], Default::default());
+        let mut init = stream(7, 0);
+        let policy = TanhGaussian::init(&spec, &mut init).unwrap();
+        let critic = TwinQ::init(&spec, &mut init).unwrap();
+        let model = expert_model(spec.obs_dim);
+        let cfg = SelectConfig { mode: Exploration::ArgmaxQ, candidates: 1, proposals: 1, ..SelectConfig::default() };
+        let mut explorer = Explorer::new(cfg, 3, 0);
+        let mut twin = explorer.clone();
+        let mut state = stream(9, 1);
+        let (mut proposed, n) = (0, 200);
+        for _ in 0..n {
+            let obs: Vec<f32> = (0..spec.obs_dim).map(|_| rand::Rng::random_range(&mut state, -1.0f32..1.0)).collect();
+            // The same draw the explorer makes, to know what the policy offered.
+            let sample = policy.sample_repeated(&obs, 1, &mut twin.explore_rng);
+            let (action, decisions) =
+                explorer.act(&[env.as_ref()], &obs, Some(&policy), Some(&model), Some(&critic), None).unwrap();
+            let q = critic.q_min(&[obs.clone(), obs.clone()].concat(), &[sample[0], 2.0], 2);
+            let Decision::Chosen(choice) = &decisions[0] else { panic!("{decisions:?}") };
+            assert_eq!(choice.proposed, q[1] > q[0], "q {q:?}, chose {action:?}");
+            assert_eq!(action[0], if choice.proposed { 2.0 } else { sample[0] }, "a proposal is held to the box");
+            proposed += usize::from(choice.proposed);
+        }
+        assert!(proposed > 0 && proposed < n, "a random critic takes either sometimes: {proposed}/{n}");
+        // No model yet (before the first rebuild): the policy's sample alone.
+        let (_, decisions) = explorer.act(&[env.as_ref()], &[0.0; 3], Some(&policy), None, Some(&critic), None).unwrap();
+        assert!(matches!(&decisions[0], Decision::Chosen(c) if !c.proposed && c.index == 0));
     }
 }

@@ -116,6 +116,10 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
     };
     anyhow::ensure!(opts.select.candidates > 0 && opts.select.groups > 0, "--candidates and --groups must be at least 1");
     anyhow::ensure!(opts.select.temperature > 0.0, "--temperature must be positive");
+    anyhow::ensure!(
+        opts.select.proposals == 0 || opts.select.mode.uses_clusters(),
+        "--proposals adds expert actions for the cluster values to choose among: it needs --exploration softmax or argmax-group"
+    );
     actor::remote::run(&opts)
 }
 

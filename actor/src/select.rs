@@ -52,11 +52,28 @@ pub struct SelectConfig {
     pub groups: usize,
     pub temperature: f32,
     pub uninformed: Uninformed,
+    /// Expert actions added to the candidates: those of the cluster model's expert members
+    /// nearest the state ([`ClusterModel::propose`]). 0 keeps the paper's candidates.
+    pub proposals: usize,
 }
 
 impl Default for SelectConfig {
     fn default() -> Self {
-        Self { mode: Exploration::Sac, candidates: 30, groups: 3, temperature: 1.0, uninformed: Uninformed::Uniform }
+        Self {
+            mode: Exploration::Sac,
+            candidates: 30,
+            groups: 3,
+            temperature: 1.0,
+            uninformed: Uninformed::Uniform,
+            proposals: 0,
+        }
+    }
+}
+
+impl SelectConfig {
+    /// Whether acting needs a cluster model: for its values, or for the expert proposals.
+    pub fn needs_model(&self) -> bool {
+        self.mode.uses_clusters() || (self.mode == Exploration::ArgmaxQ && self.proposals > 0)
     }
 }
 
@@ -86,6 +103,11 @@ pub struct SelectArgs {
     #[arg(long, value_enum)]
     #[serde(skip_serializing_if = "Option::is_none")]
     pub uninformed: Option<Uninformed>,
+    /// Expert actions added to the candidates each step: what the expert members of the
+    /// clustering buffer nearest the state did (0: none; needs an expert part in the ratio).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub proposals: Option<usize>,
 }
 
 impl SelectArgs {
@@ -97,6 +119,7 @@ impl SelectArgs {
             groups: self.groups.unwrap_or(base.groups),
             temperature: self.temperature.unwrap_or(base.temperature),
             uninformed: self.uninformed.unwrap_or(base.uninformed),
+            proposals: self.proposals.unwrap_or(base.proposals),
         }
     }
 }
@@ -120,12 +143,22 @@ pub struct Choice {
     /// The chosen candidate's value less the mean of the candidates' values, in the same units:
     /// how far above its alternatives at this state the choice was (state value taken out).
     pub margin: Option<f32>,
+    /// What was chosen is an expert proposal, not a policy sample.
+    pub proposed: bool,
 }
 
 impl Choice {
     /// The first candidate, an ordinary policy sample: what a mode does with nothing to guide it.
     fn policy_sample() -> Self {
-        Choice { index: 0, group_probs: Vec::new(), one_cluster: false, value: None, value_spread: None, margin: None }
+        Choice {
+            index: 0,
+            group_probs: Vec::new(),
+            one_cluster: false,
+            value: None,
+            value_spread: None,
+            margin: None,
+            proposed: false,
+        }
     }
 
     /// Entropy (nats) of the group distribution: log k_a when the model cannot tell groups apart,
@@ -204,7 +237,15 @@ pub fn choose(
     match (cfg.mode, model, q_values) {
         (Exploration::ArgmaxQ, _, Some(q)) => {
             let index = q.iter().enumerate().max_by(|a, b| a.1.total_cmp(b.1)).map_or(0, |(i, _)| i);
-            Choice { index, value: q.get(index).copied(), ..Choice::policy_sample() }
+            // In the critic's own units: there is no buffer of values to measure them against.
+            let mean = (q.iter().map(|&v| v as f64).sum::<f64>() / q.len().max(1) as f64) as f32;
+            Choice {
+                index,
+                value: q.get(index).copied(),
+                value_spread: Some(std_dev(q)),
+                margin: q.get(index).map(|v| v - mean),
+                ..Choice::policy_sample()
+            }
         }
         (Exploration::Softmax | Exploration::ArgmaxGroup, Some(model), _) => {
             let (clusters, values) = model.candidate_values(obs, candidates);
@@ -233,6 +274,7 @@ pub fn choose(
                     value: Some(values[0]),
                     value_spread: spread,
                     margin: margin(values[0]),
+                    proposed: false,
                 };
             }
             let km = kmeans(candidates, act_dim, cfg.groups, 20, rng);
@@ -260,6 +302,7 @@ pub fn choose(
                 value: Some(group_values[drawn] as f32),
                 value_spread: spread,
                 margin: margin(values[index]),
+                proposed: false,
             }
         }
         // Plain SAC, or a guided mode without what guides it: the first candidate is an
@@ -332,6 +375,7 @@ mod tests {
             expert_fraction_top5: 0.0,
             eta_std: 1.0,
             neighbours: None,
+            proposals: None,
         }
     }
 

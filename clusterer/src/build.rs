@@ -4,7 +4,7 @@
 use std::time::Instant;
 
 use proto::cluster::kmeans::kmeans;
-use proto::cluster::{ClusterModel, Neighbours, Scaler, Score, Source};
+use proto::cluster::{ClusterModel, Neighbours, Proposals, Scaler, Score, Source};
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
@@ -198,6 +198,20 @@ fn own_score_std(nb: &Neighbours, points: &[f32], sources: &[Source], obs_dim: u
     (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt() as f32
 }
 
+/// The expert members' scaled states and raw actions, for actors that propose what the expert
+/// did (`--proposals`); none where the buffer has no expert part.
+fn expert_proposals(members: &Members, points: &[f32], obs_dim: usize) -> Option<Proposals> {
+    let dim = members.dim;
+    let (mut states, mut actions) = (Vec::new(), Vec::new());
+    for ((scaled, raw), source) in points.chunks_exact(dim).zip(members.rows.chunks_exact(dim)).zip(&members.sources) {
+        if *source == Source::Expert {
+            states.extend_from_slice(&scaled[..obs_dim]);
+            actions.extend_from_slice(&raw[obs_dim..]);
+        }
+    }
+    (!actions.is_empty()).then_some(Proposals { states, actions })
+}
+
 /// Builds the model from `members` with assessment values `eta` (one per member).
 pub fn build(
     cfg: &ClusterConfig,
@@ -255,6 +269,7 @@ pub fn build(
         }
     }
     let expert_fraction_top5 = if in_top > 0 { expert as f32 / in_top as f32 } else { 0.0 };
+    let proposals = expert_proposals(members, &points, obs_dim);
     let mut eta_std = (eta.iter().map(|&v| (v as f64 - overall).powi(2)).sum::<f64>() / n.max(1) as f64).sqrt() as f32;
     let neighbours = match cfg.valuation {
         Valuation::Cluster => None,
@@ -287,6 +302,7 @@ pub fn build(
         expert_fraction_top5,
         eta_std,
         neighbours,
+        proposals,
     };
     Ok((model, BuildStats { n_clusters: kc, linkage_s, kmeans_s, expert_fraction_top5 }))
 }
@@ -414,8 +430,16 @@ mod tests {
         assert!(model.eta_std > 0.0);
         let (_, v) = model.candidate_values(&[0.3, -0.2, 1.0, 0.5], &[0.8, 0.0, -0.8]);
         assert!(v[0] > v[1] && v[1] > v[2], "{v:?}");
+        // The expert members travel as proposals: raw actions (0.8 however the scaler moved them).
+        let p = model.proposals.as_ref().expect("an expert part gives proposals");
+        let n_expert = m.sources.iter().filter(|s| **s == Source::Expert).count();
+        assert_eq!((p.actions.len(), p.states.len()), (n_expert, 4 * n_expert));
+        assert_eq!(model.propose(&[0.3, -0.2, 1.0, 0.5], 3), vec![0.8; 3]);
         let no_expert = ClusterConfig { ratio: "110".parse().unwrap(), ..cfg };
         let m = draw(&no_expert, 5, &replay, None, &mut rng).unwrap();
         assert!(matches!(build(&no_expert, &m, &m.rewards, 4, 1, 0, &mut rng), Err(BuildError::EmptyPool { .. })));
+        let cluster_values = ClusterConfig { valuation: Valuation::Cluster, ..no_expert };
+        let (model, _) = build(&cluster_values, &m, &m.rewards, 4, 1, 0, &mut rng).unwrap();
+        assert!(model.proposals.is_none(), "no expert part, nothing to propose");
     }
 }

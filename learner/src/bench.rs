@@ -188,6 +188,7 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         expert_fraction_top5: 0.0,
         eta_std: 1.0,
         neighbours: None,
+        proposals: None,
     };
     let sel = actor::select::SelectConfig { mode: actor::select::Exploration::Softmax, ..Default::default() };
     let selective_choice_ms = time(&mut || {

@@ -78,6 +78,10 @@ pub struct TrainConfig {
     /// When every candidate falls into one cluster: a uniform group (the formula) or the policy's own sample.
     #[serde(default)]
     pub uninformed: actor::select::Uninformed,
+    /// Expert actions added to the candidates each step: those of the clustering buffer's
+    /// expert members nearest the state (IBRL's proposals, with a k-NN behaviour clone).
+    #[serde(default)]
+    pub proposals: usize,
     /// Env steps between cluster rebuilds.
     #[serde(default = "defaults::cluster_every")]
     pub cluster_every: u64,
@@ -260,6 +264,7 @@ impl TrainConfig {
             groups: self.groups,
             temperature: self.temperature,
             uninformed: self.uninformed,
+            proposals: self.proposals,
         }
     }
 }
@@ -297,6 +302,7 @@ impl TrainConfig {
             groups: defaults::groups(),
             temperature: defaults::temperature(),
             uninformed: actor::select::Uninformed::Uniform,
+            proposals: 0,
             cluster_every: defaults::cluster_every(),
             cluster_size: defaults::cluster_size(),
             ratio: defaults::ratio(),
@@ -424,9 +430,14 @@ impl TrainConfig {
             if self.exploration.uses_clusters() && self.eta == Eta::Expert && self.ratio.expert == 0 {
                 bail!("eta = expert values members by being expert data, but ratio {} has no expert part", self.ratio);
             }
-            if self.exploration.uses_clusters() {
+            if self.select_config().needs_model() {
                 self.cluster_config()?.check(self.expert_dataset.is_some())?;
             }
+            if self.proposals > 0 && self.ratio.expert == 0 {
+                bail!("proposals come from the clustering buffer's expert members, but ratio {} has none", self.ratio);
+            }
+        } else if self.proposals > 0 {
+            bail!("proposals are candidates for a guided exploration to choose among; plain SAC (exploration = sac) has none");
         }
         if self.sacfd && self.expert_dataset.is_none() {
             bail!("sacfd needs --expert-dataset");
@@ -484,6 +495,15 @@ mod tests {
         std::fs::write(&path, "cluster_count = \"largest-gap:9:3\"\n").unwrap();
         let err = TrainConfig::resolve(Preset::Cleanrl, "pendulum-v1", Some(&path), toml::Table::new()).unwrap_err();
         assert!(format!("{err:#}").contains("largest-gap:9:3"), "{err:#}");
+        // Expert proposals need something to choose among them and an expert part to come from.
+        for (text, says) in [
+            ("proposals = 2\n", "plain SAC"),
+            ("proposals = 2\nexploration = \"softmax\"\nratio = \"110\"\n", "ratio 110 has none"),
+        ] {
+            std::fs::write(&path, text).unwrap();
+            let err = TrainConfig::resolve(Preset::Cleanrl, "pendulum-v1", Some(&path), toml::Table::new()).unwrap_err();
+            assert!(format!("{err:#}").contains(says), "{text}: {err:#}");
+        }
         std::fs::write(&path, "cluster_count = \"fixed:12\"\n").unwrap();
         let cfg = TrainConfig::resolve(Preset::Cleanrl, "pendulum-v1", Some(&path), toml::Table::new()).unwrap();
         assert_eq!(cfg.cluster_count, ClusterCount::Fixed { n: 12 });

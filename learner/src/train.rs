@@ -197,6 +197,8 @@ struct Selective {
     entropy_sum: f64,
     fallbacks: u64,
     one_cluster: u64,
+    /// Choices that took an expert proposal over the policy's samples.
+    proposed: u64,
     spread_sum: f64,
     spread_count: u64,
     /// Over a rolling window of choices, not reset between rows: the chosen value, and its
@@ -325,6 +327,7 @@ impl Trainer {
                 entropy_sum: 0.0,
                 fallbacks: 0,
                 one_cluster: 0,
+                proposed: 0,
                 spread_sum: 0.0,
                 spread_count: 0,
                 returns: state
@@ -447,6 +450,7 @@ impl Trainer {
             Decision::Chosen(choice) => {
                 sel.entropy_sum += choice.entropy() as f64;
                 sel.one_cluster += u64::from(choice.one_cluster);
+                sel.proposed += u64::from(choice.proposed);
                 if let Some(spread) = choice.value_spread {
                     sel.spread_sum += spread as f64;
                     sel.spread_count += 1;
@@ -465,7 +469,7 @@ impl Trainer {
     /// Rebuilds the cluster model from the replay (paper Algorithm 1) when one is due.
     fn rebuild_clusters(&mut self) -> anyhow::Result<()> {
         let Some(sel) = self.selective.as_mut() else { return Ok(()) };
-        if !self.cfg.exploration.uses_clusters() || !sel.rebuilder.due(self.step, self.replay.len()) {
+        if !self.cfg.select_config().needs_model() || !sel.rebuilder.due(self.step, self.replay.len()) {
             return Ok(());
         }
         let (o, a) = (self.sac.spec().obs_dim, self.sac.spec().act_dim);
@@ -512,6 +516,7 @@ impl Trainer {
         let Some(sel) = self.selective.as_mut() else { return Ok(()) };
         let n = sel.selections.max(1) as f64;
         let (select_us, entropy, one_cluster) = (sel.select_s / n * 1e6, sel.entropy_sum / n, sel.one_cluster as f64 / n);
+        let proposed = sel.proposed as f64 / n;
         let spread = (sel.spread_count > 0).then(|| sel.spread_sum / sel.spread_count as f64);
         let return_corr = sel.returns.spearman();
         let margin_corr = sel.margins.spearman();
@@ -529,8 +534,9 @@ impl Trainer {
             cell(spread),
             cell(return_corr),
             cell(margin_corr),
+            Cell::Fixed(proposed, 4),
         ];
-        (sel.selections, sel.select_s, sel.entropy_sum, sel.one_cluster) = (0, 0.0, 0.0, 0);
+        (sel.selections, sel.select_s, sel.entropy_sum, sel.one_cluster, sel.proposed) = (0, 0.0, 0.0, 0, 0);
         (sel.spread_sum, sel.spread_count) = (0.0, 0);
         self.log.row(Table::Selection, step, wall_s, &cells)
     }

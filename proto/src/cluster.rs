@@ -73,6 +73,23 @@ pub struct ClusterModel {
     /// With these, a candidate is valued by its nearest buffer members instead of its cluster.
     #[serde(default)]
     pub neighbours: Option<Neighbours>,
+    /// The buffer's expert members, for actors that add what the expert did in the nearest
+    /// states to their candidates (`--proposals`).
+    #[serde(default)]
+    pub proposals: Option<Proposals>,
+}
+
+/// The expert members of the clustering buffer, as a k-nearest-neighbour behaviour-cloning
+/// policy: at a state, the actions of the expert members nearest to it. Offering them beside the
+/// policy's own samples, for the critic or the cluster values to choose among, is the
+/// exploration half of IBRL (Hu et al. 2023), with a non-parametric BC policy in place of a
+/// trained one.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
+pub struct Proposals {
+    /// `n × obs_dim` states, scaled like the model's points (the nearest are found there).
+    pub states: Vec<f32>,
+    /// `n × act_dim` actions, raw: what the expert did, to be stepped as it is.
+    pub actions: Vec<f32>,
 }
 
 /// Buffer members to value a candidate by its `k` nearest of them: unlike a centroid's value,
@@ -111,6 +128,10 @@ pub enum ModelError {
     Scaler { got: usize, dim: usize },
     #[error("neighbour table has {points} values for {n} members of dimension {dim}, and k = {k}")]
     Neighbours { points: usize, n: usize, dim: usize, k: usize },
+    #[error(
+        "proposal table has {states} state values and {actions} action values for states of {obs_dim} and actions of {act_dim}"
+    )]
+    Proposals { states: usize, actions: usize, obs_dim: usize, act_dim: usize },
 }
 
 impl ClusterModel {
@@ -155,7 +176,44 @@ impl ClusterModel {
                 return Err(ModelError::NotFinite);
             }
         }
+        if let Some(p) = &self.proposals {
+            let (o, a) = (self.obs_dim, self.act_dim);
+            let n = p.actions.len() / a;
+            if n == 0 || n.checked_mul(a) != Some(p.actions.len()) || n.checked_mul(o) != Some(p.states.len()) {
+                return Err(ModelError::Proposals { states: p.states.len(), actions: p.actions.len(), obs_dim: o, act_dim: a });
+            }
+            if p.states.iter().chain(&p.actions).any(|v| !v.is_finite()) {
+                return Err(ModelError::NotFinite);
+            }
+        }
         Ok(())
+    }
+
+    /// The actions (`≤ k × act_dim`) of the `k` expert members nearest to state `obs` (raw), the
+    /// nearest first and ties to the earlier member; empty without proposals.
+    pub fn propose(&self, obs: &[f32], k: usize) -> Vec<f32> {
+        let Some(p) = &self.proposals else { return Vec::new() };
+        let (o, a) = (self.obs_dim, self.act_dim);
+        if k == 0 || obs.len() != o || o == 0 {
+            return Vec::new();
+        }
+        let mut z = obs.to_vec();
+        if let Some(s) = &self.scaler {
+            for ((v, m), sd) in z.iter_mut().zip(&s.mean).zip(&s.std) {
+                *v = (*v - m) / sd;
+            }
+        }
+        let mut best: Vec<(f32, usize)> = Vec::with_capacity(k + 1);
+        for (i, row) in p.states.chunks_exact(o).enumerate() {
+            let d = kmeans::squared_distance(row, &z);
+            if best.len() == k && d >= best[k - 1].0 {
+                continue;
+            }
+            let at = best.partition_point(|&(b, _)| b <= d);
+            best.insert(at, (d, i));
+            best.truncate(k);
+        }
+        best.iter().flat_map(|&(_, i)| p.actions[i * a..(i + 1) * a].iter().copied()).collect()
     }
 
     /// Scales a raw `concat(obs, action)` the way the model's points are.

@@ -76,7 +76,7 @@ pub const TRAIN: [Column; 7] = [
     col("rejected_updates", Some("charts/rejected_updates")),
     col("steps_per_s", Some("charts/steps_per_s")),
 ];
-pub const SELECTION: [Column; 11] = [
+pub const SELECTION: [Column; 12] = [
     col("n_clusters", None),
     col("rebuild_s", None),
     col("select_us", Some("select/select_us")),
@@ -88,6 +88,7 @@ pub const SELECTION: [Column; 11] = [
     col("value_spread", Some("select/value_spread")),
     col("return_corr", Some("select/return_corr")),
     col("margin_corr", Some("select/margin_corr")),
+    col("proposed_frac", Some("select/proposed_frac")),
 ];
 
 impl Table {

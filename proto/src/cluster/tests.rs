@@ -12,6 +12,7 @@ fn model() -> ClusterModel {
         expert_fraction_top5: 0.0,
         eta_std: 1.0,
         neighbours: None,
+        proposals: None,
     }
 }
 
@@ -107,4 +108,25 @@ fn neighbour_values_match_a_full_sort() {
         let want = (order[..k].iter().map(|&(_, i)| eta[i] as f64).sum::<f64>() / k as f64) as f32;
         assert_eq!(got[c], want, "candidate {c}");
     }
+}
+
+#[test]
+fn proposals_are_the_nearest_expert_actions_in_scaled_state_space() {
+    let mut m = model();
+    // Scaled states 0, 1 and 3 (raw 10, 12 and 16), actions 0.1, 0.2, 0.3.
+    m.proposals = Some(Proposals { states: vec![0.0, 1.0, 3.0], actions: vec![0.1, 0.2, 0.3] });
+    m.validate().unwrap();
+    assert_eq!(m.propose(&[12.4], 1), vec![0.2]);
+    assert_eq!(m.propose(&[15.0], 2), vec![0.3, 0.2], "nearest first");
+    assert_eq!(m.propose(&[11.0], 5), vec![0.1, 0.2, 0.3], "no more than there are");
+    assert!(m.propose(&[1.0, 2.0], 1).is_empty(), "a state of other dimensions gets none");
+    assert!(m.propose(&[12.0], 0).is_empty());
+    let mut bad = m.clone();
+    bad.proposals.as_mut().unwrap().states.pop();
+    assert!(matches!(bad.validate(), Err(ModelError::Proposals { .. })));
+    let mut bad = m.clone();
+    bad.proposals.as_mut().unwrap().actions[1] = f32::NAN;
+    assert_eq!(bad.validate(), Err(ModelError::NotFinite));
+    m.proposals = None;
+    assert!(m.propose(&[12.0], 3).is_empty());
 }

@@ -66,6 +66,9 @@ fn use_model(m: &ClusterModel) -> bool {
     let (clusters, values) = m.candidate_values(&obs, &candidates);
     assert_eq!(clusters.len(), values.len());
     assert!(clusters.iter().all(|&c| c < m.k()), "a cluster index past the model");
+    let proposed = m.propose(&obs, 3);
+    assert!(proposed.len() <= 3 * m.act_dim && proposed.len() % m.act_dim == 0, "{} proposed values", proposed.len());
+    assert!(proposed.iter().all(|v| v.is_finite()), "a validated model proposes finite actions");
     true
 }
 

@@ -128,6 +128,8 @@ mod seeds {
                 eta: vec![1.0, 2.0, 3.0],
                 score: Score::MeanEta,
             }),
+            proposals: neighbours
+                .then(|| proto::cluster::Proposals { states: vec![0.0, 0.0, 1.0, 1.0], actions: vec![0.5, -0.5] }),
         }
     }
 
