@@ -125,6 +125,10 @@ pub struct TrainConfig {
     /// data, the rest from the replay (RLPD uses 0.5); 0 disables it.
     #[serde(default)]
     pub expert_mix: f64,
+    /// IBRL's bootstrap proposal: the critic's target also values the nearest expert member's
+    /// action at the next state and takes the better (needs `proposals`, vector observations).
+    #[serde(default)]
+    pub bootstrap_proposals: bool,
     /// The env's options (`--env-config KEY=VALUE`; a `[env_config]` table here), e.g. the SVL
     /// Simulator's `url`.
     #[serde(default, skip_serializing_if = "actor::env::EnvConfig::is_empty")]
@@ -316,6 +320,7 @@ impl TrainConfig {
             expert_dataset: None,
             sacfd: false,
             expert_mix: 0.0,
+            bootstrap_proposals: false,
             env_config: Default::default(),
             encoder_filters: defaults::encoder_filters(),
             encoder_layers: defaults::encoder_layers(),
@@ -444,6 +449,9 @@ impl TrainConfig {
         }
         if !(0.0..1.0).contains(&self.expert_mix) {
             bail!("expert_mix must be in [0, 1), got {}", self.expert_mix);
+        }
+        if self.bootstrap_proposals && (self.proposals == 0 || self.exploration == Exploration::Sac) {
+            bail!("bootstrap_proposals bootstraps from the expert proposals: set proposals (and a guided exploration)");
         }
         if self.expert_mix > 0.0 && self.expert_dataset.is_none() {
             bail!("expert_mix needs --expert-dataset");

@@ -255,6 +255,11 @@ struct HyperFlags {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     expert_mix: Option<f64>,
+    /// IBRL's bootstrap proposal: the critic's target also takes the nearest expert action at the
+    /// next state where the target critics value it above the policy's (needs --proposals).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    bootstrap_proposals: Option<bool>,
     /// Picture observations: filters of every convolution of the image encoder.
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]

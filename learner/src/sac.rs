@@ -267,10 +267,34 @@ impl Sac {
 
     /// One critic step on `batch`: regress both Q networks onto the soft Bellman target.
     pub fn update_critic(&mut self, batch: &Batch, rng: &mut Rng64) -> Result<CriticStats, UpdateError> {
-        kernel::on_pool(|| self.critic_step(batch, rng))
+        kernel::on_pool(|| self.critic_step(batch, None, rng))
     }
 
-    fn critic_step(&mut self, batch: &Batch, rng: &mut Rng64) -> Result<CriticStats, UpdateError> {
+    /// A critic step whose target also bootstraps from `proposals` (one action per next state,
+    /// `len × act_dim`), where the target critics value them above the policy's sample: IBRL's
+    /// bootstrap proposal (Hu et al. 2023), `max(Q'(s', a'), Q'(s', a_bc)) − α log π(a'|s')`
+    /// with SAC's entropy term kept from the policy's own sample.
+    pub fn update_critic_bootstrapped(
+        &mut self,
+        batch: &Batch,
+        proposals: &[f32],
+        rng: &mut Rng64,
+    ) -> Result<CriticStats, UpdateError> {
+        if proposals.len() != batch.len * self.spec.act_dim || self.pixels.is_some() {
+            return Err(UpdateError::Rejected {
+                what: "critic",
+                reason: format!(
+                    "{} bootstrap proposal values for {} next states of {} action values (vector observations only)",
+                    proposals.len(),
+                    batch.len,
+                    self.spec.act_dim
+                ),
+            });
+        }
+        kernel::on_pool(|| self.critic_step(batch, Some(proposals), rng))
+    }
+
+    fn critic_step(&mut self, batch: &Batch, bootstrap: Option<&[f32]>, rng: &mut Rng64) -> Result<CriticStats, UpdateError> {
         let b = batch.len;
         let eps = standard_normal(rng, b * self.spec.act_dim);
         // Pictures: the augmented batch through the encoder (kept for its backward pass), the
@@ -288,10 +312,13 @@ impl Sac {
         };
         let next = self.policy.forward_features(next_policy.into_owned(), b, eps);
         let (q1t, q2t) = self.q_target.forward(&next_target, &next.action, b);
+        let proposed = bootstrap.map(|p| self.q_target.q_min(&next_target, p, b));
         let (alpha, gamma) = (self.alpha() as f32, self.hyper.gamma as f32);
         let target: Vec<f32> = (0..b)
             .map(|i| {
-                let soft_v = q1t.output()[i].min(q2t.output()[i]) - alpha * next.log_prob[i];
+                let q_next = q1t.output()[i].min(q2t.output()[i]);
+                let q_next = proposed.as_ref().map_or(q_next, |p| q_next.max(p[i]));
+                let soft_v = q_next - alpha * next.log_prob[i];
                 batch.reward[i] + (1.0 - batch.done[i]) * gamma * soft_v
             })
             .collect();
@@ -489,7 +516,13 @@ mod tests {
 
     /// Gradients of candle's autograd on the oracle networks for the same losses, in the
     /// engine's tensor order, to hold the SAC losses and backward passes to.
-    fn candle_grads(sac: &Sac, bt: &Batch, eps_next: &[f32], eps: &[f32]) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
+    fn candle_grads(
+        sac: &Sac,
+        bt: &Batch,
+        eps_next: &[f32],
+        eps: &[f32],
+        bootstrap: Option<&[f32]>,
+    ) -> (Vec<Vec<f32>>, Vec<Vec<f32>>) {
         let dev = Device::Cpu;
         let b = bt.len;
         let t = |v: &[f32], c: usize| Tensor::from_slice(v, (b, c), &dev).unwrap();
@@ -513,10 +546,12 @@ mod tests {
         let alpha = sac.alpha();
         // critic
         let next = policy.sample(&next_obs, &t(eps_next, 2)).unwrap();
-        let soft =
-            (q1t.forward(&next_obs, &next.action).unwrap().minimum(&q2t.forward(&next_obs, &next.action).unwrap()).unwrap()
-                - (next.log_prob * alpha).unwrap())
-            .unwrap();
+        let min_t = |a: &Tensor| q1t.forward(&next_obs, a).unwrap().minimum(&q2t.forward(&next_obs, a).unwrap()).unwrap();
+        let mut q_next = min_t(&next.action);
+        if let Some(p) = bootstrap {
+            q_next = q_next.maximum(&min_t(&t(p, 2))).unwrap();
+        }
+        let soft = (q_next - (next.log_prob * alpha).unwrap()).unwrap();
         let nd = (1.0 - t(&bt.done, 1)).unwrap();
         let target = (t(&bt.reward, 1) + (nd * soft).unwrap().affine(sac.hyper.gamma, 0.0).unwrap()).unwrap().detach();
         let act = t(&bt.action, 2);
@@ -558,7 +593,7 @@ mod tests {
                 let mut r = r1.clone();
                 let e1 = standard_normal(&mut r, 64);
                 let e2 = standard_normal(&mut r, 64);
-                candle_grads(&sac, &bt, &e1, &e2)
+                candle_grads(&sac, &bt, &e1, &e2, None)
             };
             let before_q = sac.q.clone();
             let before_p = sac.policy.clone();
@@ -574,6 +609,29 @@ mod tests {
             close(&sac.policy_opt.m, &want_p, "policy");
             assert_ne!(sac.policy, before_p);
         }
+    }
+
+    /// IBRL's bootstrap: the target takes the better of the policy's next action and the
+    /// proposal, and the critic's gradient follows candle's for that target.
+    #[test]
+    fn bootstrapped_critic_gradients_match_candle_autograd() {
+        let mut sac = small(LogStdMode::TanhRescale);
+        let mut rng = stream(9, 10);
+        let bt = batch(&mut rng, 32);
+        let proposals: Vec<f32> = standard_normal(&mut rng, 64).into_iter().map(|v| v.tanh()).collect();
+        let mut r1 = stream(5, 6);
+        let (want, plain) = {
+            let mut r = r1.clone();
+            let e1 = standard_normal(&mut r, 64);
+            let e2 = standard_normal(&mut r, 64);
+            (candle_grads(&sac, &bt, &e1, &e2, Some(&proposals)).0, candle_grads(&sac, &bt, &e1, &e2, None).0)
+        };
+        let recording = AdamConfig { lr: 1e-6, beta1: 0.0, beta2: 0.0, eps: 1e-30 };
+        sac.q_opt = Adam::new(recording, &sizes(sac.q.tensors()));
+        sac.update_critic_bootstrapped(&bt, &proposals, &mut r1).unwrap();
+        close(&sac.q_opt.m, &want, "bootstrapped critic");
+        assert!(want.iter().zip(&plain).any(|(a, b)| a != b), "the proposals changed the target somewhere");
+        assert!(sac.update_critic_bootstrapped(&bt, &proposals[1..], &mut r1).is_err(), "one value short");
     }
 
     /// Pictures of 9×9×3 through a 2-layer encoder with 5 features.

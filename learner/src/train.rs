@@ -242,6 +242,11 @@ impl Trainer {
         let first_env = env::make_with(&cfg.env, &cfg.env_config)?;
         let mut spec = NetSpec::for_env(first_env.spec(), cfg.hidden.clone(), cfg.log_std);
         spec.encoder = first_env.picture().map(|p| cfg.encoder_spec(p));
+        anyhow::ensure!(
+            !(cfg.bootstrap_proposals && spec.encoder.is_some()),
+            "bootstrap_proposals needs vector observations: {}'s are pictures, whose proposals live in the encoder's embedding",
+            cfg.env
+        );
         let hyper = cfg.sac_hyper();
         let mut sac = Sac::new(spec.clone(), hyper, &mut stream(cfg.seed, STREAM_INIT))?;
         let mut replay = match spec.encoder {
@@ -568,7 +573,15 @@ impl Trainer {
                     online.concat(expert.sample(n, &mut self.sample_rng))
                 }
             };
-            match self.sac.update_critic(&batch, &mut self.update_rng) {
+            let bootstrap = match (&self.selective, self.cfg.bootstrap_proposals) {
+                (Some(sel), true) => sel.model.as_ref().and_then(|m| m.propose_nearest(&batch.next_obs, batch.len)),
+                _ => None,
+            };
+            let stats = match &bootstrap {
+                Some(p) => self.sac.update_critic_bootstrapped(&batch, p, &mut self.update_rng),
+                None => self.sac.update_critic(&batch, &mut self.update_rng),
+            };
+            match stats {
                 Ok(s) => self.last_critic = s,
                 Err(e) => self.note_rejected(e)?,
             }

@@ -189,6 +189,48 @@ impl ClusterModel {
         Ok(())
     }
 
+    /// The nearest expert member's action for each of the `n` raw states `obs` (`n × obs_dim`),
+    /// `n × act_dim`; `None` without proposals or for states of other dimensions. For a
+    /// minibatch at every update (IBRL's bootstrap), so the distances go through the matmul
+    /// kernel: `|s|² − 2 s·e` ranks the members as the distance does (`|z|²` is the same for all),
+    /// up to rounding between members at near-equal distances.
+    pub fn propose_nearest(&self, obs: &[f32], n: usize) -> Option<Vec<f32>> {
+        let p = self.proposals.as_ref()?;
+        let (o, a) = (self.obs_dim, self.act_dim);
+        if o == 0 || obs.len() != n * o {
+            return None;
+        }
+        let mut z = obs.to_vec();
+        if let Some(s) = &self.scaler {
+            for row in z.chunks_exact_mut(o) {
+                for ((v, m), sd) in row.iter_mut().zip(&s.mean).zip(&s.std) {
+                    *v = (*v - m) / sd;
+                }
+            }
+        }
+        let members = p.states.len() / o;
+        let norms: Vec<f32> = p.states.chunks_exact(o).map(|e| e.iter().map(|v| v * v).sum()).collect();
+        let mut dots = vec![0.0f32; n * members];
+        crate::nets::kernel::matmul(
+            &mut dots,
+            crate::nets::kernel::View::rows(&z, n, o),
+            crate::nets::kernel::View::transposed(&p.states, members, o),
+            false,
+        );
+        let mut out = Vec::with_capacity(n * a);
+        for row in dots.chunks_exact(members) {
+            let best = row
+                .iter()
+                .zip(&norms)
+                .map(|(d, e)| e - 2.0 * d)
+                .enumerate()
+                .fold((0, f32::INFINITY), |b, (i, d)| if d < b.1 { (i, d) } else { b })
+                .0;
+            out.extend_from_slice(&p.actions[best * a..(best + 1) * a]);
+        }
+        Some(out)
+    }
+
     /// The actions (`≤ k × act_dim`) of the `k` expert members nearest to state `obs` (raw), the
     /// nearest first and ties to the earlier member; empty without proposals.
     pub fn propose(&self, obs: &[f32], k: usize) -> Vec<f32> {

@@ -33,6 +33,7 @@ pub const ACTOR_THROTTLED: &str = "ss_actor_throttle_seconds";
 pub const ACTOR_ACK_TIMEOUTS: &str = "ss_actor_ack_timeouts_total";
 pub const ACTOR_FALLBACKS: &str = "ss_actor_selection_fallbacks_total";
 pub const ACTOR_ONE_CLUSTER: &str = "ss_actor_one_cluster_choices_total";
+pub const ACTOR_PROPOSED: &str = "ss_actor_proposal_choices_total";
 pub const ACTOR_MODEL_VERSION: &str = "ss_actor_cluster_model_version";
 pub const ACTOR_RETURN: &str = "ss_actor_episode_return";
 
@@ -79,6 +80,7 @@ fn describe() {
         ACTOR_ONE_CLUSTER,
         "Selections whose candidates all fell into one cluster (the model could not tell them apart)"
     );
+    describe_counter!(ACTOR_PROPOSED, "Selections that took an expert proposal over the policy's samples (--proposals)");
     describe_gauge!(ACTOR_MODEL_VERSION, "Version of the cluster model in use (0: none)");
     describe_gauge!(ACTOR_RETURN, "Return of the latest finished training episode");
     describe_counter!(CLUSTERER_INGESTED, "Transitions received by the clusterer");

@@ -137,7 +137,10 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
                     fallbacks += 1;
                     metrics::counter!(tm::ACTOR_FALLBACKS).increment(1);
                 }
-                Decision::Chosen(c) if c.one_cluster => metrics::counter!(tm::ACTOR_ONE_CLUSTER).increment(1),
+                Decision::Chosen(c) => {
+                    metrics::counter!(tm::ACTOR_ONE_CLUSTER).increment(u64::from(c.one_cluster));
+                    metrics::counter!(tm::ACTOR_PROPOSED).increment(u64::from(c.proposed));
+                }
                 _ => {}
             }
         }

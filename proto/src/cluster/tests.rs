@@ -130,3 +130,29 @@ fn proposals_are_the_nearest_expert_actions_in_scaled_state_space() {
     m.proposals = None;
     assert!(m.propose(&[12.0], 3).is_empty());
 }
+
+#[test]
+fn nearest_proposals_for_a_batch_agree_with_one_at_a_time() {
+    let mut m = model();
+    // 1-d states as in the test above, a few hundred members so the matmul path is exercised.
+    let states: Vec<f32> = (0..300).map(|i| (i as f32 * 0.37).sin() * 4.0).collect();
+    let actions: Vec<f32> = (0..300).map(|i| i as f32 / 300.0).collect();
+    m.proposals = Some(Proposals { states, actions });
+    m.validate().unwrap();
+    let obs: Vec<f32> = (0..64).map(|i| 10.0 + (i as f32 * 0.71).cos() * 8.0).collect();
+    let batch = m.propose_nearest(&obs, 64).unwrap();
+    assert_eq!(batch.len(), 64);
+    let p = m.proposals.as_ref().unwrap();
+    for (i, &o) in obs.iter().enumerate() {
+        let one = m.propose(&[o], 1)[0];
+        if one != batch[i] {
+            // Only a near tie may go the other way.
+            let z = (o - 10.0) / 2.0;
+            let d = |a: f32| (p.states[p.actions.iter().position(|&x| x == a).unwrap()] - z).powi(2);
+            assert!((d(one) - d(batch[i])).abs() < 1e-4, "state {o}: {one} vs {}", batch[i]);
+        }
+    }
+    assert!(m.propose_nearest(&obs, 63).is_none(), "a batch of other dimensions gets none");
+    m.proposals = None;
+    assert!(m.propose_nearest(&obs, 64).is_none());
+}
