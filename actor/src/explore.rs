@@ -159,6 +159,7 @@ mod tests {
             eta_std: 0.0,
             neighbours: None,
             proposals: Some(Proposals { states: (0..n * obs_dim).map(|i| i as f32 * 0.1).collect(), actions: vec![5.0; n] }),
+            encoder_version: None,
         }
     }
 

@@ -376,6 +376,7 @@ mod tests {
             eta_std: 1.0,
             neighbours: None,
             proposals: None,
+            encoder_version: None,
         }
     }
 

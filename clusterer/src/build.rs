@@ -198,6 +198,27 @@ fn own_score_std(nb: &Neighbours, points: &[f32], sources: &[Source], obs_dim: u
     (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt() as f32
 }
 
+/// Replaces each member's picture by `enc`'s features of it (rows `[features | action]`): a
+/// picture run clusters the embedding of the state, joined with the action.
+pub fn embed_members(enc: &proto::nets::Encoder, members: &mut Members, act_dim: usize) {
+    let (dim, n) = (members.dim, members.rewards.len());
+    let o = dim - act_dim;
+    let f = enc.spec().features;
+    let mut rows = Vec::with_capacity(n * (f + act_dim));
+    // A few hundred at a time: the encoder's activations for 4096 pictures would be gigabytes.
+    for chunk in members.rows.chunks(256 * dim) {
+        let k = chunk.len() / dim;
+        let obs: Vec<f32> = chunk.chunks_exact(dim).flat_map(|r| r[..o].iter().copied()).collect();
+        let features = enc.encode(&obs, k);
+        for (r, feat) in chunk.chunks_exact(dim).zip(features.chunks_exact(f)) {
+            rows.extend_from_slice(feat);
+            rows.extend_from_slice(&r[o..]);
+        }
+    }
+    members.rows = rows;
+    members.dim = f + act_dim;
+}
+
 /// The expert members' scaled states and raw actions, for actors that propose what the expert
 /// did (`--proposals`); none where the buffer has no expert part.
 fn expert_proposals(members: &Members, points: &[f32], obs_dim: usize) -> Option<Proposals> {
@@ -303,6 +324,7 @@ pub fn build(
         eta_std,
         neighbours,
         proposals,
+        encoder_version: None,
     };
     Ok((model, BuildStats { n_clusters: kc, linkage_s, kmeans_s, expert_fraction_top5 }))
 }

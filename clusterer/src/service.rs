@@ -4,10 +4,15 @@
 //! η = reward, publishes it, and serves the newest to late joiners.
 //!
 //! η is the reward here because Q would need the critic, which only the learner holds.
+//! Picture runs are clustered by the image encoder's features of each state, joined with the
+//! action: the service follows the learner's weights for the encoder, embeds the buffer with
+//! the newest it holds at each rebuild, and names that policy version in the model, so that
+//! actors classify their candidates with the same encoder.
 
 use std::net::SocketAddr;
 use std::num::NonZeroU64;
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use anyhow::Context;
@@ -34,32 +39,64 @@ pub struct ClustererOptions {
     pub metrics: Option<SocketAddr>,
 }
 
-/// The newest `capacity` transitions as `concat(obs, action)` rows with their rewards.
+/// Observations as they are kept: pictures as bytes (a 64×64 RGB state is 12 KB, not 48).
+enum Observations {
+    Vector(Vec<f32>),
+    Pictures(Vec<u8>),
+}
+
+/// The newest `capacity` transitions' observations, actions and rewards.
 struct Recent {
-    dim: usize,
+    obs_dim: usize,
+    act_dim: usize,
     capacity: usize,
-    rows: Vec<f32>,
+    obs: Observations,
+    actions: Vec<f32>,
     rewards: Vec<f32>,
     /// Index of the oldest item once full.
     head: usize,
 }
 
+/// A picture value that is not a whole number in 0..=255.
+#[derive(Debug, thiserror::Error)]
+#[error("observation value {0} is not a picture's (a whole number in 0..=255)")]
+struct NotPicture(f32);
+
 impl Recent {
-    fn new(dim: usize, capacity: usize) -> Self {
-        Self { dim, capacity, rows: Vec::new(), rewards: Vec::new(), head: 0 }
+    fn new(obs_dim: usize, act_dim: usize, capacity: usize, pictures: bool) -> Self {
+        let obs = if pictures { Observations::Pictures(Vec::new()) } else { Observations::Vector(Vec::new()) };
+        Self { obs_dim, act_dim, capacity, obs, actions: Vec::new(), rewards: Vec::new(), head: 0 }
+    }
+
+    /// Checks a batch's observations before any of it goes in.
+    fn accepts(&self, batch: &wire::TransitionBatch) -> Result<(), NotPicture> {
+        if let Observations::Pictures(_) = self.obs {
+            let bad = batch.transitions.iter().flat_map(|t| &t.obs).find(|&&v| !(v.fract() == 0.0 && (0.0..=255.0).contains(&v)));
+            if let Some(&v) = bad {
+                return Err(NotPicture(v));
+            }
+        }
+        Ok(())
     }
 
     fn push(&mut self, obs: &[f32], action: &[f32], reward: f32) {
-        if self.rewards.len() < self.capacity {
-            self.rows.extend_from_slice(obs);
-            self.rows.extend_from_slice(action);
-            self.rewards.push(reward);
-        } else {
-            let at = self.head * self.dim;
-            self.rows[at..at + obs.len()].copy_from_slice(obs);
-            self.rows[at + obs.len()..at + self.dim].copy_from_slice(action);
-            self.rewards[self.head] = reward;
+        let full = self.rewards.len() == self.capacity;
+        let (o, at) = (self.obs_dim, self.head);
+        match (&mut self.obs, full) {
+            (Observations::Vector(v), false) => v.extend_from_slice(obs),
+            (Observations::Vector(v), true) => v[at * o..(at + 1) * o].copy_from_slice(obs),
+            // Whole numbers in 0..=255 (checked by `accepts`), so the cast is exact.
+            (Observations::Pictures(v), false) => v.extend(obs.iter().map(|&x| x as u8)),
+            (Observations::Pictures(v), true) => v[at * o..(at + 1) * o].iter_mut().zip(obs).for_each(|(b, &x)| *b = x as u8),
+        }
+        if full {
+            let a = self.act_dim;
+            self.actions[at * a..(at + 1) * a].copy_from_slice(action);
+            self.rewards[at] = reward;
             self.head = (self.head + 1) % self.capacity;
+        } else {
+            self.actions.extend_from_slice(action);
+            self.rewards.push(reward);
         }
     }
 }
@@ -71,9 +108,53 @@ impl Pool for Recent {
 
     fn item(&self, i: usize, out: &mut Vec<f32>) -> f32 {
         let j = (self.head + i) % self.rewards.len();
-        out.extend_from_slice(&self.rows[j * self.dim..(j + 1) * self.dim]);
+        let (o, a) = (self.obs_dim, self.act_dim);
+        match &self.obs {
+            Observations::Vector(v) => out.extend_from_slice(&v[j * o..(j + 1) * o]),
+            Observations::Pictures(v) => out.extend(v[j * o..(j + 1) * o].iter().map(|&b| b as f32)),
+        }
+        out.extend_from_slice(&self.actions[j * a..(j + 1) * a]);
         self.rewards[j]
     }
+}
+
+/// The newest policy version's image encoder, as the learner publishes it.
+type LatestEncoder = Arc<Mutex<Option<(u64, proto::nets::Encoder)>>>;
+
+/// Follows the learner's weights for a picture run's encoder.
+fn follow_encoder(session: &bus::Session, run: RunId, hello: &wire::Hello) -> anyhow::Result<(LatestEncoder, bus::Subscription)> {
+    let latest: LatestEncoder = Arc::default();
+    let (keep, env, spec) = (Arc::clone(&latest), hello.env.clone(), hello.spec.clone());
+    let install = move |body: Body| {
+        let Body::Weights(w) = body else { return };
+        if w.env != env || w.spec != spec {
+            tm::rejected(
+                "weights",
+                "mismatch",
+                &format!("weights for {} ({:?}), the run's learner announced {env}", w.env, w.spec.encoder),
+            );
+            return;
+        }
+        let loaded = proto::nets::io::from_bytes(&w.safetensors)
+            .map_err(|e| e.to_string())
+            .and_then(|t| proto::nets::TanhGaussian::from_weights(&spec, &t, true).map_err(|e| e.to_string()));
+        match loaded.map(|p| p.encoder().cloned()) {
+            Ok(Some(enc)) => {
+                if let Ok(mut l) = keep.lock() {
+                    *l = Some((w.version, enc));
+                }
+            }
+            Ok(None) => tm::rejected("weights", "mismatch", "weights without the image encoder the run announced"),
+            Err(e) => tm::rejected("weights", "invalid", &e),
+        }
+    };
+    // A clusterer that joins late starts from the weights already published.
+    let late = bus::fetch(session, &keys::weights(run), Some(run), Duration::from_secs(1)).map(|(_, b)| b);
+    let sub = bus::subscribe(session, &keys::weights(run), "weights", run, install.clone())?;
+    if let Some(body) = late {
+        install(body);
+    }
+    Ok((latest, sub))
 }
 
 fn load_expert(path: &std::path::Path) -> anyhow::Result<(usize, usize, Rows)> {
@@ -100,14 +181,15 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     // first cannot fix them for everyone.
     let hello = bus::announced(&session, run, Duration::from_secs(24 * 3600))?;
     hello.spec.validate().with_context(|| format!("the learner of run {run} announced an unusable spec"))?;
-    // Picture runs are clustered by the encoder's embedding, which only the learner holds.
+    let (o, a) = (hello.spec.obs_dim, hello.spec.act_dim);
+    let pictures = hello.spec.encoder.is_some();
     anyhow::ensure!(
-        hello.spec.encoder.is_none(),
-        "run {run} ({}) has picture observations: the clusterer holds no image encoder to embed them; \
-         run selective sampling on pictures in `learner train`",
+        !(pictures && expert.is_some()),
+        "run {run} ({}) observes pictures, and the expert dataset holds vectors: picture runs cluster the \
+         encoder's features, which a vector dataset has none of; leave out --expert-dataset (e.g. --ratio 110)",
         hello.env
     );
-    let (o, a) = (hello.spec.obs_dim, hello.spec.act_dim);
+    let encoder = if pictures { Some(follow_encoder(&session, run, &hello)?) } else { None };
     if let Some((eo, ea, _)) = &expert {
         if (*eo, *ea) != (o, a) {
             anyhow::bail!("the expert dataset has obs/action dims {eo}/{ea} but the run's env {} has {o}/{a}", hello.env);
@@ -118,7 +200,7 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     let publisher = Sender::new(&session, run, keys::cluster_model(run));
     let latest = Latest::serve(&session, keys::cluster_model(run))?;
     let _beat = bus::heartbeat(&session, run, Role::Clusterer, 0);
-    let mut recent = Recent::new(o + a, opts.capacity);
+    let mut recent = Recent::new(o, a, opts.capacity, pictures);
     // The on-policy window must be full before the first model, or it would be the warm-up.
     let min_items = opts.cluster.on_policy_degree.min(opts.capacity);
     let mut rebuilder = Rebuilder::new(
@@ -141,6 +223,10 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
             tm::rejected("transitions", e.reason(), &format!("batch {} of actor {}: {e}", batch.seq, batch.actor_id));
             continue;
         }
+        if let Err(e) = recent.accepts(&batch) {
+            tm::rejected("transitions", "not_picture", &format!("batch {} of actor {}: {e}", batch.seq, batch.actor_id));
+            continue;
+        }
         let buf = &mut recent;
         for t in &batch.transitions {
             buf.push(&t.obs, &t.action, t.reward);
@@ -151,11 +237,25 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
         if !rebuilder.due(received, buf.len()) {
             continue;
         }
+        // A picture run waits for the learner's first weights: the encoder embeds the buffer.
+        let embed = match &encoder {
+            None => None,
+            Some((latest, _)) => match latest.lock().ok().and_then(|l| l.clone()) {
+                Some(e) => Some(e),
+                None => continue,
+            },
+        };
         let _rebuild = tracing::debug_span!("rebuild", version = rebuilder.version() + 1, env_steps = received).entered();
         let clock = Instant::now();
         let expert = expert.as_ref().map(|(_, _, e)| e as &dyn Pool);
         // η is the reward here: the service has no critic.
-        let Rebuilt { model, stats } = rebuilder.rebuild(received, (o, a), buf, expert, |m, _| Ok(m.rewards.clone()))?;
+        let Rebuilt { mut model, stats } = rebuilder.rebuild(received, (o, a), buf, expert, |m, _| {
+            if let Some((_, enc)) = &embed {
+                crate::build::embed_members(enc, m, a);
+            }
+            Ok(m.rewards.clone())
+        })?;
+        model.encoder_version = embed.as_ref().map(|(v, _)| *v);
         let version = model.version;
         let took = clock.elapsed().as_secs_f64();
         metrics::histogram!(tm::CLUSTERER_REBUILD).record(took);

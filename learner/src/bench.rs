@@ -189,6 +189,7 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         eta_std: 1.0,
         neighbours: None,
         proposals: None,
+        encoder_version: None,
     };
     let sel = actor::select::SelectConfig { mode: actor::select::Exploration::Softmax, ..Default::default() };
     let selective_choice_ms = time(&mut || {

@@ -162,26 +162,6 @@ fn critic_values(sac: &Sac, members: &clusterer::build::Members, (o, a): (usize,
     q
 }
 
-/// Replaces each member's picture by the encoder's features of it (rows `[features | action]`).
-fn embed_members(enc: &proto::nets::Encoder, members: &mut clusterer::build::Members, act_dim: usize) {
-    let (dim, n) = (members.dim, members.rewards.len());
-    let o = dim - act_dim;
-    let f = enc.spec().features;
-    let mut rows = Vec::with_capacity(n * (f + act_dim));
-    // A few hundred at a time: the encoder's activations for 4096 pictures would be gigabytes.
-    for chunk in members.rows.chunks(256 * dim) {
-        let k = chunk.len() / dim;
-        let obs: Vec<f32> = chunk.chunks_exact(dim).flat_map(|r| r[..o].iter().copied()).collect();
-        let features = enc.encode(&obs, k);
-        for (r, feat) in chunk.chunks_exact(dim).zip(features.chunks_exact(f)) {
-            rows.extend_from_slice(feat);
-            rows.extend_from_slice(&r[o..]);
-        }
-    }
-    members.rows = rows;
-    members.dim = f + act_dim;
-}
-
 /// The state selective sampling adds to a run.
 struct Selective {
     expert: Option<clusterer::build::Rows>,
@@ -491,7 +471,7 @@ impl Trainer {
                 Eta::Q | Eta::TargetQ | Eta::Advantage => critic_values(sac, members, (o, a), eta, rng),
             };
             if let Some(enc) = &embed {
-                embed_members(enc, members, a);
+                clusterer::build::embed_members(enc, members, a);
             }
             Ok(values)
         })?;
@@ -510,7 +490,10 @@ impl Trainer {
                 ("cluster/expert_fraction_top5", stats.expert_fraction_top5 as f64),
             ],
         )?;
-        sel.model = Some(built.model);
+        let mut model = built.model;
+        // The encoder is this run's own snapshot (`sel.embed`); the version names its age.
+        model.encoder_version = embed.is_some().then_some(self.policy_updates);
+        sel.model = Some(model);
         sel.embed = embed;
         sel.last_build = Some(stats);
         Ok(())

@@ -172,6 +172,28 @@ pub fn queue(session: &Session, key: &str, capacity: usize) -> Result<Queue, Bus
     })
 }
 
+/// A subscriber that hands its callback every frame on `key` that decodes as a `kind` body of
+/// run `run` (the rest is counted and dropped by [`accept`]); dropping it unsubscribes.
+pub type Subscription = zenoh::pubsub::Subscriber<()>;
+
+pub fn subscribe(
+    session: &Session,
+    key: &str,
+    kind: &'static str,
+    run: RunId,
+    f: impl Fn(Body) + Send + Sync + 'static,
+) -> Result<Subscription, BusError> {
+    session
+        .declare_subscriber(key)
+        .callback(move |sample| {
+            if let Some(body) = accept(kind, &payload(&sample), run) {
+                f(body)
+            }
+        })
+        .wait()
+        .map_err(|e| BusError::Declare { what: "subscriber", key: key.into(), msg: e.to_string() })
+}
+
 /// Decodes a frame that arrived on `key`, expecting a body of `kind`. Anything else — foreign,
 /// old, truncated, oversized, another run, another kind — is counted in
 /// `ss_messages_rejected_total{key, reason}`, logged (sparsely) and dropped.

@@ -77,6 +77,11 @@ pub struct ClusterModel {
     /// states to their candidates (`--proposals`).
     #[serde(default)]
     pub proposals: Option<Proposals>,
+    /// Picture runs: the members' states are the image encoder's features, from the encoder of
+    /// this policy version. A candidate is classified by that same encoder's features of its
+    /// observation; an actor that no longer holds it must not use the model.
+    #[serde(default)]
+    pub encoder_version: Option<u64>,
 }
 
 /// The expert members of the clustering buffer, as a k-nearest-neighbour behaviour-cloning

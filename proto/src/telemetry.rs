@@ -34,6 +34,7 @@ pub const ACTOR_ACK_TIMEOUTS: &str = "ss_actor_ack_timeouts_total";
 pub const ACTOR_FALLBACKS: &str = "ss_actor_selection_fallbacks_total";
 pub const ACTOR_ONE_CLUSTER: &str = "ss_actor_one_cluster_choices_total";
 pub const ACTOR_PROPOSED: &str = "ss_actor_proposal_choices_total";
+pub const ACTOR_ENCODER_MISSING: &str = "ss_actor_encoder_missing_steps_total";
 pub const ACTOR_MODEL_VERSION: &str = "ss_actor_cluster_model_version";
 pub const ACTOR_RETURN: &str = "ss_actor_episode_return";
 
@@ -79,6 +80,10 @@ fn describe() {
     describe_counter!(
         ACTOR_ONE_CLUSTER,
         "Selections whose candidates all fell into one cluster (the model could not tell them apart)"
+    );
+    describe_counter!(
+        ACTOR_ENCODER_MISSING,
+        "Steps without the cluster model because this actor no longer held the image encoder it was built with"
     );
     describe_counter!(ACTOR_PROPOSED, "Selections that took an expert proposal over the policy's samples (--proposals)");
     describe_gauge!(ACTOR_MODEL_VERSION, "Version of the cluster model in use (0: none)");

@@ -670,18 +670,33 @@ fn two_picture_actors_train_a_learner_with_an_image_encoder() {
         "16",
     ]));
     let mut l = Proc::start(&dir, "learner", &bin("learner"), &args);
+    // Selective sampling on pictures: the clusterer embeds its buffer with the learner's
+    // encoder, and the actors classify their candidates with the encoder the model names.
+    let c = clusterer(&dir, "clusterer", &net, &["--cluster-every", "300", "--cluster-size", "256", "--on-policy-degree", "200"]);
     let actor_metrics: Vec<String> = (0..2).map(|_| format!("127.0.0.1:{}", free_port())).collect();
     let actors: Vec<Proc> = (0..2)
         .map(|i| {
             let mut a = strings(&["--connect", &net.endpoint, "--id", &i.to_string(), "--metrics", &actor_metrics[i]]);
             a.extend(strings(&pictures));
+            a.extend(strings(&["--exploration", "softmax", "--candidates", "8"]));
             Proc::start(&dir, &format!("actor{i}"), &bin("actor"), &a)
         })
         .collect();
     // Mid-run: both actors act with published weights (which hold the encoder).
     let both_have_weights = || actor_metrics.iter().all(|m| metric(&scrape(m), "ss_actor_policy_version") >= 2.0);
     if !wait_until(Duration::from_secs(120), both_have_weights) {
-        fail("the picture actors never acted with published weights", &[&l, &actors[0], &actors[1]]);
+        fail("the picture actors never acted with published weights", &[&l, &c, &actors[0], &actors[1]]);
+    }
+    let chose = || actor_metrics.iter().all(|m| metric(&scrape(m), "ss_actor_cluster_model_version") >= 1.0);
+    if !wait_until(Duration::from_secs(120), chose) || c.log_count("cluster model published") == 0 {
+        fail("the picture actors never received a cluster model", &[&l, &c, &actors[0], &actors[1]]);
+    }
+    for (a, m) in actors.iter().zip(&actor_metrics) {
+        if !wait_until(Duration::from_secs(60), || a.log_count("selective sampling with the clusterer's model") > 0) {
+            fail(&format!("{} never chose with the encoder the model was built on", a.name), &[&c, a]);
+        }
+        let rejected = scrape(m).lines().filter(|x| x.starts_with("ss_messages_rejected_total{key=\"cluster_model\"")).count();
+        assert_eq!(rejected, 0, "{} refused a picture model", a.name);
     }
     let sent = |m: &str, kind: &str| -> f64 {
         scrape(m)
@@ -697,7 +712,7 @@ fn two_picture_actors_train_a_learner_with_an_image_encoder() {
     assert!(per_step >= 2.0 * 768.0 * 4.0, "{bytes} transition bytes for {steps} steps");
     assert!(sent(&net.learner_metrics, "weights") > 0.0, "the learner's weights traffic is not counted");
     if !l.wait_exit(Duration::from_secs(300)).is_some_and(|s| s.success()) {
-        fail("the picture learner did not finish", &[&l, &actors[0], &actors[1]]);
+        fail("the picture learner did not finish", &[&l, &c, &actors[0], &actors[1]]);
     }
     let last = eval_rows(&out).last().map(|r| r.0);
     assert_eq!(last, Some(1500), "the picture run did not reach its final evaluation");

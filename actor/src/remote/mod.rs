@@ -105,7 +105,8 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
     // Every log line of this actor carries its id and run.
     let _span = tracing::info_span!("actor", id = opts.id, run = %run).entered();
     tracing::info!(env = %opts.env, envs = opts.envs, "actor joined");
-    let client = PolicyClient::connect(&session, run, &opts.env, &spec, opts.select.mode.uses_clusters())?;
+    let pictures = rollout.collectors()[0].env().picture().is_some();
+    let client = PolicyClient::connect(&session, run, &opts.env, &spec, opts.select.mode.uses_clusters(), pictures)?;
     let mut writer = BatchWriter::new(&session, run, opts.id, opts.batch, opts.window, opts.ack_timeout)?;
     let _beat = bus::heartbeat(&session, run, Role::Actor, opts.id);
 
@@ -118,7 +119,7 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
         if opts.max_steps.is_some_and(|m| steps >= m) || stop.load(Ordering::Relaxed) {
             break;
         }
-        let Current { policy, model } = client.current(opts.model_timeout)?;
+        let Current { policy, model, embed } = client.current(opts.model_timeout)?;
         let version = policy.as_ref().map_or(0, |(v, _)| *v);
         if policy.is_some() && opts.select.mode.uses_clusters() && using_model != Some(model.is_some()) {
             match &model {
@@ -130,7 +131,7 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             }
             using_model = Some(model.is_some());
         }
-        let stepped = rollout.step(policy.as_ref().map(|(_, p)| p.as_ref()), model.as_deref(), None, None)?;
+        let stepped = rollout.step(policy.as_ref().map(|(_, p)| p.as_ref()), model.as_deref(), None, embed.as_deref())?;
         for d in &stepped.decisions {
             match d {
                 Decision::Sample { fallback: true } => {

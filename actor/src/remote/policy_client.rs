@@ -1,22 +1,29 @@
 //! The actor's side of the learner's and the clusterer's publications: the newest policy and
 //! cluster model, checked before use, kept where the stepping loop reads them.
 
+use std::collections::VecDeque;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use proto::bus::{self, Session};
 use proto::cluster::ClusterModel;
 use proto::keys;
-use proto::nets::{NetSpec, TanhGaussian};
+use proto::nets::{Encoder, NetSpec, TanhGaussian};
 use proto::telemetry as tm;
 use proto::wire::{self, Body, PolicyWeights, RunId};
-use zenoh::Wait;
+
+/// Policy versions whose encoders a picture actor keeps: a model is built on the encoder the
+/// clusterer last received, and a few more publications may reach the actor before the model.
+const ENCODERS_KEPT: usize = 8;
 
 /// What the subscriber callbacks hand to the stepping loop.
 #[derive(Default)]
 pub(super) struct Shared {
     pub(super) policy: Option<(u64, Arc<TanhGaussian>)>,
     pub(super) model: Option<Arc<ClusterModel>>,
+    /// Picture runs: the encoders of the latest policy versions, newest last, so that a model
+    /// built on an encoder this actor has since replaced can still be read with that one.
+    pub(super) encoders: VecDeque<(u64, Arc<Encoder>)>,
     /// The last time the clusterer was heard from (a model or a heartbeat).
     pub(super) clusterer_seen: Option<Instant>,
     pub(super) latencies_s: Vec<f64>,
@@ -69,6 +76,12 @@ fn install_weights(shared: &Mutex<Shared>, w: PolicyWeights, env: &str, want: &N
                     s.latencies_s.push(latency);
                 }
                 s.first_weights.get_or_insert_with(Instant::now);
+                if let Some(enc) = policy.encoder() {
+                    s.encoders.push_back((w.version, Arc::new(enc.clone())));
+                    if s.encoders.len() > ENCODERS_KEPT {
+                        s.encoders.pop_front();
+                    }
+                }
                 s.policy = Some((w.version, Arc::new(policy)));
             }
         }
@@ -81,13 +94,23 @@ fn install_weights(shared: &Mutex<Shared>, w: PolicyWeights, env: &str, want: &N
     }
 }
 
-fn install_model(shared: &Mutex<Shared>, model: ClusterModel, want: &NetSpec) {
+/// `pictures`: this actor's env observes pictures, so a model must be over an encoder's
+/// features (whose size only the encoder it names can confirm, at [`PolicyClient::current`]).
+fn install_model(shared: &Mutex<Shared>, model: ClusterModel, want: &NetSpec, pictures: bool) {
     if let Err(e) = model.validate() {
         tm::rejected("cluster_model", "invalid", &e.to_string());
         return;
     }
-    if model.obs_dim != want.obs_dim || model.act_dim != want.act_dim {
+    if (!pictures && model.obs_dim != want.obs_dim) || model.act_dim != want.act_dim {
         let detail = format!("model for {}+{} dims, env has {}+{}", model.obs_dim, model.act_dim, want.obs_dim, want.act_dim);
+        tm::rejected("cluster_model", "mismatch", &detail);
+        return;
+    }
+    if model.encoder_version.is_some() != pictures {
+        let detail = match model.encoder_version {
+            Some(v) => format!("model built on encoder version {v}, but this env's observation is a vector"),
+            None => "model built on raw observations, but this env's observation is a picture".to_string(),
+        };
         tm::rejected("cluster_model", "mismatch", &detail);
         return;
     }
@@ -101,31 +124,34 @@ fn install_model(shared: &Mutex<Shared>, model: ClusterModel, want: &NetSpec) {
 /// The subscriptions that keep [`Shared`] current; dropping it unsubscribes.
 pub struct PolicyClient {
     pub(super) shared: Arc<Mutex<Shared>>,
-    _subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    _subscribers: Vec<bus::Subscription>,
 }
 
 /// What the loop acts with at one step.
 pub struct Current {
     pub policy: Option<(u64, Arc<TanhGaussian>)>,
-    /// `None` when the clusterer was not heard from within the model timeout.
+    /// `None` when the clusterer was not heard from within the model timeout, or (pictures)
+    /// when this actor no longer holds the encoder the model was built with.
     pub model: Option<Arc<ClusterModel>>,
+    /// Pictures: the encoder the model's clusters were built with, to classify candidates.
+    pub embed: Option<Arc<Encoder>>,
 }
 
 impl PolicyClient {
     /// Subscribes to run `run`'s weights, cluster models and clusterer heartbeats, then asks for
-    /// what was published before (a late joiner). `want` is this actor's env's spec.
-    pub fn connect(session: &Session, run: RunId, env: &str, want: &NetSpec, uses_clusters: bool) -> anyhow::Result<Self> {
+    /// what was published before (a late joiner). `want` is this actor's env's spec; `pictures`:
+    /// the env observes pictures.
+    pub fn connect(
+        session: &Session,
+        run: RunId,
+        env: &str,
+        want: &NetSpec,
+        uses_clusters: bool,
+        pictures: bool,
+    ) -> anyhow::Result<Self> {
         let shared: Arc<Mutex<Shared>> = Arc::default();
         let subscribe = |key: String, kind: &'static str, f: Box<dyn Fn(Body) + Send + Sync>| {
-            session
-                .declare_subscriber(&key)
-                .callback(move |sample| {
-                    if let Some(body) = bus::accept(kind, &bus::payload(&sample), run) {
-                        f(body)
-                    }
-                })
-                .wait()
-                .map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))
+            bus::subscribe(session, &key, kind, run, f).map_err(|e| anyhow::anyhow!("cannot subscribe to {key}: {e}"))
         };
         let (s1, env1, spec1) = (Arc::clone(&shared), env.to_string(), want.clone());
         let weights = subscribe(
@@ -143,7 +169,7 @@ impl PolicyClient {
             "cluster_model",
             Box::new(move |b| {
                 if let Body::ClusterModel(m) = b {
-                    install_model(&s2, m, &spec2);
+                    install_model(&s2, m, &spec2, pictures);
                 }
             }),
         )?;
@@ -164,7 +190,7 @@ impl PolicyClient {
             && let Some((_, Body::ClusterModel(m))) =
                 bus::fetch(session, &keys::cluster_model(run), Some(run), Duration::from_millis(500))
         {
-            install_model(&shared, m, want);
+            install_model(&shared, m, want, pictures);
         }
         Ok(Self { shared, _subscribers: vec![weights, models, heartbeats] })
     }
@@ -173,6 +199,17 @@ impl PolicyClient {
     pub fn current(&self, model_timeout: Duration) -> anyhow::Result<Current> {
         let s = self.shared.lock().map_err(|_| anyhow::anyhow!("actor state poisoned"))?;
         let fresh = s.clusterer_seen.is_some_and(|t| t.elapsed() < model_timeout);
-        Ok(Current { policy: s.policy.clone(), model: if fresh { s.model.clone() } else { None } })
+        let model = if fresh { s.model.clone() } else { None };
+        let Some(version) = model.as_ref().and_then(|m| m.encoder_version) else {
+            return Ok(Current { policy: s.policy.clone(), model, embed: None });
+        };
+        match s.encoders.iter().rev().find(|(v, e)| *v == version && e.spec().features == model.as_ref().map_or(0, |m| m.obs_dim))
+        {
+            Some((_, enc)) => Ok(Current { policy: s.policy.clone(), model, embed: Some(Arc::clone(enc)) }),
+            None => {
+                metrics::counter!(tm::ACTOR_ENCODER_MISSING).increment(1);
+                Ok(Current { policy: s.policy.clone(), model: None, embed: None })
+            }
+        }
     }
 }

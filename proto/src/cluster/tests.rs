@@ -13,6 +13,7 @@ fn model() -> ClusterModel {
         eta_std: 1.0,
         neighbours: None,
         proposals: None,
+        encoder_version: None,
     }
 }
 

@@ -56,6 +56,7 @@ fn samples() -> Vec<Body> {
                 score: crate::cluster::Score::MeanEta,
             }),
             proposals: Some(crate::cluster::Proposals { states: vec![0.5, -0.5], actions: vec![0.25, 1.0] }),
+            encoder_version: Some(7),
         }),
         Body::Heartbeat(Heartbeat { role: Role::Actor, id: 1, uptime_s: 12.5 }),
         Body::Hello(Hello {

@@ -130,6 +130,7 @@ mod seeds {
             }),
             proposals: neighbours
                 .then(|| proto::cluster::Proposals { states: vec![0.0, 0.0, 1.0, 1.0], actions: vec![0.5, -0.5] }),
+            encoder_version: neighbours.then_some(4),
         }
     }
 
