@@ -40,6 +40,9 @@ pub struct LoopState {
     pub update_rng: Rng64,
     #[serde(default)]
     pub collector: Option<actor::collect::CollectorState>,
+    /// With `envs > 1`: the other training envs, in order.
+    #[serde(default)]
+    pub extra_collectors: Vec<actor::collect::CollectorState>,
     pub replay_head: usize,
     pub replay_inserted: u64,
     pub last_return: Option<f64>,

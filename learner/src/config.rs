@@ -61,6 +61,10 @@ pub struct TrainConfig {
     pub log_every: u64,
     /// CPU threads for tensor maths (0: candle's default, all cores).
     pub threads: usize,
+    /// Training envs stepped in lockstep by the synchronous loop, each one policy sample a
+    /// step (env `i` first reset with seed `seed + i`); every transition counts as an env step.
+    #[serde(default = "defaults::one")]
+    pub envs: usize,
 
     // Selective sampling (SPEC §2). Defaults keep configs written before these existed valid.
     /// How actions are chosen after learning starts.
@@ -177,6 +181,9 @@ mod defaults {
     use super::*;
     use actor::select::SelectConfig;
     use clusterer::build::ClusterConfig;
+    pub fn one() -> usize {
+        1
+    }
     pub fn candidates() -> usize {
         SelectConfig::default().candidates
     }
@@ -301,6 +308,7 @@ impl TrainConfig {
             checkpoint_every: 50_000,
             log_every: 1_000,
             threads: 0,
+            envs: 1,
             exploration: Exploration::Sac,
             candidates: defaults::candidates(),
             groups: defaults::groups(),
@@ -419,6 +427,14 @@ impl TrainConfig {
             bail!("alpha must be positive and finite, got {}", self.alpha);
         }
         actor::env::check(&self.env, &self.env_config)?;
+        if self.envs == 0 {
+            bail!("envs must be at least 1");
+        }
+        // A lockstep step is `envs` transitions: a run that ended inside one would have stepped
+        // envs whose transitions it never stored, and a longer resume would miss them.
+        if self.steps % self.envs as u64 != 0 {
+            bail!("steps = {} is not a multiple of envs = {}", self.steps, self.envs);
+        }
         self.cluster_config()?;
         if self.exploration != Exploration::Sac {
             for (name, v) in [("candidates", self.candidates), ("groups", self.groups), ("cluster_size", self.cluster_size)] {

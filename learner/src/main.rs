@@ -224,6 +224,10 @@ struct HyperFlags {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     checkpoint_every: Option<u64>,
+    /// Training envs stepped in lockstep (synchronous runs; every transition is an env step).
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
+    envs: Option<usize>,
     /// Env steps between train.csv rows.
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]

@@ -68,6 +68,11 @@ pub fn policy_weights(sac: &Sac, env: &str, version: u64, updates: u64) -> anyho
 pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions, stop: &AtomicBool) -> anyhow::Result<Summary> {
     tm::serve(opts.metrics)?;
     anyhow::ensure!(opts.publish_every > 0, "--publish-every must be at least 1");
+    anyhow::ensure!(cfg.envs == 1, "envs = {}: a distributed run's envs are its actors' (actor --envs N)", cfg.envs);
+    anyhow::ensure!(
+        !cfg.bootstrap_proposals,
+        "bootstrap_proposals needs the cluster model in the learner, and a distributed run's is the clusterer's"
+    );
     if cfg.exploration != actor::select::Exploration::Sac {
         tracing::info!(exploration = ?cfg.exploration, "selection happens in the actors; the learner only trains");
     }

@@ -65,7 +65,7 @@ type Connect<'a> = Box<dyn FnOnce(&Sac, u64) -> anyhow::Result<Box<dyn Remote>> 
 
 /// A run's source while the trainer is being built (the remote one needs the networks first).
 enum Pending<'a> {
-    Local(Collector),
+    Local(Vec<Collector>),
     Remote(Connect<'a>),
 }
 
@@ -240,18 +240,39 @@ impl Trainer {
                     true => None,
                     false => Some(env::make_with(&cfg.env, &cfg.env_config)?),
                 };
-                (Pending::Local(collector), eval_env)
+                anyhow::ensure!(
+                    cfg.envs == 1 || eval_env.is_some(),
+                    "envs = {}: {} is one simulator, which only one env can drive",
+                    cfg.envs,
+                    cfg.env
+                );
+                let mut collectors = vec![collector];
+                for i in 1..cfg.envs {
+                    let env = env::make_with(&cfg.env, &cfg.env_config)?;
+                    let seed = cfg.seed.wrapping_add(i as u64);
+                    collectors.push(Collector::new(env, seed).with_context(|| format!("starting {} env {i}", cfg.env))?);
+                }
+                (Pending::Local(collectors), eval_env)
             }
             Some(connect) => (Pending::Remote(connect), Some(first_env)),
         };
         let mut state = None;
         if resume {
             let s = checkpoint::load(out, &mut sac, &mut replay)?;
-            if let Pending::Local(c) = &mut source {
+            if let Pending::Local(collectors) = &mut source {
                 let saved = s.collector.as_ref().with_context(|| {
                     format!("{} was saved by a distributed learner, which has no training env to resume", out.display())
                 })?;
-                c.restore(saved).context("restoring the training env")?;
+                anyhow::ensure!(
+                    s.extra_collectors.len() + 1 == collectors.len(),
+                    "{} was saved with {} training envs, and this run has envs = {}",
+                    out.display(),
+                    s.extra_collectors.len() + 1,
+                    collectors.len()
+                );
+                for (i, (c, saved)) in collectors.iter_mut().zip(std::iter::once(saved).chain(&s.extra_collectors)).enumerate() {
+                    c.restore(saved).with_context(|| format!("restoring training env {i}"))?;
+                }
             }
             tracing::info!(step = s.step, replay = replay.len(), "resuming from the checkpoint");
             state = Some(s);
@@ -328,8 +349,8 @@ impl Trainer {
         let mut tables = vec![Table::Eval, Table::Episodes, Table::Train];
         tables.extend(selective.as_ref().map(|_| Table::Selection));
         let experience = match source {
-            Pending::Local(collector) => Experience::Local(Rollout::from_parts(
-                vec![collector],
+            Pending::Local(collectors) => Experience::Local(Rollout::from_parts(
+                collectors,
                 Explorer::resume(
                     cfg.select_config(),
                     state.as_ref().and_then(|s| s.explore_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_EXPLORE)),
@@ -404,6 +425,7 @@ impl Trainer {
             sample_rng: self.sample_rng.clone(),
             update_rng: self.update_rng.clone(),
             collector: self.rollout().map(|r| r.collectors()[0].save()),
+            extra_collectors: self.rollout().map_or_else(Vec::new, |r| r.collectors()[1..].iter().map(|c| c.save()).collect()),
             replay_head: self.replay.head(),
             replay_inserted: self.replay.inserted(),
             last_return: self.last_return,
@@ -426,7 +448,7 @@ impl Trainer {
     }
 
     /// Adds one step's choice to the selection diagnostics.
-    fn note_decision(&mut self, decision: &Decision, act_s: f64) {
+    fn note_decision(&mut self, decision: &Decision, act_s: f64, track_return: bool) {
         let Some(sel) = self.selective.as_mut() else { return };
         sel.selections += 1;
         sel.select_s += act_s;
@@ -440,10 +462,10 @@ impl Trainer {
                     sel.spread_sum += spread as f64;
                     sel.spread_count += 1;
                 }
-                if let Some(v) = choice.value {
+                if let Some(v) = choice.value.filter(|_| track_return) {
                     sel.returns.chose(v);
                 }
-                if let Some(v) = choice.margin {
+                if let Some(v) = choice.margin.filter(|_| track_return) {
                     sel.margins.chose(v);
                 }
             }
@@ -638,20 +660,18 @@ impl Trainer {
         let embed = self.selective.as_ref().and_then(|s| s.embed.as_ref());
         let stepped = rollout.step(policy, model, critic, embed)?;
         if learning {
-            for d in &stepped.decisions {
-                self.note_decision(d, stepped.act_s);
+            for (i, d) in stepped.decisions.iter().enumerate() {
+                // The return that followed a choice is followed in the first env only.
+                self.note_decision(d, stepped.act_s, i == 0);
             }
         }
-        // A lost simulator loses its episode, and this step is not counted.
-        let Some(transition) = stepped.transitions.into_iter().next() else {
-            return Ok(Incoming { actor_id: 0, seq: 0, transitions: Vec::new(), episodes: Vec::new() });
-        };
-        let end = stepped.episodes.first().copied();
-        if let Some(sel) = self.selective.as_mut() {
-            sel.returns.reward(transition.reward as f64, end.is_some());
-            sel.margins.reward(transition.reward as f64, end.is_some());
+        // A lost simulator loses its episode, and its step is not counted.
+        if let (Some(sel), Some(first), true) = (self.selective.as_mut(), stepped.transitions.first(), learning) {
+            let end = first.terminated || first.truncated;
+            sel.returns.reward(first.reward as f64, end);
+            sel.margins.reward(first.reward as f64, end);
         }
-        Ok(Incoming { actor_id: 0, seq: 0, transitions: vec![transition], episodes: end.into_iter().collect() })
+        Ok(Incoming { actor_id: 0, seq: 0, transitions: stepped.transitions, episodes: stepped.episodes })
     }
 
     /// Trains until `cfg.steps` env steps, or until `stop` is raised (then checkpoints).
@@ -675,6 +695,7 @@ impl Trainer {
                 },
                 Experience::Local(_) => self.local_step()?,
             };
+            let mut checkpoint_due = false;
             for transition in &incoming.transitions {
                 if self.step == self.cfg.steps {
                     break;
@@ -702,12 +723,15 @@ impl Trainer {
                     }
                     final_eval = Some(eval);
                 }
-                if self.cfg.checkpoint_every > 0 && self.step % self.cfg.checkpoint_every == 0 && !at_end {
-                    self.checkpoint(wall(self.wall_offset))?;
-                }
+                checkpoint_due |= self.cfg.checkpoint_every > 0 && self.step % self.cfg.checkpoint_every == 0 && !at_end;
             }
             for end in &incoming.episodes {
                 self.log_episode(*end, wall(self.wall_offset))?;
+            }
+            // After the whole arrival: a checkpoint inside it would save envs (or an actor's
+            // batch) ahead of the replay.
+            if checkpoint_due {
+                self.checkpoint(wall(self.wall_offset))?;
             }
             if let Experience::Remote(remote) = &mut self.experience {
                 remote.consumed(&incoming, self.step, self.critic_updates)?;

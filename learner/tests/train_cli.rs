@@ -260,6 +260,35 @@ fn selective_runs_resume_exactly_too() {
     assert_eq!(a, b);
 }
 
+/// Three envs in lockstep: every transition is an env step, their episodes all reach the log, a
+/// stop and resume puts every env's episode in progress back, and a resume with another count is
+/// refused by name.
+#[test]
+fn several_envs_train_in_lockstep_and_resume_exactly() {
+    let (whole, parts, one) = (tempdir("envs-whole"), tempdir("envs-parts"), tempdir("envs-one"));
+    let args = ["--steps", "1200", "--seed", "4", "--envs", "3"];
+    ok(train(&whole, &args));
+    ok(train(&one, &["--steps", "1200", "--seed", "4"]));
+    assert_ne!(returns(&whole), returns(&one), "three envs make other data than one");
+    // Pendulum episodes are 200 steps: 1200 env steps over 3 envs end 3 × 2 episodes.
+    let episodes = std::fs::read_to_string(whole.join("episodes.csv")).unwrap().lines().count() - 1;
+    assert_eq!(episodes, 6, "every env's episodes are logged");
+    // Stopped at 450 (the envs mid-episode), then continued.
+    let mut first = args;
+    first[1] = "450";
+    ok(train(&parts, &first));
+    let refused =
+        Command::new(BIN).args(["train", "--resume", "--envs", "2", "--steps", "1200", "--out"]).arg(&parts).output().unwrap();
+    let err = String::from_utf8_lossy(&refused.stderr);
+    assert!(!refused.status.success() && err.contains("3 training envs") && err.contains("envs = 2"), "{err}");
+    let odd = train(&tempdir("envs-odd"), &["--steps", "1000", "--envs", "3"]);
+    let err = String::from_utf8_lossy(&odd.stderr);
+    assert!(!odd.status.success() && err.contains("steps = 1000 is not a multiple of envs = 3"), "{err}");
+    ok(Command::new(BIN).args(["train", "--resume", "--steps", "1200", "--out"]).arg(&parts).output().unwrap());
+    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("450,")).collect();
+    assert_eq!(resumed, returns(&whole));
+}
+
 /// An edited or foreign state.json must not index past the replay at the next insert.
 #[test]
 fn a_checkpoint_whose_replay_head_does_not_fit_is_refused_by_name() {
