@@ -6,7 +6,9 @@
 # Modes: sync (`learner train`, same binary and machine as the others); dist-N (N actors, window 1,
 # batch 32, publish every 128 updates); dist-1-nolag (1 actor, window 1, batch 1, publish every
 # update: no policy lag beyond one step); dist-N-lowlag (N actors, batch 8, publish every 32
-# updates: with 4, 32 transitions in flight and fresher weights than dist-1's). Actor 0 explores from the run's own seed and streams,
+# updates: with 4, 32 transitions in flight and fresher weights than dist-1's); sync-envsN
+# (`learner train --envs N`: N envs in lockstep with the live policy, so dist-N's interleaved data
+# without its policy lag). Actor 0 explores from the run's own seed and streams,
 # so dist-1-nolag differs from sync only by when weights arrive.
 # Aggregate: learner aggregate --out results/distributed/parity --budgets 50000,100000 \
 #   --threshold hopper-v3=2000 --envs hopper-v3 sync=results/distributed/parity/sync \
@@ -34,6 +36,8 @@ run_one() {
   local common=(--env hopper-v3 --seed "$seed" --steps "$steps" --preset cleanrl --threads 1 --checkpoint-every 10000 --out "$dir")
   if [ "$mode" = sync ]; then
     "$bin/learner" train "${common[@]}" "${resume[@]}" >> "$dir/log.txt" 2>&1 || echo "FAILED: $dir"
+  elif [[ $mode == sync-envs* ]]; then
+    "$bin/learner" train "${common[@]}" --envs "${mode#sync-envs}" "${resume[@]}" >> "$dir/log.txt" 2>&1 || echo "FAILED: $dir"
   else
     local actors=${mode#dist-}; actors=${actors%-nolag}; actors=${actors%-lowlag}
     local publish=128 batch=32
