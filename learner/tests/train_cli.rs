@@ -572,6 +572,23 @@ fn train_pictures(out: &Path, extra: &[&str]) -> Output {
     Command::new(BIN).arg("train").args(PICTURES).args(extra).arg("--out").arg(out).output().unwrap()
 }
 
+/// `frame_stack=2`: the encoder reads two pictures (6 channels), the replay stores them, and a
+/// run stopped mid-episode resumes with the stack it had.
+#[test]
+fn stacked_pictures_train_and_resume_exactly() {
+    let (whole, parts) = (tempdir("stack-whole"), tempdir("stack-parts"));
+    let run = |out: &Path, steps: &str| train_pictures(out, &["--steps", steps, "--env-config", "frame_stack=2"]);
+    ok(run(&whole, "500"));
+    ok(run(&parts, "300"));
+    ok(Command::new(BIN).args(["train", "--resume", "--steps", "500", "--out"]).arg(&parts).output().unwrap());
+    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("300,")).collect();
+    assert_eq!(resumed, returns(&whole));
+    let w = proto::nets::io::load(&whole.join("checkpoint/weights.safetensors")).unwrap();
+    assert_eq!(w["encoder.conv0.weight"].shape, vec![8, 6, 3, 3]);
+    let (_, bytes) = proto::nets::io::load_mixed(&whole.join("checkpoint/replay.safetensors")).unwrap();
+    assert_eq!(bytes["obs"].shape, vec![500, 16 * 16 * 6]);
+}
+
 /// Picture observations end to end: the lane-change camera through the image encoder, the
 /// replay holding bytes, and a stopped run resuming to the same returns.
 #[test]

@@ -389,7 +389,13 @@ impl Env for GymEnv {
     /// Python's RNG stays in Python: a restored episode continues from the same state, and
     /// the resets after it differ from the uninterrupted run's.
     fn snapshot(&self) -> EnvSnapshot {
-        EnvSnapshot { state: self.state.clone(), warmstart: Vec::new(), elapsed: self.elapsed, rng: super::new_rng() }
+        EnvSnapshot {
+            state: self.state.clone(),
+            warmstart: Vec::new(),
+            elapsed: self.elapsed,
+            rng: super::new_rng(),
+            frames: Vec::new(),
+        }
     }
 
     /// Without a MuJoCo state the interrupted episode cannot be rebuilt: a new one starts.

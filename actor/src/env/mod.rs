@@ -9,7 +9,13 @@
 macro_rules! snapshot_by_state {
     () => {
         fn snapshot(&self) -> $crate::env::EnvSnapshot {
-            $crate::env::EnvSnapshot { state: self.state(), warmstart: Vec::new(), elapsed: self.elapsed, rng: self.rng.clone() }
+            $crate::env::EnvSnapshot {
+                state: self.state(),
+                warmstart: Vec::new(),
+                elapsed: self.elapsed,
+                rng: self.rng.clone(),
+                frames: Vec::new(),
+            }
         }
 
         fn restore(&mut self, s: &$crate::env::EnvSnapshot) -> Result<(), $crate::env::EnvError> {
@@ -22,6 +28,7 @@ macro_rules! snapshot_by_state {
 }
 
 mod ant;
+pub mod frame_stack;
 pub mod gym;
 mod half_cheetah;
 mod hopper;
@@ -105,6 +112,9 @@ pub struct EnvSnapshot {
     pub warmstart: Vec<f64>,
     pub elapsed: u32,
     pub rng: EnvRng,
+    /// A frame-stacked env's past pictures (its whole observation); empty otherwise.
+    #[serde(default)]
+    pub frames: Vec<f64>,
 }
 
 /// What one step returns. Borrowed from the environment so that stepping allocates nothing.
@@ -206,6 +216,17 @@ pub fn make_with(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvErro
         return Ok(Box::new(gym::GymEnv::new(gym::GymOptions::parse(name, config)?)?));
     }
     let known = ENV_NAMES.iter().find(|&&n| n == name).ok_or_else(|| EnvError::UnknownEnv { name: name.to_string() })?;
+    // Any picture env stacks frames; the option is the wrapper's, not the env's.
+    let (stack, config) = config.without("frame_stack");
+    if let Some(k) = stack {
+        let k = k.parse::<usize>().map_err(|e| EnvError::Option {
+            env: "frame_stack",
+            key: "frame_stack".into(),
+            message: format!("'{k}': {e}"),
+        })?;
+        return Ok(Box::new(frame_stack::FrameStack::new(make_with(name, &config)?, k)?));
+    }
+    let config = &config;
     if *known != "lane-change-v0" {
         config.expect_none(known)?;
     }

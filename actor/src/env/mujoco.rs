@@ -227,6 +227,7 @@ impl<T: Task> Env for MujocoEnv<T> {
             warmstart: self.sim.warmstart().to_vec(),
             elapsed: self.elapsed,
             rng: self.rng.clone(),
+            frames: Vec::new(),
         }
     }
 

@@ -54,6 +54,13 @@ impl EnvConfig {
         self.0.iter().map(|(k, v)| (k.as_str(), v.as_str()))
     }
 
+    /// The value of `key`, and these options without it.
+    pub fn without(&self, key: &str) -> (Option<String>, EnvConfig) {
+        let mut rest = self.clone();
+        let value = rest.0.remove(key);
+        (value, rest)
+    }
+
     /// `other`'s keys over these.
     pub fn merged(&self, other: &EnvConfig) -> EnvConfig {
         let mut out = self.clone();
