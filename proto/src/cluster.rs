@@ -194,6 +194,20 @@ impl ClusterModel {
         Ok(())
     }
 
+    /// Raw states (rows of `obs_dim`) scaled as the model's points are: the state block of the
+    /// scaler, which leads every row.
+    fn scale_states(&self, obs: &[f32]) -> Vec<f32> {
+        let mut z = obs.to_vec();
+        if let Some(s) = &self.scaler {
+            for row in z.chunks_exact_mut(self.obs_dim.max(1)) {
+                for ((v, m), sd) in row.iter_mut().zip(&s.mean).zip(&s.std) {
+                    *v = (*v - m) / sd;
+                }
+            }
+        }
+        z
+    }
+
     /// The nearest expert member's action for each of the `n` raw states `obs` (`n × obs_dim`),
     /// `n × act_dim`; `None` without proposals or for states of other dimensions. For a
     /// minibatch at every update (IBRL's bootstrap), so the distances go through the matmul
@@ -205,14 +219,7 @@ impl ClusterModel {
         if o == 0 || obs.len() != n * o {
             return None;
         }
-        let mut z = obs.to_vec();
-        if let Some(s) = &self.scaler {
-            for row in z.chunks_exact_mut(o) {
-                for ((v, m), sd) in row.iter_mut().zip(&s.mean).zip(&s.std) {
-                    *v = (*v - m) / sd;
-                }
-            }
-        }
+        let z = self.scale_states(obs);
         let members = p.states.len() / o;
         let norms: Vec<f32> = p.states.chunks_exact(o).map(|e| e.iter().map(|v| v * v).sum()).collect();
         let mut dots = vec![0.0f32; n * members];
@@ -244,12 +251,7 @@ impl ClusterModel {
         if k == 0 || obs.len() != o || o == 0 {
             return Vec::new();
         }
-        let mut z = obs.to_vec();
-        if let Some(s) = &self.scaler {
-            for ((v, m), sd) in z.iter_mut().zip(&s.mean).zip(&s.std) {
-                *v = (*v - m) / sd;
-            }
-        }
+        let z = self.scale_states(obs);
         let mut best: Vec<(f32, usize)> = Vec::with_capacity(k + 1);
         for (i, row) in p.states.chunks_exact(o).enumerate() {
             let d = kmeans::squared_distance(row, &z);
