@@ -213,3 +213,73 @@ impl PolicyClient {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use proto::nets::EncoderSpec;
+    use rand::SeedableRng;
+
+    fn picture_model(encoder_version: Option<u64>, features: usize) -> ClusterModel {
+        ClusterModel {
+            version: 1,
+            env_steps: 0,
+            obs_dim: features,
+            act_dim: 1,
+            scaler: None,
+            centroids: vec![0.0; features + 1],
+            values: vec![0.0],
+            expert_fraction_top5: 0.0,
+            eta_std: 0.0,
+            neighbours: None,
+            proposals: None,
+            encoder_version,
+        }
+    }
+
+    /// A picture model is read with the encoder it names, found among the actor's recent ones;
+    /// without it the actor acts without the model rather than misclassify.
+    #[test]
+    fn a_picture_model_is_used_only_with_the_encoder_it_was_built_on() {
+        let spec = EncoderSpec { channels: 3, height: 9, width: 9, filters: 2, layers: 2, features: 4 };
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+        let shared: Arc<Mutex<Shared>> = Arc::default();
+        {
+            let mut s = shared.lock().unwrap();
+            for v in [3, 4] {
+                s.encoders.push_back((v, Arc::new(Encoder::init(&spec, &mut rng).unwrap())));
+            }
+            s.clusterer_seen = Some(Instant::now());
+        }
+        let client = PolicyClient { shared: Arc::clone(&shared), _subscribers: Vec::new() };
+        let with = |m: ClusterModel| {
+            shared.lock().unwrap().model = Some(Arc::new(m));
+            client.current(Duration::from_secs(10)).unwrap()
+        };
+        let now = with(picture_model(Some(3), 4));
+        let (model, embed) = (now.model.expect("version 3 is held"), now.embed.expect("and its encoder"));
+        assert!(Arc::ptr_eq(&embed, &shared.lock().unwrap().encoders[0].1) && model.encoder_version == Some(3));
+        let gone = with(picture_model(Some(2), 4));
+        assert!(gone.model.is_none() && gone.embed.is_none(), "an encoder this actor no longer holds");
+        let other = with(picture_model(Some(4), 5));
+        assert!(other.model.is_none(), "features of another size are another encoder's");
+        let vector = with(picture_model(None, 4));
+        assert!(vector.model.is_some() && vector.embed.is_none());
+        // A vector actor refuses a picture model, and a picture actor a vector one.
+        let want = NetSpec {
+            obs_dim: 243,
+            act_dim: 1,
+            hidden: vec![8],
+            log_std: Default::default(),
+            action_low: vec![-1.0],
+            action_high: vec![1.0],
+            encoder: None,
+        };
+        let fresh: Mutex<Shared> = Mutex::default();
+        install_model(&fresh, picture_model(Some(3), 4), &want, false);
+        install_model(&fresh, picture_model(None, 4), &want, true);
+        assert!(fresh.lock().unwrap().model.is_none());
+        install_model(&fresh, picture_model(Some(3), 4), &want, true);
+        assert!(fresh.lock().unwrap().model.is_some());
+    }
+}
