@@ -268,6 +268,12 @@ impl TrainConfig {
         }
     }
 
+    /// Whether the run rebuilds a cluster model: for the selection, or for the expert members
+    /// the critic's target bootstraps from.
+    pub fn needs_model(&self) -> bool {
+        self.exploration != Exploration::Sac && (self.select_config().needs_model() || self.bootstrap_proposals)
+    }
+
     pub fn select_config(&self) -> actor::select::SelectConfig {
         actor::select::SelectConfig {
             mode: self.exploration,
@@ -451,10 +457,10 @@ impl TrainConfig {
             if self.exploration.uses_clusters() && self.eta == Eta::Expert && self.ratio.expert == 0 {
                 bail!("eta = expert values members by being expert data, but ratio {} has no expert part", self.ratio);
             }
-            if self.select_config().needs_model() {
+            if self.needs_model() {
                 self.cluster_config()?.check(self.expert_dataset.is_some())?;
             }
-            if self.proposals > 0 && self.ratio.expert == 0 {
+            if (self.proposals > 0 || self.bootstrap_proposals) && self.ratio.expert == 0 {
                 bail!("proposals come from the clustering buffer's expert members, but ratio {} has none", self.ratio);
             }
         } else if self.proposals > 0 {
@@ -466,8 +472,11 @@ impl TrainConfig {
         if !(0.0..1.0).contains(&self.expert_mix) {
             bail!("expert_mix must be in [0, 1), got {}", self.expert_mix);
         }
-        if self.bootstrap_proposals && (self.proposals == 0 || self.exploration == Exploration::Sac) {
-            bail!("bootstrap_proposals bootstraps from the expert proposals: set proposals (and a guided exploration)");
+        if self.bootstrap_proposals && self.exploration == Exploration::Sac {
+            bail!(
+                "bootstrap_proposals needs the cluster model's expert members: use a guided exploration \
+                 (exploration = \"argmax-q\" with candidates = 1 and proposals = 0 acts as SAC does)"
+            );
         }
         if self.expert_mix > 0.0 && self.expert_dataset.is_none() {
             bail!("expert_mix needs --expert-dataset");

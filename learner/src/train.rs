@@ -476,7 +476,7 @@ impl Trainer {
     /// Rebuilds the cluster model from the replay (paper Algorithm 1) when one is due.
     fn rebuild_clusters(&mut self) -> anyhow::Result<()> {
         let Some(sel) = self.selective.as_mut() else { return Ok(()) };
-        if !self.cfg.select_config().needs_model() || !sel.rebuilder.due(self.step, self.replay.len()) {
+        if !self.cfg.needs_model() || !sel.rebuilder.due(self.step, self.replay.len()) {
             return Ok(());
         }
         let (o, a) = (self.sac.spec().obs_dim, self.sac.spec().act_dim);
