@@ -3,6 +3,8 @@
 //! among policy samples ([`crate::select`]). The synchronous trainer and the distributed actor
 //! both act through [`Explorer`], so from the same weights and seeds they make the same choices.
 
+use std::borrow::Cow;
+
 use proto::cluster::ClusterModel;
 use proto::nets::{Encoder, TanhGaussian, TwinQ};
 use rand::SeedableRng;
@@ -110,12 +112,12 @@ impl Explorer {
                 (Some(e), Some(f)) => &e[i * f..(i + 1) * f],
                 _ => row,
             };
-            let mut cands = candidates[i * m * a..(i + 1) * m * a].to_vec();
+            let mut cands = Cow::Borrowed(&candidates[i * m * a..(i + 1) * m * a]);
             if let Some(model) = model.filter(|_| self.cfg.proposals > 0) {
                 // A model's actions are stepped as they are, so they are held to the env's box.
                 let space = &envs[i].spec().action;
                 let proposed = model.propose(state, self.cfg.proposals);
-                cands.extend(proposed.chunks_exact(a).flat_map(|p| {
+                cands.to_mut().extend(proposed.chunks_exact(a).flat_map(|p| {
                     p.iter().zip(space.low().iter().zip(space.high())).map(|(&v, (&l, &h))| v.clamp(l as f32, h as f32))
                 }));
             }

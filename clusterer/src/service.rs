@@ -71,7 +71,7 @@ impl Recent {
     /// Checks a batch's observations before any of it goes in.
     fn accepts(&self, batch: &wire::TransitionBatch) -> Result<(), NotPicture> {
         if let Observations::Pictures(_) = self.obs {
-            let bad = batch.transitions.iter().flat_map(|t| &t.obs).find(|&&v| !(v.fract() == 0.0 && (0.0..=255.0).contains(&v)));
+            let bad = batch.transitions.iter().flat_map(|t| &t.obs).find(|&&v| !proto::nets::is_pixel(v));
             if let Some(&v) = bad {
                 return Err(NotPicture(v));
             }
@@ -125,6 +125,7 @@ type LatestEncoder = Arc<Mutex<Option<(u64, proto::nets::Encoder)>>>;
 fn follow_encoder(session: &bus::Session, run: RunId, hello: &wire::Hello) -> anyhow::Result<(LatestEncoder, bus::Subscription)> {
     let latest: LatestEncoder = Arc::default();
     let (keep, env, spec) = (Arc::clone(&latest), hello.env.clone(), hello.spec.clone());
+    let encoder_spec = spec.encoder.clone().context("follow_encoder is for picture runs")?;
     let install = move |body: Body| {
         let Body::Weights(w) = body else { return };
         if w.env != env || w.spec != spec {
@@ -135,16 +136,16 @@ fn follow_encoder(session: &bus::Session, run: RunId, hello: &wire::Hello) -> an
             );
             return;
         }
+        // Only the encoder is needed: the policy and critics' tensors are not read.
         let loaded = proto::nets::io::from_bytes(&w.safetensors)
             .map_err(|e| e.to_string())
-            .and_then(|t| proto::nets::TanhGaussian::from_weights(&spec, &t, true).map_err(|e| e.to_string()));
-        match loaded.map(|p| p.encoder().cloned()) {
-            Ok(Some(enc)) => {
+            .and_then(|t| proto::nets::Encoder::from_weights(&encoder_spec, &t, true).map_err(|e| e.to_string()));
+        match loaded {
+            Ok(enc) => {
                 if let Ok(mut l) = keep.lock() {
                     *l = Some((w.version, enc));
                 }
             }
-            Ok(None) => tm::rejected("weights", "mismatch", "weights without the image encoder the run announced"),
             Err(e) => tm::rejected("weights", "invalid", &e),
         }
     };

@@ -47,7 +47,7 @@ impl Rows {
     fn fits(&self, v: &[f32]) -> bool {
         match self {
             Rows::F32(_) => true,
-            Rows::U8(_) => v.iter().all(|&x| (0.0..=255.0).contains(&x) && x.fract() == 0.0),
+            Rows::U8(_) => v.iter().all(|&x| proto::nets::is_pixel(x)),
         }
     }
 

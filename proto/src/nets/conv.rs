@@ -115,6 +115,12 @@ impl EncoderSpec {
     }
 }
 
+/// Whether `v` can be a picture's value: a whole number in 0–255, which a byte holds exactly
+/// (replays and the clusterer keep pictures as bytes, and refuse anything else).
+pub fn is_pixel(v: f32) -> bool {
+    (0.0..=255.0).contains(&v) && v.fract() == 0.0
+}
+
 /// The encoder's input from `batch` picture observations as envs give them — rows of
 /// `height × width × channels` values in 0–255, channels last (the lane-change camera, the SVL
 /// Simulator's) — as PyTorch lays images out: channels first, scaled to [0, 1].

@@ -31,7 +31,7 @@ mod layers;
 pub mod oracle;
 mod policy;
 
-pub use conv::{Encoder, EncoderPass, EncoderSpec, pixels_to_input};
+pub use conv::{Encoder, EncoderPass, EncoderSpec, is_pixel, pixels_to_input};
 pub use critic::{QPass, QRole, TwinQ};
 pub use io::{Array, Weights};
 use layers::Linear;
