@@ -13,7 +13,8 @@
 # FUZZ_FORK=1 runs libFuzzer's fork mode, which goes on past a crash: for `dataset`, whose inputs
 # can segfault Debian's libhdf5 itself. Each crash it keeps is then replayed alone and must be a
 # signal inside libhdf5 (those go to target/fuzz-$t-libhdf5/); a panic or a crash in any other
-# code is a finding, and the script fails.
+# code is a finding, and the script fails. FUZZ_JOBS=N (fork mode only, default 1) runs N
+# children at once, one per free core.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -27,7 +28,7 @@ scripts/setup-deps.sh
 rss_mb=512
 fork=()
 # Fork mode would also pass over timeouts and out-of-memory inputs by default: those are findings.
-[ -z "${FUZZ_FORK:-}" ] || fork=(-fork=1 -ignore_crashes=1 -ignore_timeouts=0 -ignore_ooms=0)
+[ -z "${FUZZ_FORK:-}" ] || fork=(-fork="${FUZZ_JOBS:-1}" -ignore_crashes=1 -ignore_timeouts=0 -ignore_ooms=0)
 [ -z "${FUZZ_FORK:-}" ] || command -v gdb > /dev/null || { echo "FUZZ_FORK needs gdb to tell libhdf5's crashes from findings (apt-get install gdb)" >&2; exit 1; }
 for t in "${targets[@]}"; do
   echo "== $t: $runs runs${fork:+ (fork mode)}"

@@ -122,9 +122,11 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
     }
     let bin = std::env::current_exe().context("locating the learner binary")?;
     let mut jobs = Vec::new();
-    for (label, table) in &grid.configs {
+    // Seed-major, so a grid stopped part-way leaves every config and env at the same number of
+    // seeds, which is a table that can be read.
+    for &seed in &grid.seeds {
         for env in &grid.envs {
-            for &seed in &grid.seeds {
+            for (label, table) in &grid.configs {
                 let mut config = substitute(table, env);
                 config.insert("env".into(), toml::Value::String(env.clone()));
                 config.insert("seed".into(), toml::Value::Integer(seed as i64));

@@ -432,6 +432,11 @@ cluster_every = 200
         assert!(d.join("out").join(f).is_file(), "{f}");
     }
     assert!(d.join("out/ss/pendulum-v1/seed-2/selection.csv").is_file());
+    // Seed-major: both configs' seed 1 start before any seed 2.
+    let log = String::from_utf8_lossy(&out.stderr);
+    let starts: Vec<&str> = log.lines().filter_map(|l| l.strip_prefix("grid: start ")).collect();
+    let seeds: Vec<bool> = starts.iter().map(|dir| dir.ends_with("seed-1")).collect();
+    assert_eq!(seeds, [true, true, false, false], "{log}");
     // Run again: nothing left to do, same table.
     let again = ok(Command::new(BIN).arg("grid").arg(&file).output().unwrap());
     assert!(String::from_utf8_lossy(&again.stderr).contains("4 runs, 0 to do"));
