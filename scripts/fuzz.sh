@@ -14,7 +14,9 @@
 # can segfault Debian's libhdf5 itself. Each crash it keeps is then replayed alone and must be a
 # signal inside libhdf5 (those go to target/fuzz-$t-libhdf5/); a panic or a crash in any other
 # code is a finding, and the script fails. FUZZ_JOBS=N (fork mode only, default 1) runs N
-# children at once, one per free core.
+# children at once, one per free core. To stop a fork-mode run early, send SIGINT to the fuzzer
+# alone (pkill -INT -f 'release/dataset -'): the script still replays its crashes, prints its
+# executions and minimises the corpus, then fails for the runs it did not make.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -41,13 +43,16 @@ for t in "${targets[@]}"; do
     grep -qE "^Done [0-9]+ runs" "target/fuzz-$t.log" || { echo "$t stopped early (a finding?): see target/fuzz-$t.log" >&2; exit 1; }
     [ -n "${FUZZ_MAX_SECONDS:-}" ] || grep -q "^Done $runs runs" "target/fuzz-$t.log" || { echo "$t did not make its $runs runs" >&2; exit 1; }
   else
-    made=$(sed -n 's/^INFO: fuzzed for \([0-9]*\) iterations.*/\1/p' "target/fuzz-$t.log" | tail -1)
-    [ -n "${FUZZ_MAX_SECONDS:-}" ] || [ "${made:-0}" -ge "$runs" ] || { echo "$t did not make its $runs runs (${made:-no count}): see target/fuzz-$t.log" >&2; exit 1; }
+    # Fork mode's status lines count every child's executions: the last one is the run's total,
+    # also when it was stopped (SIGINT to the fuzzer, which then still has its crashes checked).
+    made=$(sed -n 's/^#\([0-9]*\): cov:.*/\1/p' "target/fuzz-$t.log" | tail -1)
+    echo "$t: ${made:-no} executions"
     mkdir -p "target/fuzz-$t-libhdf5"
     for f in $(find "tests/fuzz/artifacts/$t" -type f -newer "$stamp"); do
       # Without a sanitizer libFuzzer prints no stack; gdb's names where the signal hit. The
-      # innermost frame outside libc must be libhdf5's.
-      out=$(timeout 120 gdb -batch -ex run -ex bt --args target/x86_64-unknown-linux-gnu/release/"$t" "$f" 2>&1 || true)
+      # innermost frame outside libc must be libhdf5's. The index cache saves a third of each
+      # replay's time (the binary's symbols are read once).
+      out=$(timeout 120 gdb -batch -iex "set index-cache enabled on" -ex run -ex bt --args target/x86_64-unknown-linux-gnu/release/"$t" "$f" 2>&1 || true)
       first=$(grep -E "^#[0-9]+ " <<<"$out" | grep -v -E "libc\.so|sysdeps|memcpy|memmove" | head -1)
       if grep -q "panicked at" <<<"$out" || ! grep -q "libhdf5" <<<"$first"; then
         echo "$t: $f is a finding, not a libhdf5 crash:" >&2; tail -30 <<<"$out" >&2; exit 1
@@ -55,7 +60,9 @@ for t in "${targets[@]}"; do
       mv "$f" "target/fuzz-$t-libhdf5/"
     done
     echo "$t: $(ls "target/fuzz-$t-libhdf5" | wc -l) inputs crash libhdf5 itself (kept in target/fuzz-$t-libhdf5/)"
+    [ -n "${FUZZ_MAX_SECONDS:-}" ] || [ "${made:-0}" -ge "$runs" ] || { echo "$t did not make its $runs runs (${made:-no count}): see target/fuzz-$t.log" >&2; cmin_then_fail=1; }
   fi
   rm -f "$stamp"
   cargo +nightly fuzz cmin --fuzz-dir tests/fuzz -s none -a -O "$t" "tests/fuzz/corpus/$t" > "target/fuzz-$t-cmin.log" 2>&1
+  [ -z "${cmin_then_fail:-}" ] || exit 1
 done

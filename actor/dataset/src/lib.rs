@@ -253,9 +253,16 @@ fn space_json(space: &BoxSpace, dtype: &str) -> String {
 /// Checks an array before it is read: it must hold one of the standard numeric types, and may
 /// not claim more values than its stored bytes can hold, with room for compression. Both found by
 /// fuzzing: a few flipped header bytes asked for exabytes, and an odd datatype sent HDF5's
-/// conversion search into a loop that grows with every such file it has seen.
-fn check_array(d: &hdf5::Dataset, err: impl Fn(String) -> DatasetError) -> Result<(), DatasetError> {
+/// conversion search into a loop that grows with every such file it has seen. The stored bytes
+/// are bounded by the file's length as well as by HDF5's storage size, which for a contiguous
+/// array is only what the header declares (fuzzing again: a lying layout passed the first check
+/// and the read asked for gigabytes). So arrays in external files are refused; Minari and D4RL
+/// write none.
+fn check_array(d: &hdf5::Dataset, file: &Path, err: impl Fn(String) -> DatasetError) -> Result<(), DatasetError> {
     const RATIO: u64 = 64;
+    // Every array is read as f64 or bool, and a flag array may be read as f64 after a failed
+    // bool read: what it takes in memory is at most 8 bytes a value.
+    const READ_SIZE: u64 = 8;
     let dtype = d.dtype().map_err(|e| err(format!("has no readable type ({e})")))?;
     let standard = [
         hdf5::Datatype::from_type::<f64>(),
@@ -274,10 +281,15 @@ fn check_array(d: &hdf5::Dataset, err: impl Fn(String) -> DatasetError) -> Resul
     // Not `d.size()`: the product of a lying shape overflows.
     let shape = d.shape();
     let values = shape.iter().try_fold(1u64, |n, &k| n.checked_mul(k as u64)).unwrap_or(u64::MAX);
-    let claimed = values.saturating_mul(dtype.size() as u64);
-    let allowed = d.storage_size().saturating_mul(RATIO).saturating_add(64 << 10);
+    let claimed = values.saturating_mul(READ_SIZE.max(dtype.size() as u64));
+    let file_len = std::fs::metadata(file).map(|m| m.len()).map_err(|e| err(format!("cannot measure the file ({e})")))?;
+    let stored = d.storage_size().min(file_len);
+    let allowed = stored.saturating_mul(RATIO).saturating_add(64 << 10);
     if claimed > allowed {
-        return Err(err(format!("has shape {shape:?} ({claimed} bytes) but stores only {} bytes", d.storage_size())));
+        return Err(err(format!(
+            "has shape {shape:?} ({claimed} bytes to read) but stores only {stored} bytes (HDF5 says {}, the file has {file_len})",
+            d.storage_size()
+        )));
     }
     Ok(())
 }
@@ -285,7 +297,7 @@ fn check_array(d: &hdf5::Dataset, err: impl Fn(String) -> DatasetError) -> Resul
 fn read_f64(g: &hdf5::Group, file: &Path, field: &str, prefix: &str) -> Result<(Vec<f64>, Vec<usize>), DatasetError> {
     let err = |what: String| DatasetError::Field { file: file.to_path_buf(), field: format!("{prefix}{field}"), what };
     let d = g.dataset(field).map_err(|e| err(format!("missing or unreadable ({e})")))?;
-    check_array(&d, err)?;
+    check_array(&d, file, err)?;
     let shape = d.shape();
     let v = d.read_raw::<f64>().map_err(|e| err(format!("cannot be read as numbers ({e})")))?;
     Ok((v, shape))
@@ -294,7 +306,7 @@ fn read_f64(g: &hdf5::Group, file: &Path, field: &str, prefix: &str) -> Result<(
 fn read_flags(g: &hdf5::Group, file: &Path, field: &str, prefix: &str) -> Result<Vec<bool>, DatasetError> {
     let err = |what: String| DatasetError::Field { file: file.to_path_buf(), field: format!("{prefix}{field}"), what };
     let d = g.dataset(field).map_err(|e| err(format!("missing or unreadable ({e})")))?;
-    check_array(&d, err)?;
+    check_array(&d, file, err)?;
     if let Ok(v) = d.read_raw::<bool>() {
         return Ok(v);
     }
@@ -382,6 +394,15 @@ fn read_d4rl(h5: &hdf5::File, file: &Path) -> Result<Dataset, DatasetError> {
     let terminals = read_flags(g, file, "terminals", "")?;
     let timeouts = read_flags(g, file, "timeouts", "").unwrap_or_else(|_| vec![false; rewards.len()]);
     let next = read_f64(g, file, "next_observations", "").ok();
+    if let Some((_, nshape)) = &next
+        && nshape != &oshape
+    {
+        return Err(DatasetError::Field {
+            file: file.to_path_buf(),
+            field: "next_observations".into(),
+            what: format!("has shape {nshape:?}, observations {oshape:?}"),
+        });
+    }
     let (od, ad) = (columns(&oshape, file, "observations")?, columns(&ashape, file, "actions")?);
     let n = rewards.len();
     for (field, len) in

@@ -2,9 +2,38 @@
 //! cargo fuzz kept (`corpus/`) and deterministic mutations of the seeds (truncations, flipped
 //! bytes, spliced runs) pass through it without a panic. The long runs are `scripts/fuzz.sh`.
 
+use std::alloc::{GlobalAlloc, Layout, System};
 use std::path::{Path, PathBuf};
 
 use fuzz::TARGETS;
+
+/// scripts/fuzz.sh's limit on one allocation (`-malloc_limit_mb`). Past it the replay aborts
+/// ("memory allocation of N bytes failed") where it would otherwise pass by having the memory.
+const MAX_ALLOC: usize = 512 << 20;
+
+struct Limited;
+
+// SAFETY: each call goes to System unchanged, or returns null, which GlobalAlloc allows.
+unsafe impl GlobalAlloc for Limited {
+    unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
+        if layout.size() > MAX_ALLOC { std::ptr::null_mut() } else { unsafe { System.alloc(layout) } }
+    }
+
+    unsafe fn alloc_zeroed(&self, layout: Layout) -> *mut u8 {
+        if layout.size() > MAX_ALLOC { std::ptr::null_mut() } else { unsafe { System.alloc_zeroed(layout) } }
+    }
+
+    unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
+        if new_size > MAX_ALLOC { std::ptr::null_mut() } else { unsafe { System.realloc(ptr, layout, new_size) } }
+    }
+
+    unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
+        unsafe { System.dealloc(ptr, layout) }
+    }
+}
+
+#[global_allocator]
+static ALLOC: Limited = Limited;
 
 /// `seeds/TARGET` (valid inputs, written by `write_seed_corpus`) or `corpus/TARGET` (what the
 /// fuzzer kept).
@@ -80,11 +109,14 @@ fn every_target_accepts_its_seeds_and_survives_its_corpus_and_mutations_of_the_s
                 assert!(outcome.is_ok(), "{name}: mutation {i} of {} panicked", file.display());
             }
         }
-        // What cargo fuzz found (scripts/fuzz.sh): each input once, accepted or not.
-        for file in files(&dir("corpus", name)) {
-            let input = std::fs::read(&file).unwrap();
-            let outcome = std::panic::catch_unwind(|| target(&input)).map(|_| ());
-            assert!(outcome.is_ok(), "{name}: corpus input {} panicked", file.display());
+        // What cargo fuzz kept (scripts/fuzz.sh), and the inputs of the bugs its long runs found
+        // (`regressions/`, which `cargo fuzz cmin` cannot drop): each once, accepted or not.
+        for kind in ["corpus", "regressions"] {
+            for file in files(&dir(kind, name)) {
+                let input = std::fs::read(&file).unwrap();
+                let outcome = std::panic::catch_unwind(|| target(&input)).map(|_| ());
+                assert!(outcome.is_ok(), "{name}: {kind} input {} panicked", file.display());
+            }
         }
     }
 }
