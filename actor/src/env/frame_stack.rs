@@ -120,7 +120,6 @@ impl Env for FrameStack {
 
 #[cfg(test)]
 mod tests {
-    use super::*;
     use crate::env::{EnvConfig, EnvOption, make_with};
 
     fn config(pairs: &[&str]) -> EnvConfig {
