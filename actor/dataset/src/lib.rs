@@ -12,6 +12,8 @@ use proto::BoxSpace;
 
 mod isolate;
 
+pub use isolate::cap_memory;
+
 #[derive(Debug, thiserror::Error)]
 pub enum DatasetError {
     #[error("{file}: {what}")]
@@ -280,6 +282,17 @@ fn check_array(d: &hdf5::Dataset, file: &Path, err: impl Fn(String) -> DatasetEr
     }
     // Not `d.size()`: the product of a lying shape overflows.
     let shape = d.shape();
+    // Every field is a column or a table. Debian's libhdf5 1.10 does not check that a chunked
+    // array's chunks have its rank, and reading one whose do not (fuzzing: a scalar or a 1-D
+    // array with 2-D chunks) loops, allocating until the process is killed.
+    if !(1..=2).contains(&shape.len()) {
+        return Err(err(format!("has shape {shape:?}, expected 1-D or 2-D")));
+    }
+    if let Some(chunk) = d.chunk()
+        && chunk.len() != shape.len()
+    {
+        return Err(err(format!("is stored in {}-D chunks {chunk:?} but has shape {shape:?}", chunk.len())));
+    }
     let values = shape.iter().try_fold(1u64, |n, &k| n.checked_mul(k as u64)).unwrap_or(u64::MAX);
     let claimed = values.saturating_mul(READ_SIZE.max(dtype.size() as u64));
     let file_len = std::fs::metadata(file).map(|m| m.len()).map_err(|e| err(format!("cannot measure the file ({e})")))?;
@@ -290,6 +303,15 @@ fn check_array(d: &hdf5::Dataset, file: &Path, err: impl Fn(String) -> DatasetEr
             "has shape {shape:?} ({claimed} bytes to read) but stores only {stored} bytes (HDF5 says {}, the file has {file_len})",
             d.storage_size()
         )));
+    }
+    // libhdf5 allocates a whole chunk to read one, whatever the shape says.
+    let chunk_bytes = d
+        .chunk()
+        .map(|c| c.iter().try_fold(dtype.size() as u64, |n, &k| n.checked_mul(k as u64)).unwrap_or(u64::MAX));
+    if let Some(bytes) = chunk_bytes
+        && bytes > allowed
+    {
+        return Err(err(format!("has chunks of {bytes} bytes but stores only {stored} bytes")));
     }
     Ok(())
 }

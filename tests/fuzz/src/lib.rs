@@ -120,7 +120,18 @@ fn scratch(name: &str) -> PathBuf {
 }
 
 /// An expert dataset file (Minari's `main_data.hdf5` or a D4RL file), as `--expert-dataset` reads it.
+///
+/// Under the forked reader's kind of memory cap (`dataset::cap_memory`), set once for the whole
+/// process: libhdf5's own allocations are C `malloc`s that no Rust allocator sees, and a hostile
+/// header can make them huge. Capped, they fail and the open is an error; an allocation of ours
+/// past the cap still aborts, which is a finding. 448 MB keeps the process under fuzz.sh's 512 MB.
 pub fn dataset(data: &[u8]) -> bool {
+    static CAP: std::sync::Once = std::sync::Once::new();
+    CAP.call_once(|| {
+        if let Err(e) = actor::dataset::cap_memory(448 << 20) {
+            panic!("cannot cap the fuzzer's memory: {e}");
+        }
+    });
     let path = scratch("main_data.hdf5");
     if std::fs::write(&path, data).is_err() {
         return false;

@@ -297,7 +297,8 @@ mod seeds {
 }
 
 /// The inputs that crash libhdf5 itself: `--expert-dataset` reads in a child, so each is an
-/// error that names the file, and this process lives on.
+/// error that names the file, and this process lives on. Under the child's memory cap some no
+/// longer crash it (a huge allocation fails and libhdf5 reports it): either is an error.
 #[test]
 fn files_that_crash_libhdf5_are_errors_that_name_the_file() {
     let crashes = Path::new(env!("CARGO_MANIFEST_DIR")).join("libhdf5-crashes");
@@ -312,7 +313,8 @@ fn files_that_crash_libhdf5_are_errors_that_name_the_file() {
         let file = scratch.join("main_data.hdf5");
         std::fs::copy(&input, &file).unwrap();
         let err = actor::dataset::Dataset::load(&file).expect_err("a crashing file was accepted").to_string();
-        assert!(err.contains(&file.display().to_string()) && err.contains("crashed"), "{}: {err}", input.display());
+        let why = err.contains("the reader died") || err.contains("H5");
+        assert!(err.contains(&file.display().to_string()) && why, "{}: {err}", input.display());
         seen += 1;
     }
     assert!(seen > 0, "no crash- inputs in {}", crashes.display());
@@ -321,5 +323,31 @@ fn files_that_crash_libhdf5_are_errors_that_name_the_file() {
     let data = actor::dataset::Dataset::load(&good).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!((data.obs_dim, data.act_dim), (11, 3));
     assert!(data.total_steps() > 0);
+    let _ = std::fs::remove_dir_all(&scratch);
+}
+
+/// The inputs that once took the fuzzer past its memory limit (regressions/README): each is now
+/// refused before libhdf5 reads an array, naming the field and what is wrong with its shape or
+/// chunks, or (the superblock) fails to open under the cap.
+#[test]
+fn files_that_asked_for_gigabytes_are_refused_by_what_is_wrong() {
+    actor::dataset::cap_memory(1 << 30).unwrap();
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("regressions/dataset");
+    let scratch = std::env::temp_dir().join(format!("ss-rss-regression-{}", std::process::id()));
+    std::fs::create_dir_all(&scratch).unwrap();
+    let mut seen = 0;
+    for input in files(&dir) {
+        let name = input.file_name().unwrap().to_string_lossy().to_string();
+        if !(name.starts_with("oom-") || name.starts_with("timeout-")) {
+            continue;
+        }
+        let file = scratch.join("main_data.hdf5");
+        std::fs::copy(&input, &file).unwrap();
+        let err = actor::dataset::Dataset::load_in_process(&file).expect_err(&name).to_string();
+        let named = ["expected 1-D or 2-D", "-D chunks", "chunks of", "stores only", "H5"].iter().any(|w| err.contains(w));
+        assert!(named, "{name}: {err}");
+        seen += 1;
+    }
+    assert!(seen >= 24, "{seen} oom-/timeout- inputs in {}", dir.display());
     let _ = std::fs::remove_dir_all(&scratch);
 }
