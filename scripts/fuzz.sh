@@ -32,13 +32,40 @@ fork=()
 # Fork mode would also pass over timeouts and out-of-memory inputs by default: those are findings.
 [ -z "${FUZZ_FORK:-}" ] || fork=(-fork="${FUZZ_JOBS:-1}" -ignore_crashes=1 -ignore_timeouts=0 -ignore_ooms=0)
 [ -z "${FUZZ_FORK:-}" ] || command -v gdb > /dev/null || { echo "FUZZ_FORK needs gdb to tell libhdf5's crashes from findings (apt-get install gdb)" >&2; exit 1; }
+# A fork-mode child can hang for good: when glibc finds libhdf5's heap corrupt it aborts, and
+# libFuzzer's crash handler then waits on malloc's lock, which the aborting call holds (seen in
+# session 24). The parent would wait on that child forever. So a child whose log says it got a
+# deadly signal and that is still alive 20 s later is killed, its log kept in
+# target/fuzz-$t-stuck/ (the input is lost: the handler never wrote it), and counted below.
+watchdog() {
+  local t=$1 pid log
+  declare -A seen
+  while sleep 10; do
+    for pid in $(pgrep -f "release/$t .*-stop_file=" || true); do
+      log=$(readlink "/proc/$pid/fd/1" 2> /dev/null) || continue
+      grep -q "deadly signal" "$log" 2> /dev/null || continue
+      if [ -n "${seen[$pid]:-}" ] && [ $(( $(date +%s) - seen[$pid] )) -ge 20 ]; then
+        cp "$log" "target/fuzz-$t-stuck/$pid.log" 2> /dev/null || true
+        kill -9 "$pid" 2> /dev/null || true
+      else
+        seen[$pid]=${seen[$pid]:-$(date +%s)}
+      fi
+    done
+  done
+}
 for t in "${targets[@]}"; do
   echo "== $t: $runs runs${fork:+ (fork mode)}"
-  mkdir -p "tests/fuzz/corpus/$t" "tests/fuzz/artifacts/$t"
+  mkdir -p "tests/fuzz/corpus/$t" "tests/fuzz/artifacts/$t" "target/fuzz-$t-stuck"
   stamp=$(mktemp)
+  dog=
+  if [ ${#fork[@]} -gt 0 ]; then
+    watchdog "$t" &
+    dog=$!
+  fi
   cargo +nightly fuzz run --fuzz-dir tests/fuzz -s none -a -O "$t" "tests/fuzz/corpus/$t" "tests/fuzz/seeds/$t" -- \
     -runs="$runs" -max_total_time="${FUZZ_MAX_SECONDS:-0}" -rss_limit_mb=$rss_mb -malloc_limit_mb=$rss_mb -timeout=30 -print_final_stats=1 "${fork[@]}" 2>&1 |
     tee "target/fuzz-$t.log" | grep -E "^(#[0-9]+ +DONE|stat::|==[0-9]+== ERROR|SUMMARY|Done|INFO: fuzzed for|INFO: exiting)" || true
+  [ -z "$dog" ] || kill "$dog" 2> /dev/null || true
   if [ ${#fork[@]} -eq 0 ]; then
     grep -qE "^Done [0-9]+ runs" "target/fuzz-$t.log" || { echo "$t stopped early (a finding?): see target/fuzz-$t.log" >&2; exit 1; }
     [ -n "${FUZZ_MAX_SECONDS:-}" ] || grep -q "^Done $runs runs" "target/fuzz-$t.log" || { echo "$t did not make its $runs runs" >&2; exit 1; }
@@ -60,6 +87,13 @@ for t in "${targets[@]}"; do
       mv "$f" "target/fuzz-$t-libhdf5/"
     done
     echo "$t: $(ls "target/fuzz-$t-libhdf5" | wc -l) inputs crash libhdf5 itself (kept in target/fuzz-$t-libhdf5/)"
+    # A hung child is only libhdf5's if glibc said the heap was corrupt before the signal: a
+    # panic of ours aborts with a sound heap, and its handler writes the input and exits.
+    for log in target/fuzz-$t-stuck/*.log; do
+      [ -e "$log" ] && [ "$log" -nt "$stamp" ] || continue
+      grep -qE "^(malloc|free|realloc|double free|corrupted)" "$log" || { echo "$t: a hung child without glibc's heap message: $log" >&2; exit 1; }
+    done
+    echo "$t: $(find "target/fuzz-$t-stuck" -name '*.log' -newer "$stamp" | wc -l) children hung after glibc found the heap corrupt (killed; logs in target/fuzz-$t-stuck/)"
     [ -n "${FUZZ_MAX_SECONDS:-}" ] || [ "${made:-0}" -ge "$runs" ] || { echo "$t did not make its $runs runs (${made:-no count}): see target/fuzz-$t.log" >&2; cmin_then_fail=1; }
   fi
   rm -f "$stamp"
