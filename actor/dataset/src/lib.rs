@@ -305,9 +305,8 @@ fn check_array(d: &hdf5::Dataset, file: &Path, err: impl Fn(String) -> DatasetEr
         )));
     }
     // libhdf5 allocates a whole chunk to read one, whatever the shape says.
-    let chunk_bytes = d
-        .chunk()
-        .map(|c| c.iter().try_fold(dtype.size() as u64, |n, &k| n.checked_mul(k as u64)).unwrap_or(u64::MAX));
+    let chunk_bytes =
+        d.chunk().map(|c| c.iter().try_fold(dtype.size() as u64, |n, &k| n.checked_mul(k as u64)).unwrap_or(u64::MAX));
     if let Some(bytes) = chunk_bytes
         && bytes > allowed
     {
