@@ -31,7 +31,7 @@ rss_mb=512
 fork=()
 # Fork mode would also pass over timeouts and out-of-memory inputs by default: those are findings.
 [ -z "${FUZZ_FORK:-}" ] || fork=(-fork="${FUZZ_JOBS:-1}" -ignore_crashes=1 -ignore_timeouts=0 -ignore_ooms=0)
-[ -z "${FUZZ_FORK:-}" ] || command -v gdb > /dev/null || { echo "FUZZ_FORK needs gdb to tell libhdf5's crashes from findings (apt-get install gdb)" >&2; exit 1; }
+[ -z "${FUZZ_FORK:-}" ] || { command -v gdb && command -v valgrind; } > /dev/null || { echo "FUZZ_FORK needs gdb and valgrind to tell libhdf5's crashes from findings (apt-get install gdb valgrind)" >&2; exit 1; }
 # A fork-mode child can hang for good: when glibc finds libhdf5's heap corrupt it aborts, and
 # libFuzzer's crash handler then waits on malloc's lock, which the aborting call holds (seen in
 # session 24). The parent would wait on that child forever. So a child whose log says it got a
@@ -78,9 +78,20 @@ for t in "${targets[@]}"; do
     for f in $(find "tests/fuzz/artifacts/$t" -type f -newer "$stamp"); do
       # Without a sanitizer libFuzzer prints no stack; gdb's names where the signal hit. The
       # innermost frame outside libc must be libhdf5's. The index cache saves a third of each
-      # replay's time (the binary's symbols are read once).
+      # replay's time (the binary's symbols are read once). Where gdb finds glibc's debug info, its
+      # frames name glibc's own relative sources ("./malloc/malloc.c", "../sysdeps/…") instead of
+      # libc.so: both are glibc (seen on a fresh VM, where glibc's abort in libhdf5's malloc was
+      # otherwise taken for a finding).
       out=$(timeout 120 gdb -batch -iex "set index-cache enabled on" -ex run -ex bt --args target/x86_64-unknown-linux-gnu/release/"$t" "$f" 2>&1 || true)
-      first=$(grep -E "^#[0-9]+ " <<<"$out" | grep -v -E "libc\.so|sysdeps|memcpy|memmove" | head -1)
+      first=$(grep -E "^#[0-9]+ " <<<"$out" | grep -v -E "libc\.so|sysdeps|memcpy|memmove| at \.\.?/[a-z_]+/[A-Za-z0-9_.-]+\.c:" | head -1)
+      # A fork child runs many inputs in one process, and libhdf5's corruption of the heap may
+      # only bring it down on a later one: replayed alone the input then exits normally. Valgrind
+      # still sees the bad access; the innermost frame of its first error outside valgrind and
+      # libc must be libhdf5's. An input that valgrind finds clean stays a finding.
+      if ! grep -q "^#0 " <<<"$out" && ! grep -q "panicked at" <<<"$out"; then
+        out=$(timeout 600 valgrind -q --num-callers=40 target/x86_64-unknown-linux-gnu/release/"$t" "$f" 2>&1 || true)
+        first=$(grep -E "^==[0-9]+== +(at|by) 0x" <<<"$out" | grep -v -E "vgpreload|libc\.so" | head -1)
+      fi
       if grep -q "panicked at" <<<"$out" || ! grep -q "libhdf5" <<<"$first"; then
         echo "$t: $f is a finding, not a libhdf5 crash:" >&2; tail -30 <<<"$out" >&2; exit 1
       fi
