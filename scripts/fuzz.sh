@@ -12,7 +12,8 @@
 # and checkpoint, run some 10^3 inputs per second): the log then says how many runs it made.
 # FUZZ_FORK=1 runs libFuzzer's fork mode, which goes on past a crash: for `dataset`, whose inputs
 # can segfault Debian's libhdf5 itself. Each crash it keeps is then replayed alone and must be a
-# signal inside libhdf5 (those go to target/fuzz-$t-libhdf5/); a panic or a crash in any other
+# signal inside libhdf5 under gdb, or, if it does not crash alone, an error in libhdf5 under
+# valgrind (those go to target/fuzz-$t-libhdf5/); a panic or a crash in any other
 # code is a finding, and the script fails. FUZZ_JOBS=N (fork mode only, default 1) runs N
 # children at once, one per free core. To stop a fork-mode run early, send SIGINT to the fuzzer
 # alone (pkill -INT -f 'release/dataset -'): the script still replays its crashes, prints its
