@@ -91,7 +91,7 @@ for t in "${targets[@]}"; do
       # libc must be libhdf5's. An input that valgrind finds clean stays a finding.
       if ! grep -q "^#0 " <<<"$out" && ! grep -q "panicked at" <<<"$out"; then
         out=$(timeout 600 valgrind -q --num-callers=40 target/x86_64-unknown-linux-gnu/release/"$t" "$f" 2>&1 || true)
-        first=$(grep -E "^==[0-9]+== +(at|by) 0x" <<<"$out" | grep -v -E "vgpreload|libc\.so" | head -1)
+        first=$(grep -E "^==[0-9]+== +(at|by) 0x" <<<"$out" | grep -v -E "vgpreload|vg_replace|libc\.so|memcpy|memmove" | head -1)
       fi
       if grep -q "panicked at" <<<"$out" || ! grep -q "libhdf5" <<<"$first"; then
         echo "$t: $f is a finding, not a libhdf5 crash:" >&2; tail -30 <<<"$out" >&2; exit 1
