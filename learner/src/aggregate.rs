@@ -157,34 +157,58 @@ fn to_threshold_held(run: &Run, threshold: f64, horizon: f64) -> Option<Reach> {
     run.rows.last().filter(|l| l.0 >= horizon).map(|l| Reach::Never(l.0, l.1))
 }
 
-/// Steps and wall seconds to a threshold over seeds. A seed that never got there counts at the
-/// end of its run, so the mean becomes a lower bound ("≥"): averaging only the seeds that did
-/// would rank a config that fails in one seed of three ahead of one that always succeeds.
-fn threshold_cells(reaches: &[Reach], of: usize) -> (String, String) {
-    let hit = reaches.iter().filter(|r| matches!(r, Reach::At(..))).count();
-    if hit == 0 {
-        return (format!("not reached (0/{of})"), "–".into());
+/// Steps and wall seconds to a threshold over the seeds that have settled it (reached it, or
+/// ended without). A seed that never got there counts at the end of its run, so the mean
+/// becomes a lower bound: averaging only the seeds that did would rank a config that fails in
+/// one seed of three ahead of one that always succeeds.
+struct ThresholdStats {
+    hit: usize,
+    settled: usize,
+    steps: (f64, f64),
+    wall: (f64, f64),
+}
+
+impl ThresholdStats {
+    fn of(reaches: &[Reach]) -> Self {
+        let (steps, wall): (Vec<f64>, Vec<f64>) = reaches
+            .iter()
+            .map(|r| match *r {
+                Reach::At(s, w) | Reach::Never(s, w) => (s, w),
+            })
+            .unzip();
+        let hit = reaches.iter().filter(|r| matches!(r, Reach::At(..))).count();
+        Self { hit, settled: reaches.len(), steps: mean_std(&steps), wall: mean_std(&wall) }
     }
-    let (steps, wall): (Vec<f64>, Vec<f64>) = reaches
-        .iter()
-        .map(|r| match *r {
-            Reach::At(s, w) | Reach::Never(s, w) => (s, w),
-        })
-        .unzip();
-    let bound = if hit < reaches.len() { "≥ " } else { "" };
-    let (s, _) = mean_std(&steps);
-    let (w, _) = mean_std(&wall);
-    let going = if reaches.len() < of { format!(", {} still going", of - reaches.len()) } else { String::new() };
-    (format!("{bound}{s:.0} ({hit}/{of}{going})"), format!("{bound}{w:.0}"))
+
+    /// The steps and wall-seconds cells of `of` seeds.
+    fn cells(&self, of: usize) -> (String, String) {
+        if self.hit == 0 {
+            return (format!("not reached (0/{of})"), "–".into());
+        }
+        let bound = if self.hit < self.settled { "≥ " } else { "" };
+        let going = if self.settled < of { format!(", {} still going", of - self.settled) } else { String::new() };
+        let spread = |(m, s): (f64, f64)| if self.settled > 1 { format!("{m:.0} ± {s:.0}") } else { format!("{m:.0}") };
+        (format!("{bound}{} ({}/{of}{going})", spread(self.steps), self.hit), format!("{bound}{}", spread(self.wall)))
+    }
+}
+
+/// Decimals for an env's returns: reacher's (about −4) need two to tell configs apart, hopper's
+/// (thousands) none.
+fn decimals(scale: f64) -> usize {
+    match scale.abs() {
+        s if s >= 100.0 => 0,
+        s if s >= 10.0 => 1,
+        _ => 2,
+    }
 }
 
 /// A table cell: mean ± std over `n` seeds; seeds that have not got there yet are left out, and
 /// said so.
-fn cell(mean: f64, std: f64, n: usize, of: usize) -> String {
+fn cell(mean: f64, std: f64, n: usize, of: usize, digits: usize) -> String {
     let partial = if n < of { format!(" ({n}/{of} seeds)") } else { String::new() };
     // One seed has no spread to show; "± 0" would claim one.
-    let spread = if n > 1 { format!(" ± {std:.0}") } else { String::new() };
-    format!("{mean:.0}{spread}{partial}")
+    let spread = if n > 1 { format!(" ± {std:.digits$}") } else { String::new() };
+    format!("{mean:.digits$}{spread}{partial}")
 }
 
 /// Writes `OUT/summary.md`, `OUT/summary.csv` and one `OUT/ENV.png` per environment (of `envs`,
@@ -207,7 +231,10 @@ pub fn aggregate(
         }
     }
     let mut md = String::new();
-    let mut csv_out = String::from("env,config,seeds,statistic,budget,return_mean,return_std\n");
+    // `statistic`: return `at` a budget, time-averaged over the `last20` % or the `whole` run up
+    // to it; or `steps_to`, `wall_s_to`, `steps_to_held` the threshold `at` (seeds: those that
+    // reached it; one that did not counts at its end, as in the table).
+    let mut csv_out = String::from("env,config,seeds,statistic,at,mean,std\n");
     for (env, cfgs) in &by_env {
         writeln!(md, "### {env}\n")?;
         let mut head = String::from("| config | seeds |");
@@ -226,6 +253,10 @@ pub fn aggregate(
             rule.push_str("---|---|");
         }
         let threshold = thresholds.get(env);
+        let scale = threshold.copied().unwrap_or_else(|| {
+            cfgs.iter().flat_map(|(_, runs)| runs.iter().filter_map(|r| r.rows.last().map(|l| l.2.abs()))).fold(0.0, f64::max)
+        });
+        let digits = decimals(scale);
         if let Some(t) = threshold {
             write!(head, " steps to {t} | wall s to {t} | steps to {t}, held |")?;
             rule.push_str("---|---|---|");
@@ -240,7 +271,7 @@ pub fn aggregate(
                     line.push_str(" – |");
                 } else {
                     let (m, s) = mean_std(&v);
-                    write!(line, " {} |", cell(m, s, v.len(), runs.len()))?;
+                    write!(line, " {} |", cell(m, s, v.len(), runs.len(), digits))?;
                     writeln!(csv_out, "{env},{label},{},at,{b},{m},{s}", v.len())?;
                 }
             }
@@ -252,16 +283,25 @@ pub fn aggregate(
                         continue;
                     }
                     let (m, s) = mean_std(&v);
-                    write!(line, " {} |", cell(m, s, v.len(), runs.len()))?;
+                    write!(line, " {} |", cell(m, s, v.len(), runs.len(), digits))?;
                     writeln!(csv_out, "{env},{label},{},{statistic},{h},{m},{s}", v.len())?;
                 }
             }
             if let Some(&t) = threshold {
                 let reaches: Vec<Reach> = runs.iter().filter_map(|r| to_threshold(r, t, horizon.unwrap_or(last))).collect();
-                let (steps, wall) = threshold_cells(&reaches, runs.len());
                 let held: Vec<Reach> = runs.iter().filter_map(|r| to_threshold_held(r, t, horizon.unwrap_or(last))).collect();
-                let (held, _) = threshold_cells(&held, runs.len());
-                write!(line, " {steps} | {wall} | {held} |")?;
+                let (reached, held) = (ThresholdStats::of(&reaches), ThresholdStats::of(&held));
+                let (steps, wall) = reached.cells(runs.len());
+                write!(line, " {steps} | {wall} | {} |", held.cells(runs.len()).0)?;
+                for (statistic, stats, (m, s)) in [
+                    ("steps_to", &reached, reached.steps),
+                    ("wall_s_to", &reached, reached.wall),
+                    ("steps_to_held", &held, held.steps),
+                ] {
+                    if stats.hit > 0 {
+                        writeln!(csv_out, "{env},{label},{},{statistic},{t},{m},{s}", stats.hit)?;
+                    }
+                }
             }
             writeln!(md, "{line}")?;
             curves.push((label.clone(), mean_curve(runs)));
@@ -341,11 +381,15 @@ mod tests {
         assert_eq!(reach(&fast), Some(Reach::At(50_000.0, 500.0)));
         assert_eq!(reach(&never), Some(Reach::Never(100_000.0, 1000.0)));
         assert_eq!(reach(&going), None, "it may still get there");
-        let cells = |runs: &[&Run]| threshold_cells(&runs.iter().filter_map(|r| reach(r)).collect::<Vec<_>>(), runs.len());
-        assert_eq!(cells(&[&fast, &fast]), ("50000 (2/2)".to_string(), "500".to_string()));
-        // One failure in two must rank behind two successes: (50k + 100k) / 2.
-        assert_eq!(cells(&[&fast, &never]), ("≥ 75000 (1/2)".to_string(), "≥ 750".to_string()));
+        let cells =
+            |runs: &[&Run]| ThresholdStats::of(&runs.iter().filter_map(|r| reach(r)).collect::<Vec<_>>()).cells(runs.len());
+        assert_eq!(cells(&[&fast, &fast]), ("50000 ± 0 (2/2)".to_string(), "500 ± 0".to_string()));
+        // One failure in two must rank behind two successes: (50k + 100k) / 2, and the spread is
+        // that of 50k and 100k.
+        let s = 50_000.0 / 2f64.sqrt();
+        assert_eq!(cells(&[&fast, &never]), (format!("≥ 75000 ± {s:.0} (1/2)"), format!("≥ 750 ± {:.0}", s / 100.0)));
         assert_eq!(cells(&[&never, &going]).0, "not reached (0/2)");
+        // One settled seed has no spread to show.
         assert_eq!(cells(&[&fast, &going]).0, "50000 (1/2, 1 still going)");
     }
 
@@ -357,6 +401,13 @@ mod tests {
         // 550, 500, 520 average 523: held from the fourth evaluation on.
         assert_eq!(to_threshold_held(&run, 506.0, 7000.0), Some(Reach::At(4000.0, 3.0)));
         assert_eq!(to_threshold_held(&run, 600.0, 7000.0), Some(Reach::Never(7000.0, 6.0)));
+    }
+
+    #[test]
+    fn returns_get_the_decimals_their_scale_needs() {
+        assert_eq!(cell(-4.2631, 0.151, 3, 3, decimals(-6.0)), "-4.26 ± 0.15");
+        assert_eq!(cell(2780.4, 383.2, 3, 3, decimals(2000.0)), "2780 ± 383");
+        assert_eq!(cell(45.67, 1.0, 1, 3, decimals(50.0)), "45.7 (1/3 seeds)");
     }
 
     #[test]
