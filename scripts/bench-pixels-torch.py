@@ -6,8 +6,15 @@ filters, the first with stride 2, a linear layer to 50 features, layer norm, tan
 train the encoder; the actor reads its features detached; the target critics have a target
 encoder (tau 0.05); every training image is randomly shifted by up to 4 pixels (DrQ).
 
+The schedule (issue 30) is DrQ-v2's: the critic step encodes the augmented `obs` once, with
+grad, and the policy step that follows on the same batch reads those features detached instead
+of encoding `obs` again (`--schedule drqv2`, the default; what the learner does). `--schedule
+separate` keeps the old reference, whose policy step encodes `obs` a second time.
+
     python scripts/bench-pixels-torch.py --size 64 --batch 256 --threads 2 --iters 50
-prints one JSON line: critic_ms, actor_ms, target_ms, update_pair_ms, updates_per_s.
+prints one JSON line: critic_ms, actor_ms, target_ms, update_pair_ms, updates_per_s,
+encoder_gflop (the encoder's multiply-adds per pair, x2, counted as `learner bench-update` counts
+them; the MLPs' few per cent are left out on both sides) and encoder_gflops.
 """
 
 import argparse
@@ -85,6 +92,7 @@ def main():
     ap.add_argument("--hidden", type=str, default="256,256")
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iters", type=int, default=50)
+    ap.add_argument("--schedule", choices=["drqv2", "separate"], default="drqv2")
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     hidden = [int(h) for h in a.hidden.split(",")]
@@ -120,10 +128,12 @@ def main():
         q_opt.zero_grad()
         loss.backward()
         q_opt.step()
+        return f.detach()
 
-    def actor_step():
-        with torch.no_grad():
-            f = enc(shift(obs.float() / 255))
+    def actor_step(f=None):
+        if f is None:
+            with torch.no_grad():
+                f = enc(shift(obs.float() / 255))
         pa, logp = actor(f)
         x = torch.cat([f, pa], 1)
         loss = (log_alpha.exp().detach() * logp - torch.min(q1(x), q2(x)).squeeze(1)).mean()
@@ -149,11 +159,32 @@ def main():
             f()
         return (time.perf_counter() - t) * 1e3 / a.iters
 
-    c, ac, tg = timed(critic), timed(actor_step), timed(targets)
+    c = timed(critic)
+    if a.schedule == "drqv2":
+        f = critic()
+        ac = timed(lambda: actor_step(f))
+    else:
+        ac = timed(actor_step)
+    tg = timed(targets)
     pair = c + ac + tg
-    print(json.dumps({"impl": f"torch {torch.__version__}", "size": a.size, "batch": b, "hidden": hidden,
-                      "threads": a.threads, "critic_ms": c, "actor_ms": ac, "target_ms": tg,
-                      "update_pair_ms": pair, "updates_per_s": 1e3 / pair}))
+    # Encoder work per pair, counted as bench-update counts it: forward = 1 pass, backward =
+    # weight gradient + input gradient (none at the first convolution).
+    s, cin, conv_fwd, conv_dx = a.size, 3, 0.0, 0.0
+    for i, conv in enumerate(enc.convs):
+        stride = 2 if i == 0 else 1
+        o = (s - 3) // stride + 1
+        macs = o * o * conv.out_channels * cin * 9
+        conv_fwd += macs
+        conv_dx += macs if i > 0 else 0
+        s, cin = o, conv.out_channels
+    fc = enc.fc.in_features * enc.fc.out_features
+    fwd = conv_fwd + fc
+    passes = 3 if a.schedule == "drqv2" else 4
+    gflop = 2 * b * (passes * fwd + fwd + conv_dx + fc) / 1e9
+    print(json.dumps({"impl": f"torch {torch.__version__}", "schedule": a.schedule, "size": a.size, "batch": b,
+                      "hidden": hidden, "threads": a.threads, "critic_ms": c, "actor_ms": ac, "target_ms": tg,
+                      "update_pair_ms": pair, "updates_per_s": 1e3 / pair, "encoder_gflop": gflop,
+                      "encoder_gflops": gflop / (pair / 1e3)}))
 
 
 if __name__ == "__main__":

@@ -41,6 +41,40 @@ pub struct UpdateBench {
     pub update_matmul_gflops: Option<f64>,
     /// The update pair's useful FLOPs (forward + backward as in `proto::nets`) per second.
     pub update_gflops: Option<f64>,
+    /// Pictures: the image encoder's GFLOP per update pair (see [`encoder_flops`]), and the
+    /// update pair's GFLOP/s counting the encoder and the MLPs.
+    pub encoder_gflop: Option<f64>,
+    /// `update_gflops` over `matmul_peak_gflops`.
+    pub vs_ceiling: Option<f64>,
+}
+
+/// Multiply-adds of one forward pass of `enc` on one picture, split into the convolutions',
+/// the first convolution's, and the linear layer's.
+fn encoder_macs(enc: &proto::nets::EncoderSpec) -> (f64, f64, f64) {
+    let (mut h, mut w, mut cin) = (enc.height, enc.width, enc.channels);
+    let (mut convs, mut first) = (0.0, 0.0);
+    for l in 0..enc.layers {
+        let s = if l == 0 { 2 } else { 1 };
+        (h, w) = ((h - 3) / s + 1, (w - 3) / s + 1);
+        let macs = (h * w * enc.filters * cin * 9) as f64;
+        if l == 0 {
+            first = macs;
+        }
+        convs += macs;
+        cin = enc.filters;
+    }
+    (convs, first, (enc.flat() * enc.features) as f64)
+}
+
+/// FLOPs of the image encoder in one update pair at `batch`, as the learner runs it (DrQ-v2's
+/// schedule): three forward passes (the batch's pictures, and the next pictures through the
+/// encoder and through its target), the weight gradient (one pass's work) and the input
+/// gradient of every layer but the first convolution. `scripts/bench-pixels-torch.py` counts
+/// the same.
+pub fn encoder_flops(enc: &proto::nets::EncoderSpec, batch: usize) -> f64 {
+    let (convs, first, fc) = encoder_macs(enc);
+    let pass = convs + fc;
+    2.0 * batch as f64 * (3.0 * pass + pass + (convs - first) + fc)
 }
 
 /// FLOPs of one critic step and one policy step for `spec` at `batch`: the matmuls of
@@ -169,8 +203,17 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         matmul_peak_gflops,
         update_matmul_gflops: None,
         update_gflops: None,
+        encoder_gflop: None,
+        vs_ceiling: None,
     };
-    if pictures {
+    if let Some(enc) = &spec.encoder {
+        // The MLPs read the encoder's features.
+        let mlp = NetSpec { obs_dim: enc.features, encoder: None, ..spec.clone() };
+        let flops = encoder_flops(enc, cfg.batch_size) + update_flops(&mlp, cfg.batch_size);
+        let gflops = flops / (update_pair_ms / 1e3) / 1e9;
+        result.encoder_gflop = Some(encoder_flops(enc, cfg.batch_size) / 1e9);
+        result.update_gflops = Some(gflops);
+        result.vs_ceiling = Some(gflops / matmul_peak_gflops);
         return Ok(result);
     }
     // A 32-cluster model over random buffer rows, as a rebuild would make.
@@ -218,5 +261,6 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
     result.selective_overhead = Some(selective_choice_ms / (update_pair_ms + sample_action_ms));
     result.update_matmul_gflops = Some(list_flops / list_s / 1e9);
     result.update_gflops = Some(update_flops(&spec, cfg.batch_size) / (update_pair_ms / 1e3) / 1e9);
+    result.vs_ceiling = result.update_gflops.map(|g| g / matmul_peak_gflops);
     Ok(result)
 }

@@ -113,6 +113,22 @@ struct Pixels {
     target: Encoder,
     opt: Adam,
     names: Vec<String>,
+    /// The last critic step's features of its batch's pictures (taken before that step moved
+    /// the encoder), which the policy steps on the same batch read detached instead of
+    /// encoding the batch again: DrQ-v2's schedule, one encoder pass in five saved.
+    last: Option<LastFeatures>,
+}
+
+/// Features of one batch's augmented pictures, with what tells that batch from any other.
+struct LastFeatures {
+    /// The bits of the batch's actions, rewards, ends and first observation.
+    key: Vec<u32>,
+    features: Vec<f32>,
+}
+
+fn batch_key(batch: &Batch, obs_dim: usize) -> Vec<u32> {
+    let first = &batch.obs[..obs_dim.min(batch.obs.len())];
+    [&batch.action[..], &batch.reward, &batch.done, first].into_iter().flatten().map(|v| v.to_bits()).collect()
 }
 
 pub struct Sac {
@@ -149,6 +165,7 @@ impl Sac {
                 target: e.clone(),
                 opt: Adam::new(AdamConfig::with_lr(hyper.q_lr), &sizes(e.tensors())),
                 names: es.parameters().into_iter().map(|(n, _, _)| n).collect(),
+                last: None,
             }),
             _ => None,
         };
@@ -256,6 +273,7 @@ impl Sac {
             moments("encoder_opt", &px.names, &mut px.opt)?;
             px.opt.step = scalars.encoder_adam_steps;
             px.target = target;
+            px.last = None;
         }
         self.alpha_opt.m[0] = proto::nets::io::take(optimizer, "alpha_opt.m.log_alpha", &[1], true)?.data.clone();
         self.alpha_opt.v[0] = proto::nets::io::take(optimizer, "alpha_opt.v.log_alpha", &[1], true)?.data.clone();
@@ -303,9 +321,9 @@ impl Sac {
             (Some(enc), Some(px)) => {
                 let obs_img = self.images(&batch.obs, b, rng);
                 let next_img = self.images(&batch.next_obs, b, rng);
-                let pass = enc.forward(&obs_img, b);
-                let next_policy = enc.forward(&next_img, b).features;
-                let next_target = px.target.forward(&next_img, b).features;
+                let pass = enc.forward(obs_img, b);
+                let next_policy = enc.encode_images(&next_img, b);
+                let next_target = px.target.encode_images(&next_img, b);
                 (Cow::Owned(pass.features.clone()), Cow::Owned(next_policy), Cow::Owned(next_target), Some(pass))
             }
             _ => (Cow::Borrowed(&batch.obs[..]), Cow::Borrowed(&batch.next_obs[..]), Cow::Borrowed(&batch.next_obs[..]), None),
@@ -348,10 +366,10 @@ impl Sac {
             return Err(UpdateError::Rejected { what: "critic", reason: format!("loss is {q_loss}") });
         }
         // The encoder's gradient is checked with the critics' before either steps.
-        let enc_grads = match (self.policy.encoder(), pass, d_obs) {
+        let enc_grads = match (self.policy.encoder(), &pass, d_obs) {
             (Some(enc), Some(pass), Some(d_obs)) => {
                 let mut g = enc.zeros_like();
-                enc.backward(&pass, &d_obs, &mut g);
+                enc.backward(pass, &d_obs, &mut g);
                 Some(g)
             }
             _ => None,
@@ -367,6 +385,7 @@ impl Sac {
         apply("critic", &self.q_names, self.q.tensors_mut(), grads.tensors(), &mut self.q_opt)?;
         if let (Some(g), Some(px), Some(enc)) = (enc_grads, self.pixels.as_mut(), self.policy.encoder_mut()) {
             apply("encoder", &px.names, enc.tensors_mut(), g.tensors(), &mut px.opt)?;
+            px.last = pass.map(|p| LastFeatures { key: batch_key(batch, self.spec.obs_dim), features: p.features });
         }
         Ok(CriticStats { q_loss, q_mean: (q_sum / b as f64) as f32 })
     }
@@ -379,10 +398,14 @@ impl Sac {
     fn actor_step(&mut self, batch: &Batch, rng: &mut Rng64) -> Result<ActorStats, UpdateError> {
         let (b, a) = (batch.len, self.spec.act_dim);
         let eps = standard_normal(rng, b * a);
-        // Pictures: the policy and critics read the encoder's features, detached.
-        let obs: Cow<[f32]> = match self.policy.encoder() {
-            Some(enc) => Cow::Owned(enc.forward(&self.images(&batch.obs, b, rng), b).features),
-            None => Cow::Borrowed(&batch.obs[..]),
+        // Pictures: the policy and critics read the encoder's features, detached: those the
+        // critic step computed for this batch, else the batch encoded afresh.
+        let cached =
+            self.pixels.as_ref().and_then(|px| px.last.as_ref()).filter(|l| l.key == batch_key(batch, self.spec.obs_dim));
+        let obs: Cow<[f32]> = match (self.policy.encoder(), cached) {
+            (Some(_), Some(last)) => Cow::Borrowed(&last.features[..]),
+            (Some(enc), None) => Cow::Owned(enc.encode_images(&self.images(&batch.obs, b, rng), b)),
+            (None, _) => Cow::Borrowed(&batch.obs[..]),
         };
         let pi = self.policy.forward_features(obs.to_vec(), b, eps);
         let (p1, p2) = self.q.forward(&obs, &pi.action, b);
@@ -667,8 +690,8 @@ mod tests {
         let target = sac.pixels.as_ref().unwrap().target.clone();
         let img = pixels_to_input(enc.spec(), &bt.obs, b);
         let next_img = pixels_to_input(enc.spec(), &bt.next_obs, b);
-        let pass = enc.forward(&img, b);
-        let (nf, nft) = (enc.forward(&next_img, b).features, target.forward(&next_img, b).features);
+        let pass = enc.forward(img.clone(), b);
+        let (nf, nft) = (enc.encode_images(&next_img, b), target.encode_images(&next_img, b));
 
         let dev = Device::Cpu;
         let f = 5;
@@ -716,6 +739,39 @@ mod tests {
         let trained = sac.policy.encoder().cloned();
         sac.update_actor(&bt, &mut r1).unwrap();
         assert_eq!(sac.policy.encoder().cloned(), trained);
+    }
+
+    /// DrQ-v2's schedule: a policy step on the critic step's batch reads that step's features
+    /// (from the encoder before it moved), and draws no augmentation of its own; on any other
+    /// batch it encodes the batch with the current encoder.
+    #[test]
+    fn policy_steps_reuse_the_critic_steps_features_of_the_same_batch_only() {
+        let o = pixel_small().spec.obs_dim;
+        let (bt, other) = (pixel_batch(&mut stream(6, 6), 8, o), pixel_batch(&mut stream(7, 7), 8, o));
+        let run = |reuse: bool, actor_batch: &Batch| {
+            let mut sac = pixel_small();
+            let mut rng = stream(3, 3);
+            sac.update_critic(&bt, &mut rng).unwrap();
+            if !reuse {
+                sac.pixels.as_mut().unwrap().last = None;
+            }
+            sac.update_actor(actor_batch, &mut rng).unwrap();
+            sac.policy.weights(&sac.spec)
+        };
+        let (reused, encoded) = (run(true, &bt), run(false, &bt));
+        assert_ne!(reused, encoded, "without the cache the policy step reads the moved encoder");
+        // Same features as the critic step's: the pre-update encoder on the same augmented batch.
+        let mut check = pixel_small();
+        let before = check.policy.encoder().unwrap().clone();
+        check.update_critic(&bt, &mut stream(3, 3)).unwrap();
+        let last = &check.pixels.as_ref().unwrap().last.as_ref().unwrap().features;
+        // The critic step's draws: its noise, then the shift of the batch's pictures.
+        let mut r = stream(3, 3);
+        let _ = standard_normal(&mut r, 8 * check.spec.act_dim);
+        let img = check.images(&bt.obs, 8, &mut r);
+        assert_eq!(last, &before.encode_images(&img, 8));
+        // Another batch is encoded afresh: the cache is not read.
+        assert_eq!(run(true, &other), run(false, &other));
     }
 
     #[test]

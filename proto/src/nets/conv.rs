@@ -1,7 +1,8 @@
 //! The image encoder of pixel observations (SAC-AE / DrQ's architecture): 3×3 convolutions, the
 //! first with stride 2, ReLU after each, then a linear layer, layer norm and tanh. Layouts are
 //! PyTorch's (`[batch, channels, height, width]` inputs, `[out, in, k, k]` kernels), so weight
-//! files load there too. Convolutions run as im2col + the same gemm as every other layer.
+//! files load there too. The strided first convolution runs as im2col + gemm, the others on the
+//! direct kernels of [`super::direct`].
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -9,6 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::io::{Array, Weights, take};
 use rayon::prelude::*;
 
+use super::direct::{GradAcc, Grid, Packed, correlate, sum, weight_grad};
 use super::kernel::{View, matmul, serial};
 use super::layers::Linear;
 use super::{NetError, Result};
@@ -29,9 +31,6 @@ pub struct EncoderSpec {
 }
 
 const KERNEL: usize = 3;
-/// Images per parallel piece of a convolution: a matmul wide enough for gemm, and pieces
-/// enough to share among the cores.
-const CHUNK: usize = 8;
 /// Tensor-name prefixes of the encoder and of its target copy.
 pub const ONLINE: &str = "encoder";
 pub const TARGET: &str = "encoder_target";
@@ -173,11 +172,7 @@ impl Conv2d {
                         for oy in 0..oh {
                             let src = &plane[(oy * self.stride + ki) * w + kj..];
                             let out = &mut dst[oy * ow..(oy + 1) * ow];
-                            if self.stride == 1 {
-                                out.copy_from_slice(&src[..ow]);
-                            } else {
-                                out.iter_mut().enumerate().for_each(|(ox, v)| *v = src[ox * self.stride]);
-                            }
+                            out.iter_mut().enumerate().for_each(|(ox, v)| *v = src[ox * self.stride]);
                         }
                     }
                 }
@@ -185,265 +180,139 @@ impl Conv2d {
         }
     }
 
-    /// `batch` images `[cin, h, w]` → `[cout, oh, ow]` each. Chunks of images run in parallel,
-    /// each as one matmul over its images' patches (a matmul per image is too small to use the
-    /// cores, and the columns are not kept: the backward pass rebuilds them, which costs less
-    /// than holding ~0.7 GB for a 256-batch of 64×64 pictures).
-    fn forward(&self, x: &[f32], batch: usize, h: usize, w: usize) -> Vec<f32> {
-        if self.stride == 1 {
-            return self.forward_s1(x, batch, h, w);
-        }
+    /// The strided first layer on a chunk of `images` (`[cin, h, w]` each) → `out`
+    /// (`[cout, oh, ow]` each, after ReLU): im2col and one matmul. It has 3 input channels and
+    /// a twentieth of the encoder's work, too few channels for the direct kernels to pay.
+    fn forward_im2col(&self, x: &[f32], images: usize, h: usize, w: usize, cols: &mut Vec<f32>, out: &mut [f32]) {
         let (oh, ow) = self.out_hw(h, w);
-        let (n, p, img_in) = (oh * ow, self.patch(), self.cin * h * w);
-        let mut y = vec![0.0; batch * self.cout * n];
-        y.par_chunks_mut(CHUNK * self.cout * n).zip(x[..batch * img_in].par_chunks(CHUNK * img_in)).for_each(|(yc, xc)| {
-            serial(|| {
-                let images = xc.len() / img_in;
-                let mut cols = Vec::new();
-                self.im2col(xc, images, h, w, &mut cols);
-                let mut out = vec![0.0; self.cout * images * n];
-                matmul(&mut out, View::rows(&self.weight, self.cout, p), View::rows(&cols, p, images * n), false);
-                for i in 0..images {
-                    for co in 0..self.cout {
-                        let src = &out[co * images * n + i * n..][..n];
-                        let b = self.bias[co];
-                        yc[(i * self.cout + co) * n..][..n].iter_mut().zip(src).for_each(|(d, s)| *d = s + b);
-                    }
-                }
-            })
-        });
-        y
+        let (n, p) = (oh * ow, self.patch());
+        self.im2col(x, images, h, w, cols);
+        let mut y = vec![0.0; self.cout * images * n];
+        matmul(&mut y, View::rows(&self.weight, self.cout, p), View::rows(cols, p, images * n), false);
+        for i in 0..images {
+            for co in 0..self.cout {
+                let (src, b) = (&y[co * images * n + i * n..][..n], self.bias[co]);
+                out[(i * self.cout + co) * n..][..n].iter_mut().zip(src).for_each(|(d, s)| *d = (s + b).max(0.0));
+            }
+        }
     }
 
-    /// Adds the parameter gradients of output gradient `d` into `grad`, for the `batch` images
-    /// `x` the forward pass read; returns the input gradient when `want_input`.
+    /// The weight and bias gradients of [`Conv2d::forward_im2col`] on the same chunk, for the
+    /// output gradient `dy` (`[cout, oh, ow]` per image), added into `dw`, `db`.
     #[allow(clippy::too_many_arguments)]
-    fn backward(
+    fn weight_grad_im2col(
         &self,
         x: &[f32],
-        batch: usize,
-        d: &[f32],
+        images: usize,
         h: usize,
         w: usize,
-        grad: &mut Conv2d,
-        want_input: bool,
-    ) -> Option<Vec<f32>> {
-        if self.stride == 1 {
-            return self.backward_s1(x, batch, d, h, w, grad, want_input);
+        dy: &[f32],
+        cols: &mut Vec<f32>,
+        dw: &mut [f32],
+        db: &mut [f32],
+    ) {
+        let (oh, ow) = self.out_hw(h, w);
+        let (n, p, width) = (oh * ow, self.patch(), images * oh * ow);
+        self.im2col(x, images, h, w, cols);
+        // The output gradient as `[cout, images·n]`, the layout of the columns.
+        let mut d = vec![0.0; self.cout * width];
+        for i in 0..images {
+            for co in 0..self.cout {
+                let src = &dy[(i * self.cout + co) * n..][..n];
+                d[co * width + i * n..][..n].copy_from_slice(src);
+                db[co] += sum(src);
+            }
         }
-        let (oh, ow) = self.out_hw(h, w);
-        let (n, p, img_in, img_out) = (oh * ow, self.patch(), self.cin * h * w, self.cout * oh * ow);
-        let work = |c: usize, dxc: Option<&mut [f32]>| -> (Vec<f32>, Vec<f32>) {
-            serial(|| {
-                let (first, images) = (c * CHUNK, CHUNK.min(batch - c * CHUNK));
-                let width = images * n;
-                let mut cols = Vec::new();
-                self.im2col(&x[first * img_in..(first + images) * img_in], images, h, w, &mut cols);
-                // The output gradient as `[cout, images·n]`, the layout of the columns.
-                let mut dy = vec![0.0; self.cout * width];
-                let mut db = vec![0.0; self.cout];
-                for i in 0..images {
-                    for co in 0..self.cout {
-                        let src = &d[(first + i) * img_out + co * n..][..n];
-                        dy[co * width + i * n..][..n].copy_from_slice(src);
-                        db[co] += src.iter().sum::<f32>();
-                    }
-                }
-                let mut dw = vec![0.0; self.cout * p];
-                matmul(&mut dw, View::rows(&dy, self.cout, width), View::transposed(&cols, p, width), false);
-                if let Some(dxc) = dxc {
-                    // The columns' gradient, then col2im: every patch value goes back where
-                    // im2col took it from.
-                    let mut dcols = cols;
-                    matmul(&mut dcols, View::transposed(&self.weight, self.cout, p), View::rows(&dy, self.cout, width), false);
-                    for (i, img) in dxc.chunks_exact_mut(img_in).enumerate() {
-                        for c in 0..self.cin {
-                            for ki in 0..KERNEL {
-                                for kj in 0..KERNEL {
-                                    let row = &dcols[((c * KERNEL + ki) * KERNEL + kj) * width + i * n..][..n];
-                                    for oy in 0..oh {
-                                        let base = c * h * w + (oy * self.stride + ki) * w + kj;
-                                        for (ox, v) in row[oy * ow..(oy + 1) * ow].iter().enumerate() {
-                                            img[base + ox * self.stride] += v;
-                                        }
-                                    }
-                                }
-                            }
-                        }
-                    }
-                }
-                (dw, db)
-            })
-        };
-        by_chunks(batch, img_in, want_input, grad, &work)
-    }
-
-    /// The `[cout × cin]` kernel slice at tap `(ki, kj)`.
-    fn tap(&self, ki: usize, kj: usize) -> View<'_> {
-        View { data: &self.weight[ki * KERNEL + kj..], rows: self.cout, cols: self.cin, rs: self.cin * 9, cs: 9 }
-    }
-
-    /// The `[cin × cout]` slice at tap `(2 - ki, 2 - kj)`: the kernel of the input gradient
-    /// (a full correlation of the output gradient with the flipped, transposed kernel).
-    fn tap_flipped(&self, ki: usize, kj: usize) -> View<'_> {
-        let t = (KERNEL - 1 - ki) * KERNEL + (KERNEL - 1 - kj);
-        View { data: &self.weight[t..], rows: self.cin, cols: self.cout, rs: 9, cs: self.cin * 9 }
-    }
-
-    /// Stride 1 without im2col: 9 matmuls per chunk of images, one per kernel tap, on the
-    /// chunk's channels laid out channel-major (see [`correlate`]).
-    fn forward_s1(&self, x: &[f32], batch: usize, h: usize, w: usize) -> Vec<f32> {
-        let (oh, ow) = self.out_hw(h, w);
-        let (hw, img_in, img_out) = (h * w, self.cin * h * w, self.cout * oh * ow);
-        let mut y = vec![0.0; batch * img_out];
-        y.par_chunks_mut(CHUNK * img_out).zip(x[..batch * img_in].par_chunks(CHUNK * img_in)).for_each(|(yc, xc)| {
-            serial(|| {
-                let images = xc.len() / img_in;
-                let xt = channel_major(xc, images, self.cin, hw);
-                let (len, n) = (images * hw, images * hw - 2 * w - 2);
-                let mut wide = vec![0.0; self.cout * n];
-                correlate(&xt, self.cin, len, w, n, &|ki, kj| self.tap(ki, kj), &mut wide);
-                for i in 0..images {
-                    for co in 0..self.cout {
-                        let b = self.bias[co];
-                        for oy in 0..oh {
-                            let src = &wide[co * n + i * hw + oy * w..][..ow];
-                            let dst = &mut yc[i * img_out + (co * oh + oy) * ow..][..ow];
-                            dst.iter_mut().zip(src).for_each(|(d, s)| *d = s + b);
-                        }
-                    }
-                }
-            })
-        });
-        y
-    }
-
-    #[allow(clippy::too_many_arguments)]
-    fn backward_s1(
-        &self,
-        x: &[f32],
-        batch: usize,
-        d: &[f32],
-        h: usize,
-        w: usize,
-        grad: &mut Conv2d,
-        want_input: bool,
-    ) -> Option<Vec<f32>> {
-        let (oh, ow) = self.out_hw(h, w);
-        let (hw, img_in, img_out) = (h * w, self.cin * h * w, self.cout * oh * ow);
-        // The output gradient padded by 2 on every side, for the full correlation.
-        let (hp, wp) = (h + 2, w + 2);
-        let work = |c: usize, dxc: Option<&mut [f32]>| -> (Vec<f32>, Vec<f32>) {
-            serial(|| {
-                let (first, images) = (c * CHUNK, CHUNK.min(batch - c * CHUNK));
-                let xt = channel_major(&x[first * img_in..(first + images) * img_in], images, self.cin, hw);
-                let (len, n) = (images * hw, images * hw - 2 * w - 2);
-                // The output gradient on the input's grid, channel-major, zero where the wide
-                // grid has no output.
-                let mut dyw = vec![0.0; self.cout * len];
-                let mut db = vec![0.0; self.cout];
-                for i in 0..images {
-                    for co in 0..self.cout {
-                        for oy in 0..oh {
-                            let src = &d[(first + i) * img_out + (co * oh + oy) * ow..][..ow];
-                            dyw[co * len + i * hw + oy * w..][..ow].copy_from_slice(src);
-                            db[co] += src.iter().sum::<f32>();
-                        }
-                    }
-                }
-                // dW at tap (ki, kj) = dY · X(shifted)ᵀ, into `[tap][cout][cin]`, then laid out
-                // as the kernel is.
-                let mut taps = vec![0.0; 9 * self.cout * self.cin];
-                for ki in 0..KERNEL {
-                    for kj in 0..KERNEL {
-                        let t = ki * KERNEL + kj;
-                        let a = View { data: &dyw, rows: self.cout, cols: n, rs: len, cs: 1 };
-                        let b = View { data: &xt[ki * w + kj..], rows: n, cols: self.cin, rs: 1, cs: len };
-                        matmul(&mut taps[t * self.cout * self.cin..(t + 1) * self.cout * self.cin], a, b, false);
-                    }
-                }
-                let mut dw = vec![0.0; self.weight.len()];
-                for (t, tap) in taps.chunks_exact(self.cout * self.cin).enumerate() {
-                    for (k, v) in tap.iter().enumerate() {
-                        dw[k * 9 + t] = *v;
-                    }
-                }
-                if let Some(dxc) = dxc {
-                    let plen = images * hp * wp;
-                    let mut dyp = vec![0.0; self.cout * plen];
-                    for i in 0..images {
-                        for co in 0..self.cout {
-                            for oy in 0..oh {
-                                let src = &d[(first + i) * img_out + (co * oh + oy) * ow..][..ow];
-                                dyp[co * plen + i * hp * wp + (oy + 2) * wp + 2..][..ow].copy_from_slice(src);
-                            }
-                        }
-                    }
-                    let n2 = plen - 2 * wp - 2;
-                    let mut wide = vec![0.0; self.cin * n2];
-                    correlate(&dyp, self.cout, plen, wp, n2, &|ki, kj| self.tap_flipped(ki, kj), &mut wide);
-                    for i in 0..images {
-                        for c in 0..self.cin {
-                            for y in 0..h {
-                                let src = &wide[c * n2 + i * hp * wp + y * wp..][..w];
-                                dxc[i * img_in + (c * h + y) * w..][..w].copy_from_slice(src);
-                            }
-                        }
-                    }
-                }
-                (dw, db)
-            })
-        };
-        by_chunks(batch, img_in, want_input, grad, &work)
+        matmul(dw, View::rows(&d, self.cout, width), View::transposed(cols, p, width), true);
     }
 }
 
-/// One chunk's backward pass: chunk index and, when wanted, its images' input gradient to
-/// write; returns the chunk's weight and bias gradients.
-type ChunkWork<'a> = dyn Fn(usize, Option<&mut [f32]>) -> (Vec<f32>, Vec<f32>) + Sync + 'a;
+/// Images per parallel piece of the encoder: each piece runs its images through every layer,
+/// so a piece's working set stays in the core's cache, and pieces enough to share the cores.
+/// Fixed, so that the sums come out the same whatever the thread count.
+const CHUNK: usize = 8;
 
-/// Runs a convolution's backward `work` over the batch's chunks in parallel (each writing its
-/// images' input gradient, when wanted), then adds the chunks' weight and bias gradients into
-/// `grad` in chunk order: the same bits whatever the thread count.
-fn by_chunks(batch: usize, img_in: usize, want_input: bool, grad: &mut Conv2d, work: &ChunkWork<'_>) -> Option<Vec<f32>> {
-    let mut dx = vec![0.0; if want_input { batch * img_in } else { 0 }];
-    let partials: Vec<(Vec<f32>, Vec<f32>)> = if want_input {
-        dx.par_chunks_mut(CHUNK * img_in).enumerate().map(|(c, dxc)| work(c, Some(dxc))).collect()
-    } else {
-        (0..batch.div_ceil(CHUNK)).into_par_iter().map(|c| work(c, None)).collect()
-    };
-    for (dw, db) in &partials {
-        grad.weight.iter_mut().zip(dw).for_each(|(g, v)| *g += v);
-        grad.bias.iter_mut().zip(db).for_each(|(g, v)| *g += v);
-    }
-    want_input.then_some(dx)
+/// Where layer `l` reads and writes: its input's and output's size, and values per image.
+#[derive(Clone, Copy, Debug)]
+struct Geo {
+    h: usize,
+    w: usize,
+    oh: usize,
+    ow: usize,
+    img_in: usize,
+    img_out: usize,
 }
 
-/// `images` images of `channels × hw` values → `channels × (images·hw)`: each channel's planes
-/// back to back, so one matmul can read a channel across the whole chunk.
-fn channel_major(x: &[f32], images: usize, channels: usize, hw: usize) -> Vec<f32> {
-    let mut out = vec![0.0; channels * images * hw];
-    for i in 0..images {
-        for c in 0..channels {
-            out[(c * images + i) * hw..][..hw].copy_from_slice(&x[(i * channels + c) * hw..][..hw]);
+/// The output gradient of a stride-1 layer in the two layouts its backward pass reads: on its
+/// input's wide grid (zero past the output's columns) for the weight gradient, and padded by
+/// 2 on every side for the input gradient.
+#[derive(Default)]
+struct GradForms {
+    wide: Vec<f32>,
+    wplane: usize,
+    wpitch: usize,
+    padded: Vec<f32>,
+    pplane: usize,
+    ppitch: usize,
+}
+
+impl GradForms {
+    /// Zeroed, for a layer of `cout` channels over `g`.
+    fn reset(&mut self, cout: usize, g: Geo) {
+        self.wplane = Grid::compact(g.h, g.w).wide_len().next_multiple_of(8);
+        self.wpitch = g.w;
+        (self.ppitch, self.pplane) = (g.ow + 4, (g.oh + 4) * (g.ow + 4));
+        for (buf, len) in [(&mut self.wide, cout * self.wplane), (&mut self.padded, cout * self.pplane)] {
+            buf.clear();
+            buf.resize(len, 0.0);
         }
     }
+
+    /// Output gradient values of channel `c`, row `y`, from column `x`.
+    fn put(&mut self, c: usize, y: usize, x: usize, g: &[f32]) {
+        self.wide[c * self.wplane + y * self.wpitch + x..][..g.len()].copy_from_slice(g);
+        self.padded[c * self.pplane + (y + 2) * self.ppitch + x + 2..][..g.len()].copy_from_slice(g);
+    }
+
+    fn padded_grid(&self, g: Geo) -> Grid {
+        Grid::compact(g.oh + 4, g.ow + 4)
+    }
+}
+
+/// Buffers a worker thread keeps between chunks and calls, so that a pass does not fault in
+/// fresh pages for every chunk.
+#[derive(Default)]
+struct Scratch {
+    cols: Vec<f32>,
+    /// Activations of one chunk, per layer, when the pass keeps none.
+    acts: Vec<Vec<f32>>,
+    forms: [GradForms; 2],
+    /// Weight-gradient sums of the stride-1 layers.
+    accs: Vec<GradAcc>,
+    /// The first layer's output gradient, for the chunk's images.
+    dy0: Vec<f32>,
+    masked: Vec<f32>,
+}
+
+thread_local! {
+    static SCRATCH: std::cell::RefCell<Scratch> = std::cell::RefCell::default();
+}
+
+fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
+    let mut s = SCRATCH.with(|c| c.take());
+    let out = f(&mut s);
+    SCRATCH.with(|c| c.replace(s));
     out
 }
 
-/// The 3×3 stride-1 correlation of `k` channel-major rows of `len` values (planes of width `w`
-/// back to back) with the kernel taps `tap(ki, kj)` (`m × k` each), on the "wide" grid: output
-/// `t` reads inputs `t + ki·w + kj`, for `t < n`. Outputs whose window runs off the right edge
-/// of a row or into the next plane are computed and thrown away by the caller; `n` stops
-/// where the last plane's windows end, so every read stays inside `x`.
-fn correlate<'w>(x: &[f32], k: usize, len: usize, w: usize, n: usize, tap: &dyn Fn(usize, usize) -> View<'w>, out: &mut [f32]) {
-    for ki in 0..KERNEL {
-        for kj in 0..KERNEL {
-            let b = View { data: &x[ki * w + kj..], rows: k, cols: n, rs: len, cs: 1 };
-            matmul(out, tap(ki, kj), b, ki + kj > 0);
-        }
-    }
+/// `dst = g` where the ReLU output `a` is positive, else 0.
+fn relu_grad(dst: &mut Vec<f32>, g: &[f32], a: &[f32]) {
+    dst.clear();
+    dst.extend(g.iter().zip(a).map(|(&g, &a)| if a > 0.0 { g } else { 0.0 }));
 }
+
+/// Per chunk of images: each layer's weight and bias gradient.
+type ChunkGrads = Vec<(Vec<f32>, Vec<f32>)>;
 
 /// What a pass keeps for the backward pass.
 pub struct EncoderPass {
@@ -546,24 +415,93 @@ impl Encoder {
 
     /// Features of `batch` observations as envs give them (pixels: see [`pixels_to_input`]).
     pub fn encode(&self, obs: &[f32], batch: usize) -> Vec<f32> {
-        self.forward(&pixels_to_input(&self.spec, obs, batch), batch).features
+        self.encode_images(&pixels_to_input(&self.spec, obs, batch), batch)
+    }
+
+    /// Features of `batch` images (as [`Encoder::forward`] takes them), keeping nothing for a
+    /// backward pass.
+    pub fn encode_images(&self, images: &[f32], batch: usize) -> Vec<f32> {
+        self.run(images, batch, false).3
     }
 
     /// `batch` images (`[channels, height, width]` each, scaled to [0, 1]: what
-    /// [`pixels_to_input`] makes of an observation) → features.
-    pub fn forward(&self, images: &[f32], batch: usize) -> EncoderPass {
+    /// [`pixels_to_input`] makes of an observation) → features, and what the backward pass needs.
+    pub fn forward(&self, images: Vec<f32>, batch: usize) -> EncoderPass {
+        let (acts, xhat, rstd, features) = self.run(&images, batch, true);
+        EncoderPass { input: images, acts, xhat, rstd, features, batch }
+    }
+
+    fn geometry(&self) -> Vec<Geo> {
         let (mut h, mut w) = (self.spec.height, self.spec.width);
-        let input = images[..batch * self.spec.channels * h * w].to_vec();
-        let mut acts: Vec<Vec<f32>> = Vec::with_capacity(self.convs.len());
-        for conv in &self.convs {
-            let x = acts.last().unwrap_or(&input);
-            let mut y = conv.forward(x, batch, h, w);
-            y.iter_mut().for_each(|v| *v = v.max(0.0));
-            (h, w) = conv.out_hw(h, w);
-            acts.push(y);
-        }
-        let z = self.fc.forward(acts.last().unwrap_or(&input), batch);
+        self.convs
+            .iter()
+            .map(|c| {
+                let (oh, ow) = c.out_hw(h, w);
+                let g = Geo { h, w, oh, ow, img_in: c.cin * h * w, img_out: c.cout * oh * ow };
+                (h, w) = (oh, ow);
+                g
+            })
+            .collect()
+    }
+
+    /// Every convolution's output after ReLU (when `keep`, else none), layer norm's normalised
+    /// input and 1/σ per row, and the features.
+    fn run(&self, images: &[f32], batch: usize, keep: bool) -> (Vec<Vec<f32>>, Vec<f32>, Vec<f32>, Vec<f32>) {
+        let geo = self.geometry();
+        let packed: Vec<Option<Packed>> =
+            self.convs.iter().map(|c| (c.stride == 1).then(|| Packed::forward(&c.weight, c.cout, c.cin))).collect();
         let f = self.spec.features;
+        let chunks = batch.div_ceil(CHUNK);
+        // The last layer's output is always held for the whole batch: the linear layer after it
+        // runs as one matmul over the batch (per chunk its 8 rows are too few for gemm).
+        let last = geo.len() - 1;
+        let mut acts: Vec<Vec<f32>> =
+            geo.iter().enumerate().map(|(l, g)| vec![0.0; if keep || l == last { batch * g.img_out } else { 0 }]).collect();
+        let mut kept: Vec<Vec<&mut [f32]>> = (0..chunks).map(|_| Vec::new()).collect();
+        for (a, g) in acts.iter_mut().zip(&geo) {
+            for (c, piece) in a.chunks_mut(CHUNK * g.img_out).enumerate() {
+                kept[c].push(piece);
+            }
+        }
+        kept.into_par_iter().enumerate().for_each(|(c, mut kept)| {
+            serial(|| {
+                with_scratch(|s| {
+                    let (first, n) = (c * CHUNK, CHUNK.min(batch - c * CHUNK));
+                    // Without `keep`, every layer but the last writes this thread's buffers.
+                    let mut outs: Vec<&mut [f32]> = match keep {
+                        true => std::mem::take(&mut kept),
+                        false => {
+                            s.acts.resize_with(last, Vec::new);
+                            for (a, g) in s.acts.iter_mut().zip(&geo) {
+                                a.resize(n * g.img_out, 0.0);
+                            }
+                            let top = kept.pop().expect("the last layer is always held");
+                            s.acts.iter_mut().map(|a| a.as_mut_slice()).chain([top]).collect()
+                        }
+                    };
+                    let x = &images[first * geo[0].img_in..(first + n) * geo[0].img_in];
+                    self.convs[0].forward_im2col(x, n, geo[0].h, geo[0].w, &mut s.cols, &mut outs[0][..]);
+                    for l in 1..geo.len() {
+                        let (g, conv, k) = (geo[l], &self.convs[l], packed[l].as_ref().expect("stride 1 past the first layer"));
+                        let (prev, rest) = outs.split_at_mut(l);
+                        let (prev, out) = (&prev[l - 1], &mut rest[0]);
+                        for i in 0..n {
+                            let yi = &mut out[i * g.img_out..][..g.img_out];
+                            let on = g.oh * g.ow;
+                            correlate(&prev[i * g.img_in..][..g.img_in], Grid::compact(g.h, g.w), k, |o, oy, ox, v| {
+                                let b = conv.bias[o];
+                                let dst = &mut yi[o * on + oy * g.ow + ox..][..v.len()];
+                                dst.iter_mut().zip(v).for_each(|(d, s)| *d = (s + b).max(0.0));
+                            });
+                        }
+                    }
+                })
+            })
+        });
+        let z = self.fc.forward(&acts[last], batch);
+        if !keep {
+            acts.clear();
+        }
         let (mut xhat, mut rstd, mut features) =
             (Vec::with_capacity(z.len()), Vec::with_capacity(batch), Vec::with_capacity(z.len()));
         for row in z.chunks_exact(f) {
@@ -577,7 +515,7 @@ impl Encoder {
                 features.push((xh * self.ln_weight[j] + self.ln_bias[j]).tanh());
             }
         }
-        EncoderPass { input, acts, xhat, rstd, features, batch }
+        (acts, xhat, rstd, features)
     }
 
     /// Adds into `grads` the gradient of `Σ d·features` over `pass`'s batch.
@@ -606,23 +544,102 @@ impl Encoder {
         }
         let last = pass.acts.last().map_or(&[][..], |v| v.as_slice());
         self.fc.add_param_grads(last, &dz, b, &mut grads.fc, true);
-        let mut dx = vec![0.0; b * self.fc.inp];
-        self.fc.input_grad(&dz, b, &mut dx, false);
-        for l in (0..self.convs.len()).rev() {
-            // ReLU after every convolution.
-            for (g, &a) in dx.iter_mut().zip(&pass.acts[l]) {
-                if a <= 0.0 {
-                    *g = 0.0;
-                }
-            }
-            let (h, w) = if l == 0 { (self.spec.height, self.spec.width) } else { self.spec.spatial(l - 1) };
-            let (conv, gconv) = (&self.convs[l], &mut grads.convs[l]);
-            let x = if l == 0 { &pass.input } else { &pass.acts[l - 1] };
-            match conv.backward(x, b, &dx, h, w, gconv, l > 0) {
-                Some(next) => dx = next,
-                None => break,
+        let geo = self.geometry();
+        let flipped: Vec<Option<Packed>> =
+            self.convs.iter().map(|c| (c.stride == 1).then(|| Packed::flipped(&c.weight, c.cout, c.cin))).collect();
+        let mut dfc = vec![0.0; b * self.fc.inp];
+        self.fc.input_grad(&dz, b, &mut dfc, false);
+        let partials: Vec<ChunkGrads> = (0..b.div_ceil(CHUNK))
+            .into_par_iter()
+            .map(|c| serial(|| with_scratch(|s| self.chunk_backward(pass, &dfc, &geo, &flipped, c, s))))
+            .collect();
+        // In chunk order: the same bits whatever the thread count.
+        for chunk in &partials {
+            for ((dw, db), g) in chunk.iter().zip(&mut grads.convs) {
+                g.weight.iter_mut().zip(dw).for_each(|(g, v)| *g += v);
+                g.bias.iter_mut().zip(db).for_each(|(g, v)| *g += v);
             }
         }
+    }
+
+    /// The convolutions' gradients from chunk `c` of the batch: image by image down the
+    /// stride-1 layers (each layer's input gradient, through the ReLU before it, written
+    /// straight into the layouts the layer below reads), then the first layer's on the chunk.
+    /// `dfc`: the gradient at the linear layer's input, for the whole batch.
+    fn chunk_backward(
+        &self,
+        pass: &EncoderPass,
+        dfc: &[f32],
+        geo: &[Geo],
+        flipped: &[Option<Packed>],
+        c: usize,
+        s: &mut Scratch,
+    ) -> ChunkGrads {
+        let (first, n) = (c * CHUNK, CHUNK.min(pass.batch - c * CHUNK));
+        let layers = geo.len();
+        let mut out: ChunkGrads = self.convs.iter().map(|c| (vec![0.0; c.weight.len()], vec![0.0; c.cout])).collect();
+        let mut accs = std::mem::take(&mut s.accs);
+        accs.resize_with(layers, GradAcc::default);
+        for (acc, conv) in accs.iter_mut().zip(&self.convs) {
+            acc.reset(conv.cout, if conv.stride == 1 { conv.cin } else { 0 });
+        }
+        let top = geo[layers - 1];
+        s.dy0.clear();
+        s.dy0.resize(n * geo[0].img_out, 0.0);
+        let act = |l: usize, i: usize| &pass.acts[l][(first + i) * geo[l].img_out..][..geo[l].img_out];
+        for i in 0..n {
+            relu_grad(&mut s.masked, &dfc[(first + i) * top.img_out..][..top.img_out], act(layers - 1, i));
+            if layers == 1 {
+                s.dy0[i * top.img_out..][..top.img_out].copy_from_slice(&s.masked);
+                continue;
+            }
+            let [cur, below] = &mut s.forms;
+            cur.reset(self.convs[layers - 1].cout, top);
+            let on = top.oh * top.ow;
+            for (ch, plane) in s.masked.chunks_exact(on).enumerate() {
+                for (y, row) in plane.chunks_exact(top.ow).enumerate() {
+                    cur.put(ch, y, 0, row);
+                    out[layers - 1].1[ch] += sum(row);
+                }
+            }
+            let (mut cur, mut below) = (cur, below);
+            for l in (1..layers).rev() {
+                let (g, acc) = (geo[l], &mut accs[l]);
+                weight_grad(&cur.wide, cur.wplane, act(l - 1, i), Grid::compact(g.h, g.w), acc);
+                let k = flipped[l].as_ref().expect("stride 1 past the first layer");
+                let below_act = act(l - 1, i);
+                let gp = cur.padded_grid(g);
+                if l == 1 {
+                    let dy0 = &mut s.dy0[i * geo[0].img_out..][..geo[0].img_out];
+                    correlate(&cur.padded, gp, k, |ch, y, x, v| {
+                        let at = (ch * g.h + y) * g.w + x;
+                        for ((d, v), a) in dy0[at..at + v.len()].iter_mut().zip(v).zip(&below_act[at..]) {
+                            *d = if *a > 0.0 { *v } else { 0.0 };
+                        }
+                    });
+                } else {
+                    below.reset(self.convs[l - 1].cout, geo[l - 1]);
+                    let db = &mut out[l - 1].1;
+                    let mut run = Vec::with_capacity(g.w);
+                    correlate(&cur.padded, gp, k, |ch, y, x, v| {
+                        let at = (ch * g.h + y) * g.w + x;
+                        relu_grad(&mut run, v, &below_act[at..at + v.len()]);
+                        below.put(ch, y, x, &run);
+                        db[ch] += sum(&run);
+                    });
+                    std::mem::swap(&mut cur, &mut below);
+                }
+            }
+        }
+        for (l, acc) in accs.iter().enumerate().skip(1) {
+            acc.finish(&mut out[l].0);
+        }
+        s.accs = accs;
+        let g0 = geo[0];
+        let x = &pass.input[first * g0.img_in..(first + n) * g0.img_in];
+        let (dw, db) = &mut out[0];
+        self.convs[0].weight_grad_im2col(x, n, g0.h, g0.w, &s.dy0, &mut s.cols, dw, db);
+        out
     }
 
     /// In [`EncoderSpec::parameters`] order.
@@ -636,52 +653,5 @@ impl Encoder {
             .flat_map(|c| [&mut c.weight, &mut c.bias])
             .chain(self.fc.tensors_mut())
             .chain([&mut self.ln_weight, &mut self.ln_bias])
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use candle_core::{Device, Tensor, Var};
-
-    use super::*;
-
-    /// The input gradient, which the encoder itself never needs from its first (strided) layer,
-    /// so the encoder test cannot cover col2im at stride 2.
-    #[test]
-    fn convolution_gradients_match_candle_at_both_strides() {
-        for stride in [1, 2] {
-            // 9×11: candle's conv2d backward gets the input shape wrong where (size - 3) is odd at
-            // stride 2, so the comparison stays on sizes it handles.
-            // 11 images: two parallel chunks, the second partial.
-            let (cin, cout, h, w, b) = (2, 3, 9, 11, 11);
-            let v =
-                |n: usize, s: usize| -> Vec<f32> { (0..n).map(|i| (((i * 31 + s * 17) % 23) as f32 - 11.0) / 13.0).collect() };
-            let conv = Conv2d { cin, cout, stride, weight: v(cout * cin * 9, 1), bias: v(cout, 2) };
-            let x = v(b * cin * h * w, 3);
-            let y = conv.forward(&x, b, h, w);
-            let d = v(y.len(), 4);
-            let mut g = Conv2d { weight: vec![0.0; conv.weight.len()], bias: vec![0.0; cout], ..conv.clone() };
-            let dx = conv.backward(&x, b, &d, h, w, &mut g, true).unwrap();
-
-            let dev = Device::Cpu;
-            let xv = Var::from_tensor(&Tensor::from_slice(&x, (b, cin, h, w), &dev).unwrap()).unwrap();
-            let wv = Var::from_tensor(&Tensor::from_slice(&conv.weight, (cout, cin, 3, 3), &dev).unwrap()).unwrap();
-            let bv = Var::from_tensor(&Tensor::from_slice(&conv.bias, (1, cout, 1, 1), &dev).unwrap()).unwrap();
-            let yc = xv.as_tensor().conv2d(wv.as_tensor(), 0, stride, 1, 1).unwrap().broadcast_add(bv.as_tensor()).unwrap();
-            let dt = Tensor::from_slice(&d, yc.dims(), &dev).unwrap();
-            let grads = (yc.clone() * dt).unwrap().sum_all().unwrap().backward().unwrap();
-            let flat = |t: &Tensor| t.flatten_all().unwrap().to_vec1::<f32>().unwrap();
-            for (what, ours, theirs) in [
-                ("output", y.clone(), flat(&yc)),
-                ("input gradient", dx.clone(), flat(grads.get(xv.as_tensor()).unwrap())),
-                ("weight gradient", g.weight.clone(), flat(grads.get(wv.as_tensor()).unwrap())),
-                ("bias gradient", g.bias.clone(), flat(grads.get(bv.as_tensor()).unwrap())),
-            ] {
-                assert_eq!(ours.len(), theirs.len(), "stride {stride} {what}");
-                for (k, (a, c)) in ours.iter().zip(&theirs).enumerate() {
-                    assert!((a - c).abs() <= 1e-4 * (1.0 + c.abs()), "stride {stride} {what}[{k}]: {a} vs candle {c}");
-                }
-            }
-        }
     }
 }

@@ -24,6 +24,7 @@ use serde::{Deserialize, Serialize};
 
 pub mod conv;
 mod critic;
+mod direct;
 pub mod io;
 pub mod kernel;
 mod layers;

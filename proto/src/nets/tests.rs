@@ -205,14 +205,22 @@ fn weights_survive_safetensors_and_bad_files_are_named() {
     assert!(err.contains("policy.fc0.bias") && err.contains("F64"), "{err}");
 }
 
+/// Two sizes: one too small for the vector kernels' tiles (the scalar path), and one whose
+/// stride-1 layers run on them, with a grid that is not square and channels that do not fill a
+/// tile. Ten images: two parallel chunks, the second partial.
 #[test]
 fn encoder_forward_and_gradients_match_candle_autograd() {
-    let spec = EncoderSpec { channels: 3, height: 15, width: 13, filters: 4, layers: 3, features: 6 };
+    for (h, w, filters) in [(15, 13, 4), (40, 34, 6)] {
+        encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters, layers: 3, features: 6 });
+    }
+}
+
+fn encoder_matches_candle(spec: EncoderSpec) {
+    let (ih, iw) = (spec.height, spec.width);
     let enc = Encoder::init(&spec, &mut rng(3)).unwrap();
-    // More than one parallel chunk of images.
     let b = 10;
-    let x: Vec<f32> = (0..b * 3 * 15 * 13).map(|i| ((i * 37) % 101) as f32 / 101.0).collect();
-    let pass = enc.forward(&x, b);
+    let x: Vec<f32> = (0..b * 3 * ih * iw).map(|i| ((i * 37) % 101) as f32 / 101.0).collect();
+    let pass = enc.forward(x.clone(), b);
     let d = standard_normal(&mut rng(5), b * 6);
     let mut grads = enc.zeros_like();
     enc.backward(&pass, &d, &mut grads);
@@ -220,7 +228,7 @@ fn encoder_forward_and_gradients_match_candle_autograd() {
     let w = enc.weights();
     let (vs, cw) = vars(&w);
     let p = |n: &str| cw[n].clone();
-    let mut h = Tensor::from_slice(&x, (b, 3, 15, 13), &Device::Cpu).unwrap();
+    let mut h = Tensor::from_slice(&x, (b, 3, ih, iw), &Device::Cpu).unwrap();
     for l in 0..spec.layers {
         let stride = if l == 0 { 2 } else { 1 };
         let bias = p(&format!("encoder.conv{l}.bias")).reshape((1, spec.filters, 1, 1)).unwrap();

@@ -1,0 +1,443 @@
+//! Direct 3×3 stride-1 convolution, the encoder's hot loop (issue 30).
+//!
+//! gemm-based convolution either copies every input nine times (im2col) or, one matmul per
+//! kernel tap, reads and writes the whole output nine times over an inner dimension of only 32
+//! channels; both left the image update at under a third of the machine's matmul ceiling.
+//! Here each output tile stays in registers while all taps and input channels are summed into
+//! it (one reduction over `cin × 9`), the way oneDNN's direct convolutions work.
+//!
+//! Pictures are channel planes (PyTorch's `[c, h, w]` per image), and a tile is a run of
+//! consecutive positions on the *wide grid*: output `t = oy · pitch + ox` reads input
+//! `t + ky · pitch + kx`, so every load is a plain vector load; positions whose `ox` is past the
+//! output's width are computed and never stored. The input gradient is the same correlation of
+//! the zero-padded output gradient with the flipped kernel ([`Packed::flipped`]), and the weight
+//! gradient a reduction over the same grid ([`weight_grad`]).
+//!
+//! The vector path needs AVX2 and FMA (every x86-64 CPU since 2013-2015); elsewhere, and for
+//! grids too small for one tile, a scalar loop computes the same sums (in another rounding).
+
+/// One image's channel planes: channel `c`, row `y`, column `x` at `c · plane + y · pitch + x`,
+/// with `rows × cols` valid values per plane.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Grid {
+    pub plane: usize,
+    pub pitch: usize,
+    pub rows: usize,
+    pub cols: usize,
+}
+
+impl Grid {
+    /// A plane of `rows × cols` values, rows back to back.
+    pub fn compact(rows: usize, cols: usize) -> Self {
+        Self { plane: rows * cols, pitch: cols, rows, cols }
+    }
+
+    /// The output of a valid 3×3 correlation over this grid: `(rows - 2, cols - 2)`.
+    pub fn out(&self) -> (usize, usize) {
+        (self.rows - 2, self.cols - 2)
+    }
+
+    /// Wide-grid positions that hold every output: up to the last row's last valid column.
+    pub fn wide_len(&self) -> usize {
+        let (oh, ow) = self.out();
+        (oh - 1) * self.pitch + ow
+    }
+}
+
+/// Output channels of one tile.
+const CO: usize = 2;
+/// Wide-grid positions of one tile: six 8-lane vectors. 12 accumulators, 2 broadcast weights
+/// and one input vector fit AVX2's 16 registers; 4 channels × 3 vectors needs 17 and spilled
+/// (measured: 1.2× slower).
+const LANES: usize = 48;
+
+/// A kernel laid out for the tiles: `[cout rounded up to CO][cin][9]`, zeros past `cout`.
+#[derive(Clone, Debug)]
+pub(crate) struct Packed {
+    data: Vec<f32>,
+    cout: usize,
+    cin: usize,
+}
+
+impl Packed {
+    /// From PyTorch's `[cout, cin, 3, 3]`.
+    pub fn forward(w: &[f32], cout: usize, cin: usize) -> Self {
+        let mut data = vec![0.0; cout.next_multiple_of(CO) * cin * 9];
+        data[..cout * cin * 9].copy_from_slice(&w[..cout * cin * 9]);
+        Self { data, cout, cin }
+    }
+
+    /// The input gradient's kernel: `cin` outputs over `cout` inputs, `W'[i][o][t] = W[o][i][8 − t]`
+    /// (the transpose, flipped in both directions).
+    pub fn flipped(w: &[f32], cout: usize, cin: usize) -> Self {
+        let mut data = vec![0.0; cin.next_multiple_of(CO) * cout * 9];
+        for o in 0..cout {
+            for i in 0..cin {
+                for t in 0..9 {
+                    data[(i * cout + o) * 9 + t] = w[(o * cin + i) * 9 + 8 - t];
+                }
+            }
+        }
+        Self { data, cout: cin, cin: cout }
+    }
+}
+
+/// The valid 3×3 correlation of one image: `x` holds `w.cin` planes laid out as `g`, and
+/// `store(o, oy, ox, values)` is called with runs of consecutive outputs `(oy, ox..)` of one row,
+/// once for every output channel `o` and every `(oy, ox)` of [`Grid::out`].
+pub(crate) fn correlate(x: &[f32], g: Grid, w: &Packed, mut store: impl FnMut(usize, usize, usize, &[f32])) {
+    let (oh, ow) = g.out();
+    assert!(g.pitch >= g.cols && g.plane >= g.rows * g.pitch && x.len() >= (w.cin - 1) * g.plane + g.rows * g.pitch);
+    let t_len = g.wide_len();
+    #[cfg(target_arch = "x86_64")]
+    if t_len >= LANES && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        let mut tile = [[0.0f32; LANES]; CO];
+        // The last tile ends at `t_len`, overlapping the one before: its first lanes were stored.
+        for from in (0..t_len).step_by(LANES) {
+            let t0 = from.min(t_len - LANES);
+            for cb in (0..w.cout).step_by(CO) {
+                // SAFETY: AVX2 and FMA were detected above. The tile reads `x` at plane offsets
+                // `i · plane` (i < cin) plus `t0 + lane + ky · pitch + kx` ≤ wide_len − 1 +
+                // 2 · pitch + 2 = (rows − 1) · pitch + cols − 1, inside the plane (asserted), and
+                // `w.data` at `(cb + j) · cin · 9 + i · 9 + tap`, inside since `data` is padded to
+                // a multiple of CO output channels.
+                unsafe {
+                    avx2::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), &mut tile);
+                }
+                for (j, row) in tile.iter().enumerate().take(w.cout - cb) {
+                    // The tile's lanes, split where the wide grid's rows end.
+                    let mut k = from - t0;
+                    let (mut oy, mut ox) = (from / g.pitch, from % g.pitch);
+                    while k < LANES {
+                        let run = (g.pitch - ox).min(LANES - k);
+                        if ox < ow {
+                            store(cb + j, oy, ox, &row[k..k + run.min(ow - ox)]);
+                        }
+                        (k, oy, ox) = (k + run, oy + 1, 0);
+                    }
+                }
+            }
+        }
+        return;
+    }
+    let mut row = vec![0.0f32; ow];
+    for o in 0..w.cout {
+        let k = &w.data[o * w.cin * 9..(o + 1) * w.cin * 9];
+        for oy in 0..oh {
+            for (ox, out) in row.iter_mut().enumerate() {
+                let mut s = 0.0f32;
+                for i in 0..w.cin {
+                    let base = i * g.plane + oy * g.pitch + ox;
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            s += k[i * 9 + ky * 3 + kx] * x[base + ky * g.pitch + kx];
+                        }
+                    }
+                }
+                *out = s;
+            }
+            store(o, oy, 0, &row);
+        }
+    }
+}
+
+/// `Σ x` in a fixed order that vectorises: eight running sums, added at the end (a plain
+/// `iter().sum()` on floats is one serial chain).
+pub(crate) fn sum(x: &[f32]) -> f32 {
+    let mut acc = [0.0f32; 8];
+    let chunks = x.chunks_exact(8);
+    let tail: f32 = chunks.remainder().iter().sum();
+    for c in chunks {
+        for (a, v) in acc.iter_mut().zip(c) {
+            *a += v;
+        }
+    }
+    acc.iter().sum::<f32>() + tail
+}
+
+/// Weight-gradient sums of a chunk of images, kept per vector lane until [`GradAcc::finish`]
+/// adds the lanes in a fixed order: `[cout][cin][9][8]`.
+#[derive(Default)]
+pub(crate) struct GradAcc {
+    lanes: Vec<f32>,
+    cout: usize,
+    cin: usize,
+}
+
+impl GradAcc {
+    #[cfg(test)]
+    pub fn new(cout: usize, cin: usize) -> Self {
+        Self { lanes: vec![0.0; cout * cin * 9 * 8], cout, cin }
+    }
+
+    /// Zeroed for `cout × cin`, keeping the allocation.
+    pub fn reset(&mut self, cout: usize, cin: usize) {
+        self.lanes.clear();
+        self.lanes.resize(cout * cin * 9 * 8, 0.0);
+        (self.cout, self.cin) = (cout, cin);
+    }
+
+    /// Adds the sums into `dw` (`[cout, cin, 3, 3]`).
+    pub fn finish(&self, dw: &mut [f32]) {
+        for (d, l) in dw[..self.cout * self.cin * 9].iter_mut().zip(self.lanes.chunks_exact(8)) {
+            *d += l.iter().sum::<f32>();
+        }
+    }
+}
+
+/// `acc[o][i][3ky + kx] += Σ dy[o][oy][ox] · x[i][oy + ky][ox + kx]` over the outputs of one
+/// image. `dy` is on `x`'s wide grid — plane `o` at `o · dy_plane`, pitch `g.pitch`, zero in the
+/// columns past the output's width — and each of its planes holds at least
+/// [`Grid::wide_len`] rounded up to 8 values, zeros past `wide_len`.
+pub(crate) fn weight_grad(dy: &[f32], dy_plane: usize, x: &[f32], g: Grid, acc: &mut GradAcc) {
+    let t_len = g.wide_len();
+    let (cout, cin) = (acc.cout, acc.cin);
+    assert!(dy_plane >= t_len.next_multiple_of(8) && dy.len() >= (cout - 1) * dy_plane + t_len.next_multiple_of(8));
+    assert!(g.plane >= g.rows * g.pitch && x.len() >= (cin - 1) * g.plane + g.rows * g.pitch);
+    #[cfg(target_arch = "x86_64")]
+    if cout % 2 == 0 && cin % 2 == 0 && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+    {
+        for o in (0..cout).step_by(2) {
+            for i in (0..cin).step_by(2) {
+                for ky in 0..3 {
+                    // SAFETY: AVX2 and FMA were detected above. `dy` is read at `o · dy_plane +
+                    // [0, wide_len rounded up to 8)` for two planes (asserted inside `dy`); `x` at
+                    // `i · plane + ky · pitch + kx + t` for t < wide_len only (the last vector's
+                    // lanes past it are masked), at most (rows − 1) · pitch + cols − 1 into the
+                    // plane; `acc` at the 2 × 2 × 3 taps of this block.
+                    unsafe {
+                        avx2::weight_grad_block(
+                            dy.as_ptr().add(o * dy_plane),
+                            dy_plane,
+                            x.as_ptr().add(i * g.plane + ky * g.pitch),
+                            g.plane,
+                            t_len,
+                            &mut acc.lanes,
+                            (o, i, ky, cin),
+                        );
+                    }
+                }
+            }
+        }
+        return;
+    }
+    let (oh, ow) = g.out();
+    for o in 0..cout {
+        for i in 0..cin {
+            for t in 0..9 {
+                let (ky, kx) = (t / 3, t % 3);
+                let mut s = 0.0f32;
+                for oy in 0..oh {
+                    for ox in 0..ow {
+                        s += dy[o * dy_plane + oy * g.pitch + ox] * x[i * g.plane + (oy + ky) * g.pitch + ox + kx];
+                    }
+                }
+                acc.lanes[((o * cin + i) * 9 + t) * 8] += s;
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    use super::{CO, LANES};
+
+    const NV: usize = LANES / 8;
+
+    /// `out[j][lane] = Σ_i Σ_tap w[j · cin · 9 + i · 9 + tap] · x[i · plane + lane + off(tap)]`
+    /// for the CO output channels at `w` and the LANES positions at `x`, with
+    /// `off(3ky + kx) = ky · pitch + kx`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn tile(
+        x: *const f32,
+        plane: usize,
+        pitch: usize,
+        cin: usize,
+        w: *const f32,
+        out: &mut [[f32; LANES]; CO],
+    ) {
+        let offs = [0, 1, 2, pitch, pitch + 1, pitch + 2, 2 * pitch, 2 * pitch + 1, 2 * pitch + 2];
+        let ws = cin * 9;
+        let mut acc = [[_mm256_setzero_ps(); NV]; CO];
+        for i in 0..cin {
+            // SAFETY (all pointer arithmetic below): within the bounds `correlate` states.
+            let (xi, wi) = unsafe { (x.add(i * plane), w.add(i * 9)) };
+            for (tap, &off) in offs.iter().enumerate() {
+                let xp = unsafe { xi.add(off) };
+                let mut b = [_mm256_setzero_ps(); CO];
+                for (j, bj) in b.iter_mut().enumerate() {
+                    *bj = unsafe { _mm256_broadcast_ss(&*wi.add(j * ws + tap)) };
+                }
+                for k in 0..NV {
+                    let xv = unsafe { _mm256_loadu_ps(xp.add(8 * k)) };
+                    for (row, &bj) in acc.iter_mut().zip(&b) {
+                        row[k] = _mm256_fmadd_ps(bj, xv, row[k]);
+                    }
+                }
+            }
+        }
+        for (row, a) in out.iter_mut().zip(&acc) {
+            for (k, &v) in a.iter().enumerate() {
+                // SAFETY: `row` holds LANES = 8 · NV floats.
+                unsafe { _mm256_storeu_ps(row.as_mut_ptr().add(8 * k), v) };
+            }
+        }
+    }
+
+    /// Two output channels (`dy`, `dy + dy_plane`) × two input channels (`x`, `x + plane`) ×
+    /// the three taps of one kernel row (`kx` = 0, 1, 2), summed over `t < t_len` into the
+    /// lanes of `acc` at `(o, i, ky)` (`cin` input channels in all).
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn weight_grad_block(
+        dy: *const f32,
+        dy_plane: usize,
+        x: *const f32,
+        plane: usize,
+        t_len: usize,
+        acc: &mut [f32],
+        (o, i, ky, cin): (usize, usize, usize, usize),
+    ) {
+        let mut s = [[[_mm256_setzero_ps(); 3]; 2]; 2];
+        let full = t_len / 8;
+        let rest = t_len - 8 * full;
+        // Lanes below `rest` of the last, partial vector.
+        let mask = _mm256_cmpgt_epi32(_mm256_set1_epi32(rest as i32), _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7));
+        // One 8-position step, its input read whole or (the last vector) masked.
+        macro_rules! step {
+            ($t:expr, $masked:expr) => {{
+                let t = $t;
+                // SAFETY: within the bounds `weight_grad` states.
+                let d = unsafe { [_mm256_loadu_ps(dy.add(t)), _mm256_loadu_ps(dy.add(dy_plane + t))] };
+                for ci in 0..2 {
+                    for kx in 0..3 {
+                        let p = unsafe { x.add(ci * plane + t + kx) };
+                        let xv = if $masked { unsafe { _mm256_maskload_ps(p, mask) } } else { unsafe { _mm256_loadu_ps(p) } };
+                        s[0][ci][kx] = _mm256_fmadd_ps(d[0], xv, s[0][ci][kx]);
+                        s[1][ci][kx] = _mm256_fmadd_ps(d[1], xv, s[1][ci][kx]);
+                    }
+                }
+            }};
+        }
+        for k in 0..full {
+            step!(8 * k, false);
+        }
+        if rest > 0 {
+            step!(8 * full, true);
+        }
+        for (oo, s_o) in s.iter().enumerate() {
+            for (ii, s_oi) in s_o.iter().enumerate() {
+                for (kx, v) in s_oi.iter().enumerate() {
+                    let at = (((o + oo) * cin + i + ii) * 9 + ky * 3 + kx) * 8;
+                    let lanes = &mut acc[at..at + 8];
+                    // SAFETY: `lanes` holds 8 floats.
+                    unsafe {
+                        let sum = _mm256_add_ps(_mm256_loadu_ps(lanes.as_ptr()), *v);
+                        _mm256_storeu_ps(lanes.as_mut_ptr(), sum);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(n: usize, seed: usize) -> Vec<f32> {
+        (0..n).map(|i| (((i * 31 + seed * 17) % 23) as f32 - 11.0) / 13.0).collect()
+    }
+
+    /// The vector path against the plain definition, on a grid with a pitch wider than its
+    /// rows, channel counts that do not fill a tile, and a last tile that overlaps the one before.
+    #[test]
+    fn vector_paths_match_the_definition() {
+        let (cin, cout, rows, cols, pitch) = (6, 6, 11, 13, 15);
+        let g = Grid { plane: rows * pitch + 3, pitch, rows, cols };
+        let x = values(cin * g.plane, 1);
+        let w = values(cout * cin * 9, 2);
+        let (oh, ow) = g.out();
+        let mut y = vec![f32::NAN; cout * oh * ow];
+        correlate(&x, g, &Packed::forward(&w, cout, cin), |o, oy, ox, v| {
+            y[(o * oh + oy) * ow + ox..][..v.len()].copy_from_slice(v);
+        });
+        for o in 0..cout {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let mut s = 0.0f64;
+                    for i in 0..cin {
+                        for t in 0..9 {
+                            s += w[(o * cin + i) * 9 + t] as f64 * x[i * g.plane + (oy + t / 3) * pitch + ox + t % 3] as f64;
+                        }
+                    }
+                    let got = y[(o * oh + oy) * ow + ox];
+                    assert!((got as f64 - s).abs() < 1e-4, "output ({o}, {oy}, {ox}): {got} vs {s}");
+                }
+            }
+        }
+        // The weight gradient: dy on the wide grid, zero past the output's columns and wide_len.
+        let dy_plane = g.wide_len().next_multiple_of(8) + 5;
+        let mut dy = vec![0.0; cout * dy_plane];
+        let d = values(cout * oh * ow, 3);
+        for o in 0..cout {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    dy[o * dy_plane + oy * pitch + ox] = d[(o * oh + oy) * ow + ox];
+                }
+            }
+        }
+        let mut acc = GradAcc::new(cout, cin);
+        weight_grad(&dy, dy_plane, &x, g, &mut acc);
+        let mut dw = vec![0.0; cout * cin * 9];
+        acc.finish(&mut dw);
+        for o in 0..cout {
+            for i in 0..cin {
+                for t in 0..9 {
+                    let mut s = 0.0f64;
+                    for oy in 0..oh {
+                        for ox in 0..ow {
+                            s += d[(o * oh + oy) * ow + ox] as f64 * x[i * g.plane + (oy + t / 3) * pitch + ox + t % 3] as f64;
+                        }
+                    }
+                    let got = dw[(o * cin + i) * 9 + t];
+                    assert!((got as f64 - s).abs() < 1e-3, "dW ({o}, {i}, {t}): {got} vs {s}");
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod speed {
+    use super::*;
+
+    /// `cargo test --release -p proto direct::speed -- --ignored --nocapture`: GFLOP/s of the
+    /// kernels at the encoder's second layer (32 → 32 channels, 31×31 in).
+    #[test]
+    #[ignore]
+    fn kernels_at_the_encoders_sizes() {
+        let (c, h, w, n) = (32, 31, 31, 200);
+        let g = Grid::compact(h, w);
+        let x: Vec<f32> = (0..c * h * w).map(|i| (i % 7) as f32 * 0.1).collect();
+        let wt: Vec<f32> = (0..c * c * 9).map(|i| (i % 5) as f32 * 0.01).collect();
+        let p = Packed::forward(&wt, c, c);
+        let (oh, ow) = g.out();
+        let mut y = vec![0.0; c * oh * ow];
+        let t = std::time::Instant::now();
+        for _ in 0..n {
+            correlate(&x, g, &p, |o, oy, ox, v| y[(o * oh + oy) * ow + ox..][..v.len()].copy_from_slice(v));
+        }
+        let flops = 2.0 * (c * c * 9 * oh * ow) as f64 * n as f64;
+        println!("correlate: {:.1} GFLOP/s", flops / t.elapsed().as_secs_f64() / 1e9);
+        let dy_plane = g.wide_len().next_multiple_of(8);
+        let dy = vec![0.5; c * dy_plane];
+        let mut acc = GradAcc::new(c, c);
+        let t = std::time::Instant::now();
+        for _ in 0..n {
+            weight_grad(&dy, dy_plane, &x, g, &mut acc);
+        }
+        println!("weight_grad: {:.1} GFLOP/s", flops / t.elapsed().as_secs_f64() / 1e9);
+    }
+}
