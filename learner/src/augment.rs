@@ -4,6 +4,7 @@
 
 use proto::nets::EncoderSpec;
 use rand::Rng;
+use rayon::prelude::*;
 
 use crate::rng::Rng64;
 
@@ -11,14 +12,18 @@ use crate::rng::Rng64;
 /// `(dy, dx)` in `[-pad, pad]²` per image, shared by its channels.
 pub fn random_shift(images: &mut [f32], spec: &EncoderSpec, batch: usize, pad: usize, rng: &mut Rng64) {
     let (c, h, w) = (spec.channels, spec.height, spec.width);
-    let mut src = vec![0.0; c * h * w];
-    for img in images.chunks_exact_mut(c * h * w).take(batch) {
-        let dy = rng.random_range(0..=2 * pad) as isize - pad as isize;
-        let dx = rng.random_range(0..=2 * pad) as isize - pad as isize;
+    // The draws in image order, then the images in parallel: the same shifts for any thread count.
+    let shifts: Vec<(isize, isize)> = (0..batch)
+        .map(|_| {
+            let dy = rng.random_range(0..=2 * pad) as isize - pad as isize;
+            (dy, rng.random_range(0..=2 * pad) as isize - pad as isize)
+        })
+        .collect();
+    images.par_chunks_exact_mut(c * h * w).zip(shifts).for_each(|(img, (dy, dx))| {
         if dy == 0 && dx == 0 {
-            continue;
+            return;
         }
-        src.copy_from_slice(img);
+        let src = img.to_vec();
         let clamp = |v: isize, n: usize| v.clamp(0, n as isize - 1) as usize;
         for ch in 0..c {
             let plane = &src[ch * h * w..(ch + 1) * h * w];
@@ -30,7 +35,7 @@ pub fn random_shift(images: &mut [f32], spec: &EncoderSpec, batch: usize, pad: u
                 }
             }
         }
-    }
+    });
 }
 
 #[cfg(test)]

@@ -126,13 +126,13 @@ pub fn is_pixel(v: f32) -> bool {
 pub fn pixels_to_input(spec: &EncoderSpec, obs: &[f32], batch: usize) -> Vec<f32> {
     let (c, hw) = (spec.channels, spec.height * spec.width);
     let mut out = vec![0.0; batch * c * hw];
-    for (img, dst) in obs.chunks_exact(c * hw).take(batch).zip(out.chunks_exact_mut(c * hw)) {
+    out.par_chunks_exact_mut(c * hw).zip(obs.par_chunks_exact(c * hw)).take(batch).for_each(|(dst, img)| {
         for (p, px) in img.chunks_exact(c).enumerate() {
             for (ch, v) in px.iter().enumerate() {
                 dst[ch * hw + p] = v * (1.0 / 255.0);
             }
         }
-    }
+    });
     out
 }
 
@@ -257,12 +257,20 @@ struct GradForms {
 }
 
 impl GradForms {
-    /// Zeroed, for a layer of `cout` channels over `g`.
+    /// For a layer of `cout` channels over `g`. Zeroed when the shape changes; otherwise kept,
+    /// since every image writes the same positions and the ones between (the wide grid's extra
+    /// columns, the padding) stay zero.
     fn reset(&mut self, cout: usize, g: Geo) {
-        self.wplane = Grid::compact(g.h, g.w).wide_len().next_multiple_of(8);
-        self.wpitch = g.w;
-        (self.ppitch, self.pplane) = (g.ow + 4, (g.oh + 4) * (g.ow + 4));
-        for (buf, len) in [(&mut self.wide, cout * self.wplane), (&mut self.padded, cout * self.pplane)] {
+        let wplane = Grid::compact(g.h, g.w).wide_len().next_multiple_of(8);
+        let (ppitch, pplane) = (g.ow + 4, (g.oh + 4) * (g.ow + 4));
+        if (self.wplane, self.wpitch, self.ppitch, self.pplane) == (wplane, g.w, ppitch, pplane)
+            && self.wide.len() == cout * wplane
+            && self.padded.len() == cout * pplane
+        {
+            return;
+        }
+        (self.wplane, self.wpitch, self.ppitch, self.pplane) = (wplane, g.w, ppitch, pplane);
+        for (buf, len) in [(&mut self.wide, cout * wplane), (&mut self.padded, cout * pplane)] {
             buf.clear();
             buf.resize(len, 0.0);
         }
@@ -286,7 +294,8 @@ struct Scratch {
     cols: Vec<f32>,
     /// Activations of one chunk, per layer, when the pass keeps none.
     acts: Vec<Vec<f32>>,
-    forms: [GradForms; 2],
+    /// Per layer, so that each keeps its shape between images.
+    forms: Vec<GradForms>,
     /// Weight-gradient sums of the stride-1 layers.
     accs: Vec<GradAcc>,
     /// The first layer's output gradient, for the chunk's images.
@@ -584,7 +593,7 @@ impl Encoder {
             acc.reset(conv.cout, if conv.stride == 1 { conv.cin } else { 0 });
         }
         let top = geo[layers - 1];
-        s.dy0.clear();
+        // Every value is written below before it is read.
         s.dy0.resize(n * geo[0].img_out, 0.0);
         let act = |l: usize, i: usize| &pass.acts[l][(first + i) * geo[l].img_out..][..geo[l].img_out];
         for i in 0..n {
@@ -593,7 +602,8 @@ impl Encoder {
                 s.dy0[i * top.img_out..][..top.img_out].copy_from_slice(&s.masked);
                 continue;
             }
-            let [cur, below] = &mut s.forms;
+            s.forms.resize_with(layers, GradForms::default);
+            let cur = &mut s.forms[layers - 1];
             cur.reset(self.convs[layers - 1].cout, top);
             let on = top.oh * top.ow;
             for (ch, plane) in s.masked.chunks_exact(on).enumerate() {
@@ -602,10 +612,11 @@ impl Encoder {
                     out[layers - 1].1[ch] += sum(row);
                 }
             }
-            let (mut cur, mut below) = (cur, below);
             for l in (1..layers).rev() {
-                let (g, acc) = (geo[l], &mut accs[l]);
-                weight_grad(&cur.wide, cur.wplane, act(l - 1, i), Grid::compact(g.h, g.w), acc);
+                let (lower, upper) = s.forms.split_at_mut(l);
+                let (cur, below) = (&upper[0], &mut lower[l - 1]);
+                let g = geo[l];
+                weight_grad(&cur.wide, cur.wplane, act(l - 1, i), Grid::compact(g.h, g.w), &mut accs[l]);
                 let k = flipped[l].as_ref().expect("stride 1 past the first layer");
                 let below_act = act(l - 1, i);
                 let gp = cur.padded_grid(g);
@@ -627,7 +638,6 @@ impl Encoder {
                         below.put(ch, y, x, &run);
                         db[ch] += sum(&run);
                     });
-                    std::mem::swap(&mut cur, &mut below);
                 }
             }
         }
