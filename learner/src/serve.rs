@@ -104,6 +104,19 @@ pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions
     Ok(summary)
 }
 
+/// The policy version published after `critic_updates` updates: one per `publish_every`.
+fn version_for(critic_updates: u64, publish_every: u64) -> u64 {
+    critic_updates / publish_every + 1
+}
+
+/// Whether weights are due after a round that brought the count to `critic_updates`, with
+/// `version` the last published (0: none yet). Due once the count reaches the next multiple of
+/// `publish_every`, also when a round of several critic updates (the paper preset does 2)
+/// stepped over it.
+fn publication_due(version: u64, critic_updates: u64, publish_every: u64) -> bool {
+    version == 0 || version_for(critic_updates, publish_every) > version
+}
+
 struct Zenoh {
     run: RunId,
     env: String,
@@ -162,7 +175,7 @@ impl Zenoh {
     }
 
     fn version_for(&self, critic_updates: u64) -> u64 {
-        critic_updates / self.publish_every + 1
+        version_for(critic_updates, self.publish_every)
     }
 
     fn publish(&mut self, sac: &Sac, critic_updates: u64) -> anyhow::Result<()> {
@@ -238,7 +251,7 @@ impl ExperienceSource for Zenoh {
 impl WeightPublisher for Zenoh {
     fn updated(&mut self, sac: &Sac, critic_updates: u64, _step: u64) -> anyhow::Result<()> {
         ::metrics::counter!(tm::LEARNER_UPDATES).absolute(critic_updates);
-        if self.version == 0 || critic_updates % self.publish_every == 0 {
+        if publication_due(self.version, critic_updates, self.publish_every) {
             self.publish(sac, critic_updates)?;
         }
         Ok(())
@@ -246,5 +259,32 @@ impl WeightPublisher for Zenoh {
 
     fn evaluated(&mut self, mean: f64) {
         ::metrics::gauge!(tm::LEARNER_EVAL).set(mean);
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Rounds of 1, 2 and 3 critic updates: one publication per `publish_every` updates either
+    /// way, the first at once.
+    #[test]
+    fn weights_are_published_every_publish_every_updates_whatever_the_round_size() {
+        for round in [1u64, 2, 3] {
+            let (mut version, mut published, mut count) = (0, Vec::new(), 0);
+            while count < 1000 {
+                count += round;
+                if publication_due(version, count, 128) {
+                    version = version_for(count, 128);
+                    published.push(count);
+                }
+            }
+            // The first round, then the first round at or past each multiple of 128.
+            let want: Vec<u64> = std::iter::once(round)
+                .chain((1..=1000 / 128).map(|k| (k * 128).div_ceil(round) * round))
+                .filter(|&c| c <= count)
+                .collect();
+            assert_eq!(published, want, "rounds of {round}");
+        }
     }
 }
