@@ -281,7 +281,7 @@ mod tests {
             }
             // The first round, then the first round at or past each multiple of 128.
             let want: Vec<u64> = std::iter::once(round)
-                .chain((1..=1000 / 128).map(|k| (k * 128).div_ceil(round) * round))
+                .chain((1..=1000u64 / 128).map(|k| (k * 128).div_ceil(round) * round))
                 .filter(|&c| c <= count)
                 .collect();
             assert_eq!(published, want, "rounds of {round}");
