@@ -144,8 +144,9 @@ struct HyperFlags {
     #[arg(long)]
     #[serde(skip_serializing_if = "Option::is_none")]
     steps: Option<u64>,
-    /// Seed of every random stream of the run.
-    #[arg(long)]
+    /// Seed of every random stream of the run, at most 2⁶³ − 1: a run's config.toml holds it,
+    /// and TOML integers are signed 64-bit.
+    #[arg(long, value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
     #[serde(skip_serializing_if = "Option::is_none")]
     seed: Option<u64>,
     /// Hidden layer widths, e.g. 256,256.

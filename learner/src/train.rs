@@ -295,6 +295,13 @@ impl Trainer {
                     }
                 }
                 if cfg.expert_mix > 0.0 {
+                    // A minibatch share of nothing cannot be sampled (it panicked in the sampler).
+                    anyhow::ensure!(
+                        !transitions.is_empty(),
+                        "--expert-mix {}: {} holds no transitions to mix into the minibatches",
+                        cfg.expert_mix,
+                        path.display()
+                    );
                     let mut buf = ReplayBuffer::new(spec.obs_dim, spec.act_dim, transitions.len());
                     for t in &transitions {
                         buf.push(t)?;

@@ -138,6 +138,32 @@ fn bad_flags_and_configs_are_named_in_the_error() {
     assert!(!out.status.success() && err.contains("learning_rate") && err.contains("c.toml"), "{err}");
     let out = Command::new(BIN).args(["train", "--resume", "--out"]).arg(d.join("nothing")).output().unwrap();
     assert!(!out.status.success() && String::from_utf8_lossy(&out.stderr).contains("config.toml"));
+    // A seed past what config.toml can hold is refused by name, not as "u64 value was too large".
+    let out = train(&d.join("seed"), &["--seed", "18446744073709551615"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--seed"), "{err}");
+    ok(train(&d.join("seed-max"), &["--seed", &i64::MAX.to_string(), "--steps", "50"]));
+    // Expert mixing from a dataset with no transitions (one episode of zero steps) is refused
+    // with the dataset's name, where it used to panic in the sampler.
+    let empty = actor::dataset::Dataset {
+        obs_dim: 3,
+        act_dim: 1,
+        episodes: vec![actor::dataset::Episode {
+            observations: vec![0.0; 3],
+            actions: vec![],
+            rewards: vec![],
+            terminations: vec![],
+            truncations: vec![],
+            seed: Some(0),
+        }],
+        env_id: Some("pendulum-v1".into()),
+    };
+    let space = |n: usize, b: f64| proto::BoxSpace::new(vec![-b; n], vec![b; n]).unwrap();
+    let dir = d.join("empty-expert");
+    empty.write_minari(&dir, "pendulum/empty-v0", &space(3, 8.0), &space(1, 2.0), "none").unwrap();
+    let out = train(&d.join("mix"), &["--expert-dataset", dir.to_str().unwrap(), "--expert-mix", "0.5", "--steps", "400"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("holds no transitions") && err.contains("empty-expert"), "{err}");
 }
 
 fn oracle_python() -> PathBuf {
