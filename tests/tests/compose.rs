@@ -2,7 +2,7 @@
 //! (`deploy/build-images.sh`), the learner, the clusterer, 2 actors and Prometheus brought up on
 //! a network of their own that reaches nowhere else, training seen through Prometheus's HTTP API,
 //! an actor killed and brought back by its restart policy, the learner restarted from its volume's
-//! checkpoint, and everything torn down. Starts Docker's daemon when none runs (CI must start
+//! checkpoint, and everything torn down. Starts Docker's daemon when none runs, and stops it at the end (CI must start
 //! what its tests need); `scripts/setup-deps.sh --oracle` installs Debian's `docker.io`.
 
 use std::path::{Path, PathBuf};
@@ -34,10 +34,31 @@ fn engine_answers() -> bool {
     Command::new("docker").arg("info").stdout(Stdio::null()).stderr(Stdio::null()).status().is_ok_and(|s| s.success())
 }
 
-/// Starts `dockerd` when no engine answers; it outlives the test, as a system service would.
-fn ensure_engine(dir: &Path) {
+/// A Docker daemon this test started, stopped when the test ends (passed or not): a test
+/// stops what it started. An engine that was already answering is left alone.
+struct Engine(Option<std::process::Child>);
+
+impl Drop for Engine {
+    fn drop(&mut self) {
+        let Some(child) = self.0.as_mut() else { return };
+        // SIGTERM lets dockerd stop its containerd and remove its pid file; kill only if it hangs.
+        let _ = Command::new("kill").args(["-TERM", &child.id().to_string()]).status();
+        let deadline = std::time::Instant::now() + Duration::from_secs(30);
+        while std::time::Instant::now() < deadline {
+            if child.try_wait().ok().flatten().is_some() {
+                return;
+            }
+            std::thread::sleep(Duration::from_millis(200));
+        }
+        let _ = child.kill();
+        let _ = child.wait();
+    }
+}
+
+/// Starts `dockerd` when no engine answers, for the length of the test.
+fn ensure_engine(dir: &Path) -> Engine {
     if engine_answers() {
-        return;
+        return Engine(None);
     }
     let has_dockerd = Command::new("sh").args(["-c", "command -v dockerd"]).output().is_ok_and(|o| o.status.success());
     assert!(
@@ -46,14 +67,15 @@ fn ensure_engine(dir: &Path) {
     );
     let log = std::fs::File::create(dir.join("dockerd.log")).expect("dockerd log");
     let err = log.try_clone().expect("dockerd log");
-    // Not waited for: the daemon outlives the test, as a system service would.
-    Command::new("dockerd")
+    let child = Command::new("dockerd")
         .stdin(Stdio::null())
         .stdout(log)
         .stderr(err)
         .spawn()
         .unwrap_or_else(|e| panic!("cannot start dockerd: {e}"));
+    let engine = Engine(Some(child));
     assert!(wait_until(Duration::from_secs(60), engine_answers), "dockerd started but did not answer within 60 s");
+    engine
 }
 
 /// `docker compose` (v2) where the plugin exists, else Debian's docker-compose (v1).
@@ -174,7 +196,7 @@ fn dashboard_exprs(v: &serde_json::Value, out: &mut Vec<String>) {
 #[test]
 fn the_compose_cluster_trains_survives_kills_and_restarts_and_leaves_nothing_behind() {
     let dir = scratch("compose");
-    ensure_engine(&dir);
+    let _engine = ensure_engine(&dir);
     let bins = bin("learner").parent().expect("target folder").to_path_buf();
     run(Command::new(repo().join("deploy/build-images.sh")).arg("--bin-dir").arg(&bins));
 
