@@ -47,6 +47,10 @@ enum Command {
         /// Minari dataset id, e.g. mujoco/hopper/expert-v0.
         #[arg(long)]
         dataset_id: String,
+        /// The scripted env's options, as for `train` (e.g. `--env-config observation=image`).
+        /// With `--run` the run's own config.toml fixes them.
+        #[arg(long, value_name = "KEY=VALUE", conflicts_with = "run")]
+        env_config: Vec<actor::env::EnvOption>,
     },
     /// Aggregate runs over seeds: return at budgets, steps/wall to a threshold, curves (PNG).
     Aggregate {
@@ -373,20 +377,31 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
 fn record(
     run: Option<&std::path::Path>,
     scripted: Option<&str>,
+    options: &actor::env::EnvConfig,
     episodes: u32,
     seed: u64,
     out: &std::path::Path,
     id: &str,
 ) -> anyhow::Result<()> {
-    let (env_name, policy, source) = match (run, scripted) {
-        (_, Some(env)) => (env.to_string(), None, "scripted".to_string()),
+    let (env_name, env_config, policy, source) = match (run, scripted) {
+        (_, Some(env)) => (env.to_string(), options.clone(), None, "scripted".to_string()),
         (Some(run), None) => {
-            let (env, policy) = load_run_policy(run)?;
-            (env, Some(policy), run.display().to_string())
+            let (cfg, policy) = load_run_policy(run)?;
+            (cfg.env, cfg.env_config, Some(policy), run.display().to_string())
         }
         (None, None) => anyhow::bail!("pass --run RUN or --scripted ENV"),
     };
-    let mut env = actor::env::make(&env_name)?;
+    // The run's env options (traffic, pictures, frame stacks) make its observations: an env
+    // built without them would feed the policy rows of another size.
+    let mut env = actor::env::make_with(&env_name, &env_config)?;
+    if let (Some(p), Some(run)) = (&policy, run) {
+        let (want, got) = (p.obs_dim(), env.spec().observation.dim());
+        anyhow::ensure!(
+            want == got,
+            "{}: the policy reads {want} observation values, but {env_name} with env_config {env_config:?} gives {got}",
+            run.display()
+        );
+    }
     let (driver, author) = match &policy {
         Some(p) => (actor::eval::Driver::Policy(p), "SAC (selective-sampling learner record)"),
         None => (actor::eval::Driver::Scripted, "scripted expert (selective-sampling learner record)"),
@@ -408,8 +423,8 @@ fn record(
     Ok(())
 }
 
-/// The env and deterministic policy of a run folder, or of a dataset's policy/ folder.
-fn load_run_policy(run: &std::path::Path) -> anyhow::Result<(String, proto::nets::TanhGaussian)> {
+/// The config and deterministic policy of a run folder, or of a dataset's policy/ folder.
+fn load_run_policy(run: &std::path::Path) -> anyhow::Result<(TrainConfig, proto::nets::TanhGaussian)> {
     let cfg_path = run.join("config.toml");
     let text = std::fs::read_to_string(&cfg_path).with_context(|| format!("cannot read {}", cfg_path.display()))?;
     let cfg: TrainConfig = toml::from_str(&text).with_context(|| format!("{} is not a run configuration", cfg_path.display()))?;
@@ -426,7 +441,7 @@ fn load_run_policy(run: &std::path::Path) -> anyhow::Result<(String, proto::nets
     let weights = proto::nets::io::load(&wpath)?;
     let policy =
         proto::nets::TanhGaussian::from_weights(&spec, &weights, true).with_context(|| format!("{}", wpath.display()))?;
-    Ok((cfg.env, policy))
+    Ok((cfg, policy))
 }
 
 fn main() -> anyhow::Result<()> {
@@ -445,8 +460,9 @@ fn main() -> anyhow::Result<()> {
             print!("{}", learner::grid::run(&file)?);
             Ok(())
         }
-        Command::Record { run, scripted, episodes, seed, out, dataset_id } => {
-            record(run.as_deref(), scripted.as_deref(), episodes, seed, &out, &dataset_id)
+        Command::Record { run, scripted, episodes, seed, out, dataset_id, env_config } => {
+            let options = actor::env::EnvConfig::from_options(&env_config).map_err(anyhow::Error::msg)?;
+            record(run.as_deref(), scripted.as_deref(), &options, episodes, seed, &out, &dataset_id)
         }
         Command::Aggregate { out, budgets, thresholds, envs, configs } => {
             let split = |s: &String, what: &str| -> anyhow::Result<(String, String)> {

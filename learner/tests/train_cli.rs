@@ -419,6 +419,68 @@ fn recorded_datasets_load_in_minari_and_d4rl_files_load_here() {
     assert!(!again.status.success() && String::from_utf8_lossy(&again.stderr).contains("already exists"));
 }
 
+/// `record --run` builds the env with the run's own options: a lane-change run with traffic
+/// (a longer observation) used to panic in the policy's matmul. `record --scripted` takes
+/// `--env-config`, so the scripted driver's episodes can be recorded as pictures.
+#[test]
+fn record_uses_the_runs_env_options_and_records_pictures() {
+    let d = tempdir("rec-options");
+    let run = d.join("run");
+    ok(Command::new(BIN)
+        .args(["train", "--env", "lane-change-v0", "--env-config", "traffic=3", "--hidden", "16,16", "--batch-size", "16"])
+        .args(["--learning-starts", "50", "--steps", "120", "--eval-every", "120", "--eval-episodes", "1", "--out"])
+        .arg(&run)
+        .output()
+        .unwrap());
+    let rec = |args: &[&str], out: &Path| {
+        Command::new(BIN).args(["record", "--dataset-id", "x"]).args(args).arg("--out").arg(out).output().unwrap()
+    };
+    ok(rec(&["--episodes", "1", "--run", run.to_str().unwrap()], &d.join("traffic")));
+    let want =
+        actor::env::make_with("lane-change-v0", &actor::env::EnvConfig::from_options(&["traffic=3".parse().unwrap()]).unwrap())
+            .unwrap()
+            .spec()
+            .observation
+            .dim();
+    assert_eq!(actor::dataset::Dataset::load(&d.join("traffic")).unwrap().obs_dim, want);
+    let pictures = d.join("pictures");
+    ok(rec(
+        &[
+            "--episodes",
+            "2",
+            "--scripted",
+            "lane-change-v0",
+            "--env-config",
+            "observation=image",
+            "--env-config",
+            "image_size=16",
+        ],
+        &pictures,
+    ));
+    let data = actor::dataset::Dataset::load(&pictures).unwrap();
+    assert_eq!(data.obs_dim, 16 * 16 * 3);
+    assert!(
+        data.returns().iter().all(|r| *r > 506.0),
+        "the scripted driver reaches the goal (it steers from the env state, not the picture): {:?}",
+        data.returns()
+    );
+    // The same episodes, bit for bit, from the same seeds.
+    ok(rec(
+        &[
+            "--episodes",
+            "2",
+            "--scripted",
+            "lane-change-v0",
+            "--env-config",
+            "observation=image",
+            "--env-config",
+            "image_size=16",
+        ],
+        &d.join("again"),
+    ));
+    assert_eq!(actor::dataset::Dataset::load(&d.join("again")).unwrap().episodes, data.episodes);
+}
+
 #[test]
 fn a_grid_runs_aggregates_and_resumes() {
     let d = tempdir("grid");

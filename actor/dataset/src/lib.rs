@@ -261,7 +261,10 @@ fn space_json(space: &BoxSpace, dtype: &str) -> String {
 /// and the read asked for gigabytes). So arrays in external files are refused; Minari and D4RL
 /// write none.
 fn check_array(d: &hdf5::Dataset, file: &Path, err: impl Fn(String) -> DatasetError) -> Result<(), DatasetError> {
-    const RATIO: u64 = 64;
+    // Pictures compress far better than states: the lane-change camera's episodes, written as
+    // f64 by `learner record`, shrink 75-fold (a cap of 64 refused the project's own dataset).
+    // 1024 still holds a 1 MB file to at most 1 GB of reading, inside the reader's memory cap.
+    const RATIO: u64 = 1024;
     // Every array is read as f64 or bool, and a flag array may be read as f64 after a failed
     // bool read: what it takes in memory is at most 8 bytes a value.
     const READ_SIZE: u64 = 8;
