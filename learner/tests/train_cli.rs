@@ -479,6 +479,36 @@ fn record_uses_the_runs_env_options_and_records_pictures() {
         &d.join("again"),
     ));
     assert_eq!(actor::dataset::Dataset::load(&d.join("again")).unwrap().episodes, data.episodes);
+    // The picture dataset is expert data for a picture run: SACfD, RLPD mixing and a
+    // clustering buffer with an expert part all train from it.
+    for (label, mode) in [
+        ("sacfd", &["--sacfd", "true"][..]),
+        ("mix", &["--expert-mix", "0.5"][..]),
+        ("ss", &["--exploration", "softmax", "--ratio", "112", "--cluster-size", "128", "--cluster-every", "100"][..]),
+    ] {
+        let out = Command::new(BIN)
+            .args(["train", "--env", "lane-change-v0", "--env-config", "observation=image", "--env-config", "image_size=16"])
+            .args([
+                "--hidden",
+                "16,16",
+                "--batch-size",
+                "16",
+                "--learning-starts",
+                "100",
+                "--steps",
+                "250",
+                "--eval-every",
+                "250",
+            ])
+            .args(["--eval-episodes", "1", "--expert-dataset", pictures.to_str().unwrap()])
+            .args(mode)
+            .arg("--out")
+            .arg(d.join(label))
+            .output()
+            .unwrap();
+        ok(out);
+        assert!(d.join(label).join("eval.csv").is_file(), "{label}");
+    }
 }
 
 #[test]
