@@ -385,6 +385,8 @@ fn recorded_datasets_load_in_minari_and_d4rl_files_load_here() {
 
     let err = Dataset::load(&check.join("nan.hdf5")).unwrap_err().to_string();
     assert!(err.contains("nan.hdf5") && err.contains("observations") && err.contains("NaN"), "{err}");
+    let err = Dataset::load(&check.join("badtimeouts.hdf5")).unwrap_err().to_string();
+    assert!(err.contains("badtimeouts.hdf5") && err.contains("timeouts"), "{err}");
     let err = Dataset::load(&check.join("truncated.hdf5")).unwrap_err().to_string();
     assert!(err.contains("truncated.hdf5"), "{err}");
     let err = ours.check_dims(&data, 11, 3).unwrap_err().to_string();

@@ -45,6 +45,13 @@ with h5py.File(os.path.join(out, "nan.hdf5"), "w") as f:
     f["rewards"] = np.concatenate([e.rewards for e in eps])
     f["terminals"] = np.concatenate([e.terminations for e in eps])
     f["timeouts"] = np.concatenate([e.truncations for e in eps])
+# A timeouts field that is there but not flags: an error, not "no timeouts".
+with h5py.File(os.path.join(out, "badtimeouts.hdf5"), "w") as f:
+    f["observations"] = obs
+    f["actions"] = np.concatenate([e.actions for e in eps])
+    f["rewards"] = np.concatenate([e.rewards for e in eps])
+    f["terminals"] = np.concatenate([e.terminations for e in eps])
+    f["timeouts"] = np.array([b"yes"] * len(obs))
 raw = open(os.path.join(src, "data", "main_data.hdf5"), "rb").read()
 open(os.path.join(out, "truncated.hdf5"), "wb").write(raw[: len(raw) // 3])
 print(json.dumps(report))

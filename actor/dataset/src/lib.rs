@@ -402,10 +402,38 @@ fn read_minari(h5: &hdf5::File, file: &Path, names: &[String]) -> Result<Dataset
         .parent()
         .map(|d| d.join("metadata.json"))
         .and_then(|m| std::fs::read_to_string(m).ok())
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t.replace("-Infinity", "null").replace("Infinity", "null")).ok())
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&python_json(&t)).ok())
         .and_then(|v| v.get("env_id").and_then(|e| e.as_str()).map(str::to_string))
         .filter(|s| !s.is_empty());
     Ok(Dataset { obs_dim: obs_dim.unwrap_or(0), act_dim: act_dim.unwrap_or(0), episodes, env_id })
+}
+
+/// Python's `json` output as strict JSON: its bare `Infinity`, `-Infinity` and `NaN` (the
+/// bounds of an unbounded Box) become `null`. Only outside strings: an id or a description that
+/// holds the word keeps it.
+fn python_json(text: &str) -> String {
+    let mut out = String::with_capacity(text.len());
+    let (mut in_string, mut escaped) = (false, false);
+    let mut rest = text;
+    while let Some(c) = rest.chars().next() {
+        if in_string {
+            (escaped, in_string) = match (escaped, c) {
+                (true, _) => (false, true),
+                (false, '\\') => (true, true),
+                (false, '"') => (false, false),
+                _ => (false, true),
+            };
+        } else if c == '"' {
+            in_string = true;
+        } else if let Some(token) = ["-Infinity", "Infinity", "NaN"].into_iter().find(|t| rest.starts_with(t)) {
+            out.push_str("null");
+            rest = &rest[token.len()..];
+            continue;
+        }
+        out.push(c);
+        rest = &rest[c.len_utf8()..];
+    }
+    out
 }
 
 /// D4RL: flat arrays; episodes end at `terminals` or `timeouts`. Without `next_observations`
@@ -416,7 +444,12 @@ fn read_d4rl(h5: &hdf5::File, file: &Path) -> Result<Dataset, DatasetError> {
     let (act, ashape) = read_f64(g, file, "actions", "")?;
     let (rewards, _) = read_f64(g, file, "rewards", "")?;
     let terminals = read_flags(g, file, "terminals", "")?;
-    let timeouts = read_flags(g, file, "timeouts", "").unwrap_or_else(|_| vec![false; rewards.len()]);
+    // Older D4RL files have no `timeouts`: then no episode was cut by a time limit. One that is
+    // there but unreadable is an error, not "never".
+    let timeouts = match g.link_exists("timeouts") {
+        true => read_flags(g, file, "timeouts", "")?,
+        false => vec![false; rewards.len()],
+    };
     let next = read_f64(g, file, "next_observations", "").ok();
     if let Some((_, nshape)) = &next
         && nshape != &oshape
@@ -469,4 +502,19 @@ fn read_d4rl(h5: &hdf5::File, file: &Path) -> Result<Dataset, DatasetError> {
         start = end;
     }
     Ok(Dataset { obs_dim: od, act_dim: ad, episodes, env_id: None })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::python_json;
+
+    #[test]
+    fn python_json_nulls_bare_infinities_and_keeps_strings() {
+        let text = r#"{"env_id": "Infinity-v0", "note": "say \"NaN\" here", "low": [-Infinity, 0.5], "high": [Infinity, NaN]}"#;
+        let v: serde_json::Value = serde_json::from_str(&python_json(text)).unwrap();
+        assert_eq!(v["env_id"], "Infinity-v0");
+        assert_eq!(v["note"], "say \"NaN\" here");
+        assert_eq!(v["low"], serde_json::json!([null, 0.5]));
+        assert_eq!(v["high"], serde_json::json!([null, null]));
+    }
 }
