@@ -445,20 +445,11 @@ fn record_uses_the_runs_env_options_and_records_pictures() {
             .observation
             .dim();
     assert_eq!(actor::dataset::Dataset::load(&d.join("traffic")).unwrap().obs_dim, want);
+    // The scripted driver's episodes as 16×16 pictures, twice from the same seeds.
+    let scripted = "--episodes 2 --scripted lane-change-v0 --env-config observation=image --env-config image_size=16";
+    let scripted: Vec<&str> = scripted.split_whitespace().collect();
     let pictures = d.join("pictures");
-    ok(rec(
-        &[
-            "--episodes",
-            "2",
-            "--scripted",
-            "lane-change-v0",
-            "--env-config",
-            "observation=image",
-            "--env-config",
-            "image_size=16",
-        ],
-        &pictures,
-    ));
+    ok(rec(&scripted, &pictures));
     let data = actor::dataset::Dataset::load(&pictures).unwrap();
     assert_eq!(data.obs_dim, 16 * 16 * 3);
     assert!(
@@ -466,21 +457,8 @@ fn record_uses_the_runs_env_options_and_records_pictures() {
         "the scripted driver reaches the goal (it steers from the env state, not the picture): {:?}",
         data.returns()
     );
-    // The same episodes, bit for bit, from the same seeds.
-    ok(rec(
-        &[
-            "--episodes",
-            "2",
-            "--scripted",
-            "lane-change-v0",
-            "--env-config",
-            "observation=image",
-            "--env-config",
-            "image_size=16",
-        ],
-        &d.join("again"),
-    ));
-    assert_eq!(actor::dataset::Dataset::load(&d.join("again")).unwrap().episodes, data.episodes);
+    ok(rec(&scripted, &d.join("again")));
+    assert_eq!(actor::dataset::Dataset::load(&d.join("again")).unwrap().episodes, data.episodes, "bit for bit");
     // The picture dataset is expert data for a picture run: SACfD, RLPD mixing and a
     // clustering buffer with an expert part all train from it.
     for (label, mode) in [
@@ -488,20 +466,11 @@ fn record_uses_the_runs_env_options_and_records_pictures() {
         ("mix", &["--expert-mix", "0.5"][..]),
         ("ss", &["--exploration", "softmax", "--ratio", "112", "--cluster-size", "128", "--cluster-every", "100"][..]),
     ] {
+        let small =
+            "--env-config image_size=16 --hidden 16,16 --batch-size 16 --learning-starts 100 --steps 250 --eval-every 250";
         let out = Command::new(BIN)
-            .args(["train", "--env", "lane-change-v0", "--env-config", "observation=image", "--env-config", "image_size=16"])
-            .args([
-                "--hidden",
-                "16,16",
-                "--batch-size",
-                "16",
-                "--learning-starts",
-                "100",
-                "--steps",
-                "250",
-                "--eval-every",
-                "250",
-            ])
+            .args(["train", "--env", "lane-change-v0", "--env-config", "observation=image"])
+            .args(small.split_whitespace())
             .args(["--eval-episodes", "1", "--expert-dataset", pictures.to_str().unwrap()])
             .args(mode)
             .arg("--out")
