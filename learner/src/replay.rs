@@ -84,8 +84,8 @@ impl Rows {
 pub enum ReplayError {
     #[error("transition has obs {obs}/next_obs {next}/action {act} values, buffer holds {want_obs}/{want_obs}/{want_act}")]
     Shape { obs: usize, next: usize, act: usize, want_obs: usize, want_act: usize },
-    #[error("transition holds a non-finite value")]
-    NotFinite,
+    #[error("transition's {field}[{index}] is {value}, not a finite number")]
+    NotFinite { field: &'static str, index: usize, value: f32 },
     #[error("a picture observation holds a value that is not a whole number in 0–255")]
     NotPicture,
 }
@@ -146,9 +146,16 @@ impl ReplayBuffer {
                 want_act: self.act_dim,
             });
         }
-        let finite = t.obs.iter().chain(&t.next_obs).chain(&t.action).all(|v| v.is_finite()) && t.reward.is_finite();
-        if !finite {
-            return Err(ReplayError::NotFinite);
+        let fields = [
+            ("obs", &t.obs[..]),
+            ("next_obs", &t.next_obs[..]),
+            ("action", &t.action[..]),
+            ("reward", std::slice::from_ref(&t.reward)),
+        ];
+        for (field, values) in fields {
+            if let Some((index, &value)) = values.iter().enumerate().find(|(_, v)| !v.is_finite()) {
+                return Err(ReplayError::NotFinite { field, index, value });
+            }
         }
         if !self.obs.fits(&t.obs) || !self.next_obs.fits(&t.next_obs) {
             return Err(ReplayError::NotPicture);
@@ -338,7 +345,9 @@ mod tests {
         assert!(matches!(b.push(&bad), Err(ReplayError::Shape { .. })));
         let mut bad = t(1.0);
         bad.reward = f32::NAN;
-        assert!(matches!(b.push(&bad), Err(ReplayError::NotFinite)));
+        let err = b.push(&bad).unwrap_err();
+        assert!(matches!(err, ReplayError::NotFinite { field: "reward", index: 0, .. }), "{err}");
+        assert!(err.to_string().contains("reward[0] is NaN"), "{err}");
         assert!(b.is_empty());
     }
 

@@ -707,7 +707,7 @@ impl Trainer {
                 if self.step == self.cfg.steps {
                     break;
                 }
-                self.replay.push(transition)?;
+                self.replay.push(transition).with_context(|| format!("{} at env step {}", self.cfg.env, self.step + 1))?;
                 self.step += 1;
                 if self.step > self.cfg.learning_starts && self.step % self.cfg.update_every == 0 {
                     self.update_round()?;

@@ -127,6 +127,13 @@ mod tests {
         EnvConfig::from_options(&options).unwrap()
     }
 
+    /// A bad count names the env it was given for, not "frame_stack".
+    #[test]
+    fn a_bad_frame_stack_names_the_env() {
+        let err = make_with("lane-change-v0", &config(&["observation=image", "frame_stack=two"])).err().unwrap().to_string();
+        assert!(err.starts_with("lane-change-v0: --env-config frame_stack: 'two'"), "{err}");
+    }
+
     /// Slot j of the stack at step t is the plain env's picture at t − (K − 1 − j), the first
     /// picture standing in before the episode began; a snapshot carries the stack.
     #[test]

@@ -220,7 +220,7 @@ pub fn make_with(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvErro
     let (stack, config) = config.without("frame_stack");
     if let Some(k) = stack {
         let k = k.parse::<usize>().map_err(|e| EnvError::Option {
-            env: "frame_stack",
+            env: known,
             key: "frame_stack".into(),
             message: format!("'{k}': {e}"),
         })?;
