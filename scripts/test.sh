@@ -10,6 +10,8 @@ cd "$root"
 scripts/setup-deps.sh --oracle
 # Formatting first: it takes a second, and rustfmt.toml is the house style.
 cargo fmt --all -- --check || { echo "cargo fmt --all would reformat the files above" >&2; exit 1; }
+# The build the training command shares (scripts/build.sh), then the tests on it.
+scripts/build.sh
 log=$(mktemp)
 set +e
 cargo test --workspace --release --locked --no-fail-fast "$@" 2>&1 | tee "$log"

@@ -6,7 +6,8 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 scripts/setup-deps.sh
-cargo build --release --locked -q -p learner
+echo "train.sh: building (the suite's build, shared with scripts/test.sh: scripts/build.sh)"
+scripts/build.sh
 args=("$@")
 [[ " ${args[*]} " == *" --env "* ]] || args=(--env hopper-v3 "${args[@]}")
 [[ " ${args[*]} " == *" --out "* ]] || args+=(--out "runs/$(date +%Y%m%d-%H%M%S)")

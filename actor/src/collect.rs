@@ -80,10 +80,6 @@ impl Collector {
         &self.obs
     }
 
-    pub fn episodes(&self) -> u64 {
-        self.episodes
-    }
-
     /// Applies `action`, returns the transition and, at an episode end, the episode's return
     /// (the env is then already reset for the next one).
     pub fn step(&mut self, action: &[f32]) -> Result<(Transition, Option<EpisodeEnd>), EnvError> {

@@ -67,10 +67,6 @@ impl Explorer {
         Self { cfg, explore_rng, select_rng }
     }
 
-    pub fn config(&self) -> &SelectConfig {
-        &self.cfg
-    }
-
     /// The streams' states, `(explore, select)`, for a checkpoint.
     pub fn streams(&self) -> (&Rng64, &Rng64) {
         (&self.explore_rng, &self.select_rng)

@@ -54,52 +54,15 @@ impl ReturnCorrelation {
         if self.done.len() < 30 {
             return None;
         }
-        let x = ranks(self.done.iter().map(|p| p.0 as f64));
-        let y = ranks(self.done.iter().map(|p| p.1));
-        pearson(&x, &y)
+        let x: Vec<f64> = self.done.iter().map(|p| p.0 as f64).collect();
+        let y: Vec<f64> = self.done.iter().map(|p| p.1).collect();
+        proto::stats::spearman(&x, &y)
     }
-}
-
-/// Ranks from 1, ties sharing their mean rank (as scipy's `rankdata`).
-fn ranks(values: impl Iterator<Item = f64>) -> Vec<f64> {
-    let v: Vec<f64> = values.collect();
-    let mut order: Vec<usize> = (0..v.len()).collect();
-    order.sort_by(|&a, &b| v[a].total_cmp(&v[b]));
-    let mut r = vec![0.0; v.len()];
-    let mut i = 0;
-    while i < order.len() {
-        let mut j = i;
-        while j + 1 < order.len() && v[order[j + 1]] == v[order[i]] {
-            j += 1;
-        }
-        let mean = (i + j) as f64 / 2.0 + 1.0;
-        order[i..=j].iter().for_each(|&k| r[k] = mean);
-        i = j + 1;
-    }
-    r
-}
-
-/// `None` when either side is constant: no ranking, no correlation.
-fn pearson(x: &[f64], y: &[f64]) -> Option<f64> {
-    let n = x.len() as f64;
-    let (mx, my) = (x.iter().sum::<f64>() / n, y.iter().sum::<f64>() / n);
-    let (mut sxy, mut sxx, mut syy) = (0.0, 0.0, 0.0);
-    for (a, b) in x.iter().zip(y) {
-        sxy += (a - mx) * (b - my);
-        sxx += (a - mx).powi(2);
-        syy += (b - my).powi(2);
-    }
-    (sxx > 0.0 && syy > 0.0).then(|| sxy / (sxx * syy).sqrt())
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn ranks_share_ties_like_scipy() {
-        assert_eq!(ranks([3.0, 1.0, 3.0, 2.0].into_iter()), vec![3.5, 1.0, 3.5, 2.0]);
-    }
 
     #[test]
     fn values_that_predict_the_return_score_high_and_noise_scores_near_zero() {

@@ -37,7 +37,7 @@ struct ServeArgs {
     seed: u64,
     /// Join this run (32 hex digits); default: the first learner that answers.
     #[arg(long)]
-    run_id: Option<String>,
+    run_id: Option<proto::wire::RunId>,
     /// Transitions per batch sent to the learner.
     #[arg(long, default_value_t = 32)]
     batch: usize,
@@ -54,7 +54,7 @@ struct ServeArgs {
     #[arg(long, default_value_t = 10.0)]
     model_timeout: f64,
     #[command(flatten)]
-    select: actor::select::SelectArgs,
+    select: actor::select::SelectConfig,
     /// Serve Prometheus metrics on this address, e.g. 0.0.0.0:9101.
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,
@@ -82,10 +82,6 @@ impl EnvConfigArg {
     }
 }
 
-fn parse_run_id(s: &str) -> anyhow::Result<proto::wire::RunId> {
-    s.parse().map_err(|e| anyhow::anyhow!("--run-id: {e}"))
-}
-
 fn serve(a: ServeArgs) -> anyhow::Result<()> {
     let env = a.env.ok_or_else(|| anyhow::anyhow!("--env is required"))?;
     anyhow::ensure!(!a.connect.is_empty(), "--connect ENDPOINT is required (e.g. tcp/127.0.0.1:7447)");
@@ -104,18 +100,17 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
         envs: a.envs,
         id: a.id.unwrap_or_else(|| rand::random::<u32>() % 1_000_000),
         seed: a.seed,
-        run: a.run_id.as_deref().map(parse_run_id).transpose()?,
+        run: a.run_id,
         batch: a.batch,
         window: a.window,
         ack_timeout: finite(a.ack_timeout, "--ack-timeout")?,
         model_timeout: finite(a.model_timeout, "--model-timeout")?,
-        select: a.select.over(actor::select::SelectConfig::default()),
+        select: a.select,
         metrics: a.metrics,
         max_steps: a.max_steps,
         stats_out: a.stats_out,
     };
-    anyhow::ensure!(opts.select.candidates > 0 && opts.select.groups > 0, "--candidates and --groups must be at least 1");
-    anyhow::ensure!(opts.select.temperature > 0.0, "--temperature must be positive");
+    opts.select.check().map_err(anyhow::Error::msg)?;
     anyhow::ensure!(
         opts.select.proposals == 0 || opts.select.mode.uses_clusters(),
         "--proposals adds expert actions for the cluster values to choose among: it needs --exploration softmax or argmax-group"

@@ -69,10 +69,6 @@ impl Rollout {
         &self.explorer
     }
 
-    pub fn explorer_mut(&mut self) -> &mut Explorer {
-        &mut self.explorer
-    }
-
     /// The envs' current observations, row after row.
     pub fn observations(&self) -> Vec<f32> {
         self.collectors.iter().flat_map(|c| c.obs().iter().copied()).collect()

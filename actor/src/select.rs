@@ -43,30 +43,40 @@ pub enum Uninformed {
     Policy,
 }
 
-#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize)]
+/// How an action is chosen among candidates. One home for each setting: the field is the
+/// `actor` flag and the learner's flag and TOML key of the same name (`mode` is `exploration`),
+/// and its `default_value_t` is the default everywhere ([`SelectConfig::default`] reads them).
+#[derive(Clone, Copy, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(default)]
 pub struct SelectConfig {
+    /// Action choice after learning starts: sac, softmax (the paper), argmax-group (the authors'
+    /// code) or argmax-q (critic-scored ablation; the learner only, it holds the critic).
+    #[arg(long = "exploration", id = "exploration", value_enum, default_value_t = Exploration::Sac)]
+    #[serde(rename = "exploration")]
     pub mode: Exploration,
-    /// Candidates drawn from the policy per step (authors' code: 30).
+    /// Candidate actions drawn from the policy per step (m; the authors' code: 30).
+    #[arg(long, default_value_t = 30)]
     pub candidates: usize,
-    /// K-means groups over the candidates (authors' code: 3).
+    /// K-means groups over the candidates (k_a; the authors' code: 3).
+    #[arg(long, default_value_t = 3)]
     pub groups: usize,
+    /// Softmax temperature τ over standardised group values.
+    #[arg(long, default_value_t = 1.0)]
     pub temperature: f32,
+    /// When all candidates fall into one cluster: uniform (a uniform group, as Eq. 10) or policy
+    /// (the plain policy sample).
+    #[arg(long, value_enum, default_value_t = Uninformed::Uniform)]
     pub uninformed: Uninformed,
-    /// Expert actions added to the candidates: those of the cluster model's expert members
-    /// nearest the state ([`ClusterModel::propose`]). 0 keeps the paper's candidates.
+    /// Expert actions added to the candidates each step: those of the cluster model's expert
+    /// members nearest the state ([`ClusterModel::propose`]; 0: the paper's candidates only;
+    /// needs an expert part in the ratio).
+    #[arg(long, default_value_t = 0)]
     pub proposals: usize,
 }
 
 impl Default for SelectConfig {
     fn default() -> Self {
-        Self {
-            mode: Exploration::Sac,
-            candidates: 30,
-            groups: 3,
-            temperature: 1.0,
-            uninformed: Uninformed::Uniform,
-            proposals: 0,
-        }
+        proto::settings::defaults()
     }
 }
 
@@ -75,52 +85,27 @@ impl SelectConfig {
     pub fn needs_model(&self) -> bool {
         self.mode.uses_clusters() || (self.mode == Exploration::ArgmaxQ && self.proposals > 0)
     }
-}
 
-/// The selection flags, shared by `actor` and `learner train` (each unset flag keeps the value
-/// underneath: the defaults for an actor, the config file and preset for the learner).
-#[derive(Clone, Debug, Default, clap::Args, Serialize)]
-pub struct SelectArgs {
-    /// Action choice after learning starts: sac, softmax (the paper), argmax-group (the authors'
-    /// code) or argmax-q (critic-scored ablation; the learner only, it holds the critic).
-    #[arg(long, value_enum)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub exploration: Option<Exploration>,
-    /// Candidate actions per step (m).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub candidates: Option<usize>,
-    /// K-means groups over the candidates (k_a).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub groups: Option<usize>,
-    /// Softmax temperature over standardised group values.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub temperature: Option<f32>,
-    /// When all candidates fall into one cluster: uniform (a uniform group, as Eq. 10) or policy
-    /// (the plain policy sample).
-    #[arg(long, value_enum)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub uninformed: Option<Uninformed>,
-    /// Expert actions added to the candidates each step: what the expert members of the
-    /// clustering buffer nearest the state did (0: none; needs an expert part in the ratio).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    pub proposals: Option<usize>,
-}
-
-impl SelectArgs {
-    /// `base` with the flags that were given.
-    pub fn over(&self, base: SelectConfig) -> SelectConfig {
-        SelectConfig {
-            mode: self.exploration.unwrap_or(base.mode),
-            candidates: self.candidates.unwrap_or(base.candidates),
-            groups: self.groups.unwrap_or(base.groups),
-            temperature: self.temperature.unwrap_or(base.temperature),
-            uninformed: self.uninformed.unwrap_or(base.uninformed),
-            proposals: self.proposals.unwrap_or(base.proposals),
+    /// Every check of these settings, for the actor and the learner alike; the message names
+    /// the setting (flag and TOML key alike).
+    pub fn check(&self) -> Result<(), String> {
+        if self.mode == Exploration::Sac {
+            if self.proposals > 0 {
+                return Err("proposals are candidates for a guided exploration to choose among; plain SAC \
+                            (exploration = sac) has none"
+                    .into());
+            }
+            return Ok(());
         }
+        for (name, v) in [("candidates", self.candidates), ("groups", self.groups)] {
+            if v == 0 {
+                return Err(format!("{name} must be at least 1"));
+            }
+        }
+        if !(self.temperature > 0.0 && self.temperature.is_finite()) {
+            return Err(format!("temperature must be positive, got {}", self.temperature));
+        }
+        Ok(())
     }
 }
 
@@ -186,8 +171,7 @@ pub fn group_probabilities(values: &[f64], temperature: f32) -> Vec<f32> {
     if tied_with_best(values).into_iter().all(|t| t) {
         return vec![1.0 / n as f32; values.len()];
     }
-    let mean = values.iter().sum::<f64>() / n;
-    let std = (values.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / n).sqrt();
+    let (mean, std) = proto::stats::mean_std(values);
     let logits: Vec<f64> = values.iter().map(|v| (v - mean) / std / temperature as f64).collect();
     let max = logits.iter().copied().fold(f64::NEG_INFINITY, f64::max);
     let e: Vec<f64> = logits.iter().map(|l| (l - max).exp()).collect();
@@ -203,9 +187,7 @@ fn argmax_probabilities(values: &[f64]) -> Vec<f32> {
 }
 
 fn std_dev(v: &[f32]) -> f32 {
-    let n = v.len().max(1) as f64;
-    let mean = v.iter().map(|&x| x as f64).sum::<f64>() / n;
-    (v.iter().map(|&x| (x as f64 - mean).powi(2)).sum::<f64>() / n).sqrt() as f32
+    proto::stats::std(&v.iter().map(|&x| x as f64).collect::<Vec<_>>()) as f32
 }
 
 fn draw(probs: &[f32], rng: &mut impl Rng) -> usize {

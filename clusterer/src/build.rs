@@ -1,6 +1,7 @@
 //! A cluster rebuild (paper §3.2, Algorithm 1): draw the clustering buffer, pick `N_c` from the
 //! dendrogram, run K-means with `k = N_c`, and value each cluster by its members' mean η.
 
+use std::num::NonZeroU64;
 use std::time::Instant;
 
 use proto::cluster::kmeans::kmeans;
@@ -50,46 +51,55 @@ impl Pool for Rows {
     }
 }
 
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// The clustering buffer and its rebuilds. One home for each setting: the field is the
+/// `clusterer` flag and the learner's flag and TOML key of the same name (`size` is
+/// `cluster_size`, `count` is `cluster_count`, `every` is `cluster_every`), and its
+/// `default_value_t` is the default everywhere, the paper's MuJoCo buffer.
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(default)]
 pub struct ClusterConfig {
+    /// Env steps between cluster rebuilds (global steps, over all actors, for the clusterer).
+    #[arg(long = "cluster-every", id = "cluster_every", default_value_t = NonZeroU64::new(1000).expect("positive"))]
+    #[serde(rename = "cluster_every")]
+    pub every: NonZeroU64,
     /// Members of the clustering buffer (paper: 4096 MuJoCo, 2048 LGSVL).
+    #[arg(long = "cluster-size", id = "cluster_size", default_value_t = 4096)]
+    #[serde(rename = "cluster_size")]
     pub size: usize,
+    /// on:off:expert mix of the clustering buffer, e.g. 112, 211, 110.
+    #[arg(long, default_value_t = Ratio { on: 1, off: 1, expert: 2 })]
     pub ratio: Ratio,
     /// The on-policy part is drawn from this many latest transitions (paper: 2048 MuJoCo).
+    #[arg(long, default_value_t = 2048)]
     pub on_policy_degree: usize,
+    #[arg(long, value_enum, default_value_t = Linkage::Ward)]
     pub linkage: Linkage,
+    /// largest-gap:MIN:MAX, threshold:HEIGHT or fixed:N.
+    #[arg(long = "cluster-count", id = "cluster_count", default_value_t = ClusterCount::default())]
+    #[serde(rename = "cluster_count")]
     pub count: ClusterCount,
-    /// Z-score every dimension over the buffer before clustering.
+    /// Z-score every dimension over the buffer before clustering (true/false).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub standardize: bool,
+    /// K-means iterations of a rebuild (not a flag: the paper's 100).
+    #[arg(skip = 100usize)]
+    #[serde(skip)]
     pub kmeans_iters: usize,
-    /// The action block's share of the distance, for clustering and classifying alike (none:
-    /// its natural share, `act_dim / dim` after z-scoring).
-    #[serde(default)]
+    /// The action block's share of the clustering distance, in (0, 1) (e.g. 0.5), for clustering
+    /// and classifying alike; unset: its natural share, `act_dim / dim` after z-scoring.
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub action_weight: Option<ActionWeight>,
-    #[serde(default)]
+    /// A candidate's value: cluster (its cluster's mean η, the paper), knn:K (the mean η of
+    /// its K nearest clustering-buffer members) or expert-knn:K (minus its mean distance to the
+    /// K nearest expert members).
+    #[arg(long, default_value_t = Valuation::Cluster)]
     pub valuation: Valuation,
 }
 
-/// Env steps between cluster rebuilds (the paper's MuJoCo setting), for the learner's
-/// synchronous loop and the clusterer service alike.
-pub const DEFAULT_CLUSTER_EVERY: u64 = 1000;
-
-/// The paper's MuJoCo buffer; every default of the learner's config and the clusterer's flags
-/// comes from here.
 impl Default for ClusterConfig {
     fn default() -> Self {
-        Self {
-            size: 4096,
-            ratio: Ratio { on: 1, off: 1, expert: 2 },
-            on_policy_degree: 2048,
-            linkage: Linkage::Ward,
-            count: ClusterCount::default(),
-            standardize: true,
-            kmeans_iters: 100,
-            action_weight: None,
-            valuation: Valuation::Cluster,
-        }
+        proto::settings::defaults()
     }
 }
 
@@ -194,8 +204,7 @@ fn own_score_std(nb: &Neighbours, points: &[f32], sources: &[Source], obs_dim: u
     let own: Vec<&[f32]> =
         points.chunks_exact(dim).zip(sources).filter(|(_, s)| **s != Source::Expert).map(|(p, _)| p).take(256).collect();
     let v: Vec<f64> = own.iter().flat_map(|p| nb.values(p, obs_dim, dim)).map(f64::from).collect();
-    let mean = v.iter().sum::<f64>() / v.len().max(1) as f64;
-    (v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / v.len().max(1) as f64).sqrt() as f32
+    proto::stats::std(&v) as f32
 }
 
 /// Replaces each member's picture by `enc`'s features of it (rows `[features | action]`): a
@@ -276,7 +285,7 @@ pub fn build(
         count[c] += 1;
     }
     // An empty cluster has no evidence either way: it gets the buffer's mean value.
-    let overall = eta.iter().map(|&v| v as f64).sum::<f64>() / n.max(1) as f64;
+    let (overall, overall_std) = proto::stats::mean_std(&eta.iter().map(|&v| v as f64).collect::<Vec<_>>());
     let values: Vec<f32> =
         sum.iter().zip(&count).map(|(s, &c)| if c > 0 { (s / c as f64) as f32 } else { overall as f32 }).collect();
     let mut order: Vec<usize> = (0..kc).collect();
@@ -291,7 +300,7 @@ pub fn build(
     }
     let expert_fraction_top5 = if in_top > 0 { expert as f32 / in_top as f32 } else { 0.0 };
     let proposals = expert_proposals(members, &points, obs_dim);
-    let mut eta_std = (eta.iter().map(|&v| (v as f64 - overall).powi(2)).sum::<f64>() / n.max(1) as f64).sqrt() as f32;
+    let mut eta_std = overall_std as f32;
     let neighbours = match cfg.valuation {
         Valuation::Cluster => None,
         Valuation::Knn(k) => Some(Neighbours { k: k.min(n), points, eta: eta.to_vec(), score: Score::MeanEta }),
@@ -332,7 +341,58 @@ pub fn build(
 #[cfg(test)]
 mod tests {
     use super::*;
+    use clap::Parser;
     use rand::SeedableRng;
+
+    #[derive(Parser)]
+    struct Cli {
+        #[command(flatten)]
+        cluster: ClusterConfig,
+    }
+
+    #[test]
+    fn defaults_are_the_papers_buffer_and_flags_parse_into_typed_values() {
+        let d = ClusterConfig::default();
+        assert_eq!((d.size, d.on_policy_degree, d.every.get(), d.kmeans_iters), (4096, 2048, 1000, 100));
+        assert_eq!(
+            (d.ratio, d.linkage, d.count, d.standardize),
+            ("112".parse().unwrap(), Linkage::Ward, ClusterCount::default(), true)
+        );
+        let cli = Cli::try_parse_from(["x", "--ratio", "211", "--cluster-count", "fixed:7", "--valuation", "knn:5"]).unwrap();
+        assert_eq!(cli.cluster.ratio, "211".parse().unwrap());
+        assert_eq!(cli.cluster.count, ClusterCount::Fixed { n: 7 });
+        assert_eq!(cli.cluster.valuation, Valuation::Knn(5));
+        assert_eq!(cli.cluster.size, d.size);
+    }
+
+    #[test]
+    fn bad_flag_values_are_refused_with_the_flag_named() {
+        for (flag, value) in [
+            ("--cluster-every", "0"),
+            ("--ratio", "000"),
+            ("--ratio", "1x2"),
+            ("--cluster-count", "fixed:"),
+            ("--action-weight", "1.5"),
+            ("--valuation", "knn:x"),
+        ] {
+            let err = Cli::try_parse_from(["x", flag, value]).err().unwrap_or_else(|| panic!("{flag} {value} was accepted"));
+            assert!(err.to_string().contains(flag), "{flag} {value}: {err}");
+        }
+    }
+
+    /// The TOML keys are the flags' names, so a learner's config file and a clusterer's
+    /// command line say the same thing the same way.
+    #[test]
+    fn the_settings_serialise_under_their_flag_names_and_read_back() {
+        let cli = Cli::try_parse_from(["x", "--ratio", "1:1:2", "--cluster-every", "500", "--standardize", "false"]).unwrap();
+        let table = toml::Table::try_from(&cli.cluster).unwrap();
+        assert_eq!(table.get("ratio").and_then(|v| v.as_str()), Some("112"));
+        assert_eq!(table.get("cluster_every").and_then(|v| v.as_integer()), Some(500));
+        assert_eq!(table.get("standardize").and_then(|v| v.as_bool()), Some(false));
+        assert!(table.contains_key("cluster_size") && table.contains_key("cluster_count") && !table.contains_key("kmeans_iters"));
+        let back: ClusterConfig = table.try_into().unwrap();
+        assert_eq!(back, cli.cluster);
+    }
 
     struct VecPool(Vec<(Vec<f32>, f32)>);
     impl Pool for VecPool {

@@ -4,7 +4,6 @@ use std::time::Instant;
 use anyhow::Context;
 use clap::{Parser, Subcommand};
 use clusterer::build::ClusterConfig;
-use clusterer::flags::ClusterArgs;
 use clusterer::linkage::{ClusterCount, Linkage, cluster_count, merge_heights};
 use proto::cluster::kmeans::kmeans;
 use rand::SeedableRng;
@@ -30,9 +29,9 @@ struct ServeArgs {
     zenoh_config: Option<PathBuf>,
     /// Join this run (32 hex digits); default: the first learner that answers.
     #[arg(long)]
-    run_id: Option<String>,
+    run_id: Option<proto::wire::RunId>,
     #[command(flatten)]
-    cluster: ClusterArgs,
+    cluster: ClusterConfig,
     /// Newest transitions kept for drawing the buffer.
     #[arg(long, default_value_t = 200_000)]
     capacity: usize,
@@ -49,16 +48,11 @@ struct ServeArgs {
 fn serve(a: ServeArgs) -> anyhow::Result<()> {
     anyhow::ensure!(!a.connect.is_empty(), "--connect ENDPOINT is required (e.g. tcp/127.0.0.1:7447)");
     anyhow::ensure!(a.capacity > 0, "--capacity must be at least 1");
-    let run = match &a.run_id {
-        Some(s) => Some(s.parse::<proto::wire::RunId>().map_err(|e| anyhow::anyhow!("--run-id: {e}"))?),
-        None => None,
-    };
     let opts = clusterer::service::ClustererOptions {
         link: proto::bus::Link::Connect(a.connect),
         zenoh_config: a.zenoh_config,
-        run,
-        cluster: a.cluster.over(ClusterConfig::default()),
-        cluster_every: a.cluster.cluster_every_or_default(),
+        run: a.run_id,
+        cluster: a.cluster,
         capacity: a.capacity,
         expert_dataset: a.expert_dataset,
         seed: a.seed,

@@ -63,10 +63,6 @@ impl<R: Rng> Rebuilder<R> {
         Self { cfg, schedule, min_items: min_items.max(1), next, version, rng }
     }
 
-    pub fn config(&self) -> &ClusterConfig {
-        &self.cfg
-    }
-
     /// Models built so far (the version of the latest).
     pub fn version(&self) -> u64 {
         self.version

@@ -10,7 +10,6 @@
 //! actors classify their candidates with the same encoder.
 
 use std::net::SocketAddr;
-use std::num::NonZeroU64;
 use std::path::PathBuf;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -30,8 +29,8 @@ pub struct ClustererOptions {
     pub link: Link,
     pub zenoh_config: Option<PathBuf>,
     pub run: Option<RunId>,
+    /// The buffer, its rebuilds' cadence (`cluster.every`) included.
     pub cluster: ClusterConfig,
-    pub cluster_every: NonZeroU64,
     /// Transitions kept for drawing the buffer (the newest).
     pub capacity: usize,
     pub expert_dataset: Option<PathBuf>,
@@ -170,7 +169,7 @@ fn load_expert(path: &std::path::Path) -> anyhow::Result<(usize, usize, Rows)> {
 pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     tm::serve(opts.metrics)?;
     anyhow::ensure!(opts.capacity > 0, "--capacity must be at least 1");
-    let every = opts.cluster_every;
+    let every = opts.cluster.every;
     let expert = opts.expert_dataset.as_deref().map(load_expert).transpose()?;
     if let Some((_, _, e)) = &expert {
         tracing::info!(transitions = e.len(), "expert dataset loaded");
@@ -196,7 +195,7 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
             anyhow::bail!("the expert dataset has obs/action dims {eo}/{ea} but the run's env {} has {o}/{a}", hello.env);
         }
     }
-    tracing::info!(env = %hello.env, ratio = %opts.cluster.ratio, every = opts.cluster_every, "clusterer joined");
+    tracing::info!(env = %hello.env, ratio = %opts.cluster.ratio, every = opts.cluster.every, "clusterer joined");
     let transitions = bus::queue(&session, &keys::all_transitions(run), 4096)?;
     let publisher = Sender::new(&session, run, keys::cluster_model(run));
     let latest = Latest::serve(&session, keys::cluster_model(run))?;
@@ -206,7 +205,8 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
     let min_items = opts.cluster.on_policy_degree.min(opts.capacity);
     let mut rebuilder = Rebuilder::new(
         opts.cluster.clone(),
-        Schedule { first: every.get(), every },
+        // The first model when the learner starts updating, as in a one-process run.
+        Schedule { first: hello.learning_starts, every },
         min_items,
         0,
         0,
@@ -220,7 +220,7 @@ pub fn run(opts: &ClustererOptions) -> anyhow::Result<()> {
             Err(e) => anyhow::bail!("transition subscriber closed: {e}"),
         };
         let Some(Body::Transitions(batch)) = bus::accept("transitions", &bus::payload(&sample), run) else { continue };
-        if let Err(e) = batch.validate(o, a) {
+        if let Err(e) = batch.validate(o, &hello.spec.action_low, &hello.spec.action_high) {
             tm::rejected("transitions", e.reason(), &format!("batch {} of actor {}: {e}", batch.seq, batch.actor_id));
             continue;
         }

@@ -18,14 +18,8 @@ struct Run {
     rows: Vec<(f64, f64, f64)>,
 }
 
-/// Mean and sample standard deviation (n − 1: with 3 seeds the population formula would
-/// understate the spread by a fifth); one value has no spread to speak of and gets 0.
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len();
-    let m = v.iter().sum::<f64>() / n.max(1) as f64;
-    let var = if n > 1 { v.iter().map(|x| (x - m).powi(2)).sum::<f64>() / (n - 1) as f64 } else { 0.0 };
-    (m, var.sqrt())
-}
+/// Over seeds: the sample standard deviation (see [`proto::stats::mean_sample_std`]).
+use proto::stats::mean_sample_std as mean_std;
 
 fn load_runs(dir: &Path) -> anyhow::Result<BTreeMap<String, Vec<Run>>> {
     let mut out = BTreeMap::new();

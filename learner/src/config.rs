@@ -3,158 +3,170 @@
 
 use std::path::Path;
 
-use actor::select::Exploration;
+use actor::select::{Exploration, SelectConfig};
 use anyhow::{Context, bail};
-use clusterer::linkage::{ClusterCount, Linkage};
-use clusterer::ratio::Ratio;
-use clusterer::valuation::{ActionWeight, Valuation};
+use clusterer::build::ClusterConfig;
 use proto::nets::LogStdMode;
 use serde::{Deserialize, Serialize};
 
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Serialize, Deserialize, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum Preset {
     /// CleanRL's `sac_continuous_action.py`: the strong default.
+    #[default]
     Cleanrl,
     /// The Selective Sampling authors' code: 512-512, fixed α 0.2, 2 updates every 4 steps.
     Paper,
 }
 
-/// Every hyperparameter of a synchronous SAC run.
-#[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields)]
+/// Every hyperparameter of a SAC run, in one home each: a field is a `learner` flag (its name
+/// with dashes), a TOML key (its name) and, in `default_value_t`, its default (the cleanrl
+/// preset). The paper preset is a value of it ([`TrainConfig::preset`]); the checks are in
+/// [`TrainConfig::validate`]. The actor's and clusterer's settings are flattened in from the
+/// types that own them, [`SelectConfig`] and [`ClusterConfig`].
+#[derive(Clone, Debug, PartialEq, Serialize, Deserialize, clap::Args)]
+#[serde(default)]
 pub struct TrainConfig {
+    /// Set by `--env` (a flag of the command, since it has no default).
+    #[arg(skip)]
     pub env: String,
+    #[arg(skip)]
     pub preset: Preset,
     /// Total environment steps.
+    #[arg(long, default_value_t = 1_000_000)]
     pub steps: u64,
+    /// Seed of every random stream of the run, at most 2⁶³ − 1: a run's config.toml holds it,
+    /// and TOML integers are signed 64-bit.
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
     pub seed: u64,
+    /// Hidden layer widths, e.g. 256,256.
+    #[arg(long, value_delimiter = ',', default_values_t = [256, 256])]
     pub hidden: Vec<usize>,
+    /// Minibatch size.
+    #[arg(long, default_value_t = 256)]
     pub batch_size: usize,
+    /// Replay buffer capacity (transitions).
+    #[arg(long, default_value_t = 1_000_000)]
     pub buffer_size: usize,
     /// Uniform random actions, and no updates, before this many env steps.
+    #[arg(long, default_value_t = 5_000)]
     pub learning_starts: u64,
+    /// Policy Adam learning rate.
+    #[arg(long, default_value_t = 3e-4)]
     pub policy_lr: f64,
+    /// Critic (and α) Adam learning rate.
+    #[arg(long, default_value_t = 1e-3)]
     pub q_lr: f64,
+    /// Discount.
+    #[arg(long, default_value_t = 0.99)]
     pub gamma: f64,
+    /// Polyak factor of the target critics.
+    #[arg(long, default_value_t = 0.005)]
     pub tau: f64,
     /// Env steps between update rounds.
+    #[arg(long, default_value_t = 1)]
     pub update_every: u64,
     /// Critic updates per round.
+    #[arg(long, default_value_t = 1)]
     pub critic_updates: u32,
     /// A policy round follows every this many critic updates ("policy delay").
+    #[arg(long, default_value_t = 2)]
     pub policy_every: u32,
     /// Policy updates in one policy round.
+    #[arg(long, default_value_t = 2)]
     pub policy_updates: u32,
     /// Target networks move every this many critic updates.
+    #[arg(long, default_value_t = 1)]
     pub target_every: u32,
-    /// Auto-tune α towards entropy −|A| (then `alpha` is its starting value).
+    /// Auto-tune α towards entropy −|A| (then `alpha` is its starting value; true/false).
+    #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub autotune: bool,
+    /// Fixed α, or its start when auto-tuned.
+    #[arg(long, default_value_t = 1.0)]
     pub alpha: f64,
+    /// How the policy log-std is bounded.
+    #[arg(long, value_enum, default_value_t = LogStdMode::TanhRescale)]
     pub log_std: LogStdMode,
     /// Env steps between evaluations (0: only at the end).
+    #[arg(long, default_value_t = 5_000)]
     pub eval_every: u64,
+    /// Episodes per evaluation.
+    #[arg(long, default_value_t = 5)]
     pub eval_episodes: u32,
     /// Env steps between checkpoints (0: only at the end and on a signal).
+    #[arg(long, default_value_t = 50_000)]
     pub checkpoint_every: u64,
-    /// Env steps between training-statistics rows (losses, α, entropy).
+    /// Env steps between training-statistics rows (losses, α, entropy) of train.csv.
+    #[arg(long, default_value_t = 1_000)]
     pub log_every: u64,
-    /// CPU threads for tensor maths (0: candle's default, all cores).
+    /// CPU threads of the kernels' rayon pool (0: rayon's default, one per core).
+    #[arg(long, default_value_t = 0)]
     pub threads: usize,
     /// Training envs stepped in lockstep by the synchronous loop, each one policy sample a
     /// step (env `i` first reset with seed `seed + i`); every transition counts as an env step.
-    #[serde(default = "defaults::one")]
+    #[arg(long, default_value_t = 1)]
     pub envs: usize,
 
-    // Selective sampling (SPEC §2). Defaults keep configs written before these existed valid.
-    /// How actions are chosen after learning starts.
-    #[serde(default)]
-    pub exploration: Exploration,
-    /// Candidate actions drawn per step (m).
-    #[serde(default = "defaults::candidates")]
-    pub candidates: usize,
-    /// K-means groups over the candidates (k_a).
-    #[serde(default = "defaults::groups")]
-    pub groups: usize,
-    /// Softmax temperature τ over standardised group values.
-    #[serde(default = "defaults::temperature")]
-    pub temperature: f32,
-    /// When every candidate falls into one cluster: a uniform group (the formula) or the policy's own sample.
-    #[serde(default)]
-    pub uninformed: actor::select::Uninformed,
-    /// Expert actions added to the candidates each step: those of the clustering buffer's
-    /// expert members nearest the state (IBRL's proposals, with a k-NN behaviour clone).
-    #[serde(default)]
-    pub proposals: usize,
-    /// Env steps between cluster rebuilds.
-    #[serde(default = "defaults::cluster_every")]
-    pub cluster_every: u64,
-    /// Members of the clustering buffer.
-    #[serde(default = "defaults::cluster_size")]
-    pub cluster_size: usize,
-    /// on:off:expert mix, e.g. "112", "211", "110".
-    #[serde(default = "defaults::ratio")]
-    pub ratio: Ratio,
-    /// The on-policy part comes from this many latest transitions.
-    #[serde(default = "defaults::on_policy_degree")]
-    pub on_policy_degree: usize,
-    #[serde(default = "defaults::linkage")]
-    pub linkage: Linkage,
-    /// `largest-gap:MIN:MAX`, `threshold:HEIGHT` or `fixed:N`.
-    #[serde(default)]
-    pub cluster_count: ClusterCount,
-    /// Z-score the buffer before clustering.
-    #[serde(default = "defaults::yes")]
-    pub standardize: bool,
-    /// The assessment value η a cluster is valued by.
-    #[serde(default)]
+    // Selective sampling (SPEC §2).
+    /// How actions are chosen after learning starts (the actors' settings in a distributed run).
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub select: SelectConfig,
+    /// The clustering buffer and its rebuilds (the clusterer's settings in a distributed run).
+    #[command(flatten)]
+    #[serde(flatten)]
+    pub cluster: ClusterConfig,
+    /// Assessment value of buffer members: reward, q, target-q, advantage (Q less its mean over
+    /// policy samples at the state) or expert (1 for expert members, 0 otherwise).
+    #[arg(long, value_enum, default_value_t = Eta::Reward)]
     pub eta: Eta,
-    /// The action block's share of the clustering distance, in (0, 1); unset: its natural share
-    /// after z-scoring (act_dim / dim), where candidates at one state mostly share a cluster.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
-    pub action_weight: Option<ActionWeight>,
-    /// A candidate's value: its cluster's mean η (`cluster`, the paper), the mean η of its K
-    /// nearest buffer members (`knn:K`), or minus its mean distance to the K nearest expert
-    /// members (`expert-knn:K`).
-    #[serde(default)]
-    pub valuation: Valuation,
     /// Expert demonstrations (a Minari folder or a D4RL/Minari HDF5 file): the expert part of
     /// the clustering buffer, and with `sacfd` also part of the replay.
-    #[serde(default, skip_serializing_if = "Option::is_none")]
+    #[arg(long)]
+    #[serde(skip_serializing_if = "Option::is_none")]
     pub expert_dataset: Option<std::path::PathBuf>,
-    /// SACfD: put every expert transition into the replay buffer before training.
-    #[serde(default)]
+    /// SACfD: put every expert transition into the replay buffer before training (true/false).
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub sacfd: bool,
     /// RLPD-style symmetric sampling: this fraction of every minibatch comes from the expert
     /// data, the rest from the replay (RLPD uses 0.5); 0 disables it.
-    #[serde(default)]
+    #[arg(long, default_value_t = 0.0)]
     pub expert_mix: f64,
     /// IBRL's bootstrap proposal: the critic's target also values the nearest expert member's
-    /// action at the next state and takes the better (needs `proposals`, vector observations).
-    #[serde(default)]
+    /// action at the next state and takes the better (needs `proposals`, vector observations;
+    /// true/false).
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub bootstrap_proposals: bool,
-    /// The env's options (`--env-config KEY=VALUE`; a `[env_config]` table here), e.g. the SVL
-    /// Simulator's `url`.
-    #[serde(default, skip_serializing_if = "actor::env::EnvConfig::is_empty")]
+    /// The env's options (`--env-config KEY=VALUE`, a flag of the command; a `[env_config]`
+    /// table here), e.g. the SVL Simulator's `url`.
+    #[arg(skip)]
+    #[serde(skip_serializing_if = "actor::env::EnvConfig::is_empty")]
     pub env_config: actor::env::EnvConfig,
 
     // Picture observations (an env whose observation is a camera image): the image encoder in
     // front of the networks, SAC-AE / DrQ's architecture by default.
-    /// Filters of every convolution.
-    #[serde(default = "defaults::encoder_filters")]
+    /// Picture observations: filters of every convolution of the image encoder.
+    #[arg(long, default_value_t = 32)]
     pub encoder_filters: usize,
-    /// 3×3 convolutions, the first with stride 2.
-    #[serde(default = "defaults::encoder_layers")]
+    /// Picture observations: the encoder's 3×3 convolutions (the first with stride 2).
+    #[arg(long, default_value_t = 4)]
     pub encoder_layers: usize,
-    /// Features the encoder hands to the policy and critic layers.
-    #[serde(default = "defaults::encoder_features")]
+    /// Picture observations: the features the encoder hands to the policy and critics.
+    #[arg(long, default_value_t = 50)]
     pub encoder_features: usize,
-    /// Polyak factor of the critics' target encoder.
-    #[serde(default = "defaults::encoder_tau")]
+    /// Picture observations: Polyak factor of the critics' target encoder.
+    #[arg(long, default_value_t = 0.05)]
     pub encoder_tau: f64,
-    /// DrQ's random shift of every training image, in pixels (0: no augmentation).
-    #[serde(default = "defaults::shift")]
+    /// Picture observations: DrQ's random shift of every training image, in pixels (0: none).
+    #[arg(long, default_value_t = 4)]
     pub shift: usize,
+}
+
+impl Default for TrainConfig {
+    /// The cleanrl preset, env unset.
+    fn default() -> Self {
+        proto::settings::defaults()
+    }
 }
 
 /// η(x) for a clustering-buffer member.
@@ -176,73 +188,28 @@ pub enum Eta {
     Expert,
 }
 
-/// Each default is the one the actor's and the clusterer's own types define.
-mod defaults {
-    use super::*;
-    use actor::select::SelectConfig;
-    use clusterer::build::ClusterConfig;
-    pub fn one() -> usize {
-        1
+/// Where a setting that the learner of a distributed run does not use belongs instead, or
+/// `None` for one it uses: the actors take [`SelectConfig`]'s, the clusterer
+/// [`ClusterConfig`]'s (each type's flags are the list). `eta` has no home there: the
+/// clusterer values members by reward, and valuing them by the critic needs one process.
+pub fn elsewhere_when_distributed(key: &str) -> Option<&'static str> {
+    fn has<T: clap::Args>(key: &str) -> bool {
+        T::augment_args(clap::Command::new("keys")).get_arguments().any(|a| a.get_id() == key)
     }
-    pub fn candidates() -> usize {
-        SelectConfig::default().candidates
-    }
-    pub fn groups() -> usize {
-        SelectConfig::default().groups
-    }
-    pub fn temperature() -> f32 {
-        SelectConfig::default().temperature
-    }
-    pub fn cluster_every() -> u64 {
-        clusterer::build::DEFAULT_CLUSTER_EVERY
-    }
-    pub fn cluster_size() -> usize {
-        ClusterConfig::default().size
-    }
-    pub fn ratio() -> Ratio {
-        ClusterConfig::default().ratio
-    }
-    pub fn on_policy_degree() -> usize {
-        ClusterConfig::default().on_policy_degree
-    }
-    pub fn encoder_filters() -> usize {
-        32
-    }
-    pub fn encoder_layers() -> usize {
-        4
-    }
-    pub fn encoder_features() -> usize {
-        50
-    }
-    pub fn encoder_tau() -> f64 {
-        0.05
-    }
-    pub fn shift() -> usize {
-        4
-    }
-    pub fn linkage() -> Linkage {
-        ClusterConfig::default().linkage
-    }
-    pub fn yes() -> bool {
-        true
+    if has::<SelectConfig>(key) {
+        Some("the actors (actor --KEY)")
+    } else if has::<ClusterConfig>(key) {
+        Some("the clusterer (clusterer --KEY)")
+    } else if key == "eta" {
+        Some(
+            "no process of a distributed run: its clusterer values members by reward (eta = reward); other values need `learner train`",
+        )
+    } else {
+        None
     }
 }
 
 impl TrainConfig {
-    pub fn cluster_config(&self) -> anyhow::Result<clusterer::build::ClusterConfig> {
-        Ok(clusterer::build::ClusterConfig {
-            size: self.cluster_size,
-            ratio: self.ratio,
-            on_policy_degree: self.on_policy_degree,
-            linkage: self.linkage,
-            count: self.cluster_count,
-            standardize: self.standardize,
-            kmeans_iters: 100,
-            action_weight: self.action_weight,
-            valuation: self.valuation,
-        })
-    }
-
     /// The image encoder for an env whose observation is `picture`.
     pub fn encoder_spec(&self, picture: actor::env::Picture) -> proto::nets::EncoderSpec {
         proto::nets::EncoderSpec {
@@ -271,77 +238,13 @@ impl TrainConfig {
     /// Whether the run rebuilds a cluster model: for the selection, or for the expert members
     /// the critic's target bootstraps from.
     pub fn needs_model(&self) -> bool {
-        self.exploration != Exploration::Sac && (self.select_config().needs_model() || self.bootstrap_proposals)
-    }
-
-    pub fn select_config(&self) -> actor::select::SelectConfig {
-        actor::select::SelectConfig {
-            mode: self.exploration,
-            candidates: self.candidates,
-            groups: self.groups,
-            temperature: self.temperature,
-            uninformed: self.uninformed,
-            proposals: self.proposals,
-        }
+        self.select.mode != Exploration::Sac && (self.select.needs_model() || self.bootstrap_proposals)
     }
 }
 
 impl TrainConfig {
     pub fn preset(preset: Preset, env: &str) -> Self {
-        let cleanrl = TrainConfig {
-            env: env.to_string(),
-            preset,
-            steps: 1_000_000,
-            seed: 1,
-            hidden: vec![256, 256],
-            batch_size: 256,
-            buffer_size: 1_000_000,
-            learning_starts: 5_000,
-            policy_lr: 3e-4,
-            q_lr: 1e-3,
-            gamma: 0.99,
-            tau: 0.005,
-            update_every: 1,
-            critic_updates: 1,
-            policy_every: 2,
-            policy_updates: 2,
-            target_every: 1,
-            autotune: true,
-            alpha: 1.0,
-            log_std: LogStdMode::TanhRescale,
-            eval_every: 5_000,
-            eval_episodes: 5,
-            checkpoint_every: 50_000,
-            log_every: 1_000,
-            threads: 0,
-            envs: 1,
-            exploration: Exploration::Sac,
-            candidates: defaults::candidates(),
-            groups: defaults::groups(),
-            temperature: defaults::temperature(),
-            uninformed: actor::select::Uninformed::Uniform,
-            proposals: 0,
-            cluster_every: defaults::cluster_every(),
-            cluster_size: defaults::cluster_size(),
-            ratio: defaults::ratio(),
-            on_policy_degree: defaults::on_policy_degree(),
-            linkage: defaults::linkage(),
-            cluster_count: ClusterCount::default(),
-            standardize: true,
-            eta: Eta::Reward,
-            action_weight: None,
-            valuation: Valuation::Cluster,
-            expert_dataset: None,
-            sacfd: false,
-            expert_mix: 0.0,
-            bootstrap_proposals: false,
-            env_config: Default::default(),
-            encoder_filters: defaults::encoder_filters(),
-            encoder_layers: defaults::encoder_layers(),
-            encoder_features: defaults::encoder_features(),
-            encoder_tau: defaults::encoder_tau(),
-            shift: defaults::shift(),
-        };
+        let cleanrl = TrainConfig { env: env.to_string(), preset, ..TrainConfig::default() };
         match preset {
             Preset::Cleanrl => cleanrl,
             // The paper says 50 000 random steps; the authors' code uses 5 000, which this keeps.
@@ -376,7 +279,17 @@ impl TrainConfig {
                     merged = toml::Table::try_from(Self::preset(p, env))?;
                 }
             }
+            if let Some(key) = table.keys().find(|k| !Self::is_key(k)) {
+                bail!(
+                    "config {}: unknown setting '{key}' (the settings are `learner train --help`'s flags, with underscores)",
+                    path.display()
+                );
+            }
             merged.extend(table);
+        }
+        // The grid hands its configs over as a table of its own, typed by a user too.
+        if let Some(key) = flags.keys().find(|k| !Self::is_key(k)) {
+            bail!("unknown setting '{key}' (the settings are `learner train --help`'s flags, with underscores)");
         }
         let mut flags = flags;
         // `--env-config` keys override the file's one by one, not the whole table.
@@ -394,6 +307,18 @@ impl TrainConfig {
         })?;
         config.validate()?;
         Ok(config)
+    }
+
+    /// Whether `key` names a setting: a flag of this struct (clap's ids are the TOML keys) or
+    /// one of the fields the command's own flags set.
+    fn is_key(key: &str) -> bool {
+        use clap::CommandFactory;
+        #[derive(clap::Parser)]
+        struct Keys {
+            #[command(flatten)]
+            config: TrainConfig,
+        }
+        ["env", "preset", "env_config"].contains(&key) || Keys::command().get_arguments().any(|a| a.get_id() == key)
     }
 
     pub fn validate(&self) -> anyhow::Result<()> {
@@ -441,30 +366,18 @@ impl TrainConfig {
         if self.steps % self.envs as u64 != 0 {
             bail!("steps = {} is not a multiple of envs = {}", self.steps, self.envs);
         }
-        self.cluster_config()?;
-        if self.exploration != Exploration::Sac {
-            for (name, v) in [("candidates", self.candidates), ("groups", self.groups), ("cluster_size", self.cluster_size)] {
-                if v == 0 {
-                    bail!("{name} must be at least 1");
-                }
-            }
-            if self.cluster_every == 0 {
-                bail!("cluster_every must be at least 1");
-            }
-            if !(self.temperature > 0.0 && self.temperature.is_finite()) {
-                bail!("temperature must be positive, got {}", self.temperature);
-            }
-            if self.exploration.uses_clusters() && self.eta == Eta::Expert && self.ratio.expert == 0 {
-                bail!("eta = expert values members by being expert data, but ratio {} has no expert part", self.ratio);
+        self.select.check().map_err(anyhow::Error::msg)?;
+        let ratio = self.cluster.ratio;
+        if self.select.mode != Exploration::Sac {
+            if self.select.mode.uses_clusters() && self.eta == Eta::Expert && ratio.expert == 0 {
+                bail!("eta = expert values members by being expert data, but ratio {ratio} has no expert part");
             }
             if self.needs_model() {
-                self.cluster_config()?.check(self.expert_dataset.is_some())?;
+                self.cluster.check(self.expert_dataset.is_some())?;
             }
-            if (self.proposals > 0 || self.bootstrap_proposals) && self.ratio.expert == 0 {
-                bail!("proposals come from the clustering buffer's expert members, but ratio {} has none", self.ratio);
+            if (self.select.proposals > 0 || self.bootstrap_proposals) && ratio.expert == 0 {
+                bail!("proposals come from the clustering buffer's expert members, but ratio {ratio} has none");
             }
-        } else if self.proposals > 0 {
-            bail!("proposals are candidates for a guided exploration to choose among; plain SAC (exploration = sac) has none");
         }
         if self.sacfd && self.expert_dataset.is_none() {
             bail!("sacfd needs --expert-dataset");
@@ -472,7 +385,7 @@ impl TrainConfig {
         if !(0.0..1.0).contains(&self.expert_mix) {
             bail!("expert_mix must be in [0, 1), got {}", self.expert_mix);
         }
-        if self.bootstrap_proposals && self.exploration == Exploration::Sac {
+        if self.bootstrap_proposals && self.select.mode == Exploration::Sac {
             bail!(
                 "bootstrap_proposals needs the cluster model's expert members: use a guided exploration \
                  (exploration = \"argmax-q\" with candidates = 1 and proposals = 0 acts as SAC does)"
@@ -486,6 +399,46 @@ impl TrainConfig {
 
     pub fn to_toml(&self) -> anyhow::Result<String> {
         Ok(toml::to_string(self)?)
+    }
+
+    /// Refuses the settings that a distributed run's other processes take, when given as
+    /// `flags` (set at all) or in `file` (set to other than the default: a saved distributed
+    /// run's config.toml omits them), naming the process that takes each. Before any other
+    /// check, whose advice (e.g. "pass --expert-dataset") would be for the wrong process.
+    pub fn refuse_foreign(flags: &toml::Table, file: Option<&Path>) -> anyhow::Result<()> {
+        for key in flags.keys() {
+            if let Some(home) = elsewhere_when_distributed(key) {
+                bail!(
+                    "--{} is not a learner flag when training from actors: it belongs to {}",
+                    key.replace('_', "-"),
+                    home.replace("KEY", &key.replace('_', "-"))
+                );
+            }
+        }
+        let Some(path) = file else { return Ok(()) };
+        let text = std::fs::read_to_string(path).with_context(|| format!("cannot read config {}", path.display()))?;
+        let table: toml::Table = toml::from_str(&text).with_context(|| format!("config {} is not valid TOML", path.display()))?;
+        // No preset moves these: the defaults are theirs.
+        let base = toml::Table::try_from(Self::default())?;
+        for (key, value) in &table {
+            if let Some(home) = elsewhere_when_distributed(key)
+                && base.get(key) != Some(value)
+            {
+                bail!(
+                    "config {}: {key} = {value} is not a learner setting when training from actors: it belongs to {}",
+                    path.display(),
+                    home.replace("KEY", &key.replace('_', "-"))
+                );
+            }
+        }
+        Ok(())
+    }
+
+    /// The config.toml of a distributed run's learner: without the settings it does not use.
+    pub fn to_toml_learner_only(&self) -> anyhow::Result<String> {
+        let mut table = toml::Table::try_from(self)?;
+        table.retain(|key, _| elsewhere_when_distributed(key).is_none());
+        Ok(toml::to_string(&table)?)
     }
 }
 
@@ -508,6 +461,38 @@ mod tests {
         // The written config reads back to the same thing.
         let back: TrainConfig = toml::from_str(&c.to_toml().unwrap()).unwrap();
         assert_eq!(back, c);
+    }
+
+    /// The defaults moved into the flags' attributes: these are CleanRL's and the paper's
+    /// values as they were, so a run of the same seed keeps its returns.
+    #[test]
+    fn the_presets_hold_cleanrls_and_the_papers_values() {
+        let c = TrainConfig::preset(Preset::Cleanrl, "hopper-v3");
+        assert_eq!((c.env.as_str(), c.steps, c.seed, &c.hidden[..]), ("hopper-v3", 1_000_000, 1, &[256, 256][..]));
+        assert_eq!((c.batch_size, c.buffer_size, c.learning_starts), (256, 1_000_000, 5_000));
+        assert_eq!((c.policy_lr, c.q_lr, c.gamma, c.tau, c.alpha, c.autotune), (3e-4, 1e-3, 0.99, 0.005, 1.0, true));
+        assert_eq!((c.update_every, c.critic_updates, c.policy_every, c.policy_updates, c.target_every), (1, 1, 2, 2, 1));
+        assert_eq!(
+            (c.eval_every, c.eval_episodes, c.checkpoint_every, c.log_every, c.threads, c.envs),
+            (5_000, 5, 50_000, 1_000, 0, 1)
+        );
+        assert_eq!(c.log_std, LogStdMode::TanhRescale);
+        assert_eq!((c.select, c.cluster.clone()), (SelectConfig::default(), ClusterConfig::default()));
+        assert_eq!((c.select.candidates, c.select.groups, c.select.temperature, c.select.proposals), (30, 3, 1.0, 0));
+        assert_eq!(
+            (c.eta, c.sacfd, c.expert_mix, c.bootstrap_proposals, c.expert_dataset.as_ref()),
+            (Eta::Reward, false, 0.0, false, None)
+        );
+        assert_eq!((c.encoder_filters, c.encoder_layers, c.encoder_features, c.encoder_tau, c.shift), (32, 4, 50, 0.05, 4));
+        let p = TrainConfig::preset(Preset::Paper, "hopper-v3");
+        assert_eq!(
+            (&p.hidden[..], p.batch_size, p.q_lr, p.update_every, p.critic_updates, p.policy_updates),
+            (&[512, 512][..], 512, 3e-4, 4, 2, 1)
+        );
+        assert_eq!((p.autotune, p.alpha, p.preset), (false, 0.2, Preset::Paper));
+        // A config.toml written before the selection and buffer settings existed reads as the preset.
+        let old: TrainConfig = toml::from_str("env = \"hopper-v3\"\nsteps = 1000000\n").unwrap();
+        assert_eq!(old, c);
     }
 
     #[test]
@@ -539,7 +524,7 @@ mod tests {
         }
         std::fs::write(&path, "cluster_count = \"fixed:12\"\n").unwrap();
         let cfg = TrainConfig::resolve(Preset::Cleanrl, "pendulum-v1", Some(&path), toml::Table::new()).unwrap();
-        assert_eq!(cfg.cluster_count, ClusterCount::Fixed { n: 12 });
+        assert_eq!(cfg.cluster.count, clusterer::linkage::ClusterCount::Fixed { n: 12 });
         assert!(cfg.to_toml().unwrap().contains("cluster_count = \"fixed:12\""), "saved in its flag form");
     }
 }

@@ -1,11 +1,9 @@
 use std::path::PathBuf;
 
 use anyhow::Context;
-use clap::{Args, Parser, Subcommand};
+use clap::{Args, CommandFactory, FromArgMatches, Parser, Subcommand};
 use learner::config::{Preset, TrainConfig};
 use learner::train::{Outcome, Trainer, stop_on_signals};
-use proto::nets::LogStdMode;
-use serde::Serialize;
 
 /// Trains SAC (with selective sampling) and serves policy weights to actors:
 /// `learner --listen ENDPOINT --env NAME --out DIR` trains from actors, `learner train` in one
@@ -113,8 +111,9 @@ struct TrainArgs {
     /// observation, camera_folder, time_step, … as `actor --help` lists them); over the file's.
     #[arg(long = "env-config", value_name = "KEY=VALUE")]
     env_config: Vec<actor::env::EnvOption>,
+    /// Every hyperparameter; only those given here override the file and preset.
     #[command(flatten)]
-    hyper: HyperFlags,
+    hyper: TrainConfig,
     #[command(flatten)]
     net: NetArgs,
 }
@@ -141,179 +140,20 @@ struct NetArgs {
     metrics: Option<std::net::SocketAddr>,
 }
 
-/// Every hyperparameter as an optional flag; a flag that is set overrides the file and preset.
-#[derive(Args, Serialize, Default)]
-struct HyperFlags {
-    /// Total environment steps.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    steps: Option<u64>,
-    /// Seed of every random stream of the run, at most 2⁶³ − 1: a run's config.toml holds it,
-    /// and TOML integers are signed 64-bit.
-    #[arg(long, value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    seed: Option<u64>,
-    /// Hidden layer widths, e.g. 256,256.
-    #[arg(long, value_delimiter = ',')]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    hidden: Option<Vec<usize>>,
-    /// Minibatch size.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    batch_size: Option<usize>,
-    /// Replay buffer capacity (transitions).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    buffer_size: Option<usize>,
-    /// Uniform random actions, and no updates, before this many steps.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    learning_starts: Option<u64>,
-    /// Policy Adam learning rate.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    policy_lr: Option<f64>,
-    /// Critic (and α) Adam learning rate.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    q_lr: Option<f64>,
-    /// Discount.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    gamma: Option<f64>,
-    /// Polyak factor of the target critics.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    tau: Option<f64>,
-    /// Env steps between update rounds.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    update_every: Option<u64>,
-    /// Critic updates per round.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    critic_updates: Option<u32>,
-    /// A policy round every this many critic updates (policy delay).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    policy_every: Option<u32>,
-    /// Policy updates per policy round.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    policy_updates: Option<u32>,
-    /// Target critics move every this many critic updates.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    target_every: Option<u32>,
-    /// Auto-tune α towards entropy −|A| (true/false).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    autotune: Option<bool>,
-    /// Fixed α, or its start when auto-tuned.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    alpha: Option<f64>,
-    /// How the policy log-std is bounded.
-    #[arg(long, value_enum)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    log_std: Option<LogStdArg>,
-    /// Env steps between evaluations (0: only at the end).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    eval_every: Option<u64>,
-    /// Episodes per evaluation.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    eval_episodes: Option<u32>,
-    /// Env steps between checkpoints (0: only at the end and on a signal).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    checkpoint_every: Option<u64>,
-    /// Training envs stepped in lockstep (synchronous runs; every transition is an env step).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    envs: Option<usize>,
-    /// Env steps between train.csv rows.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    log_every: Option<u64>,
-    /// CPU threads for tensor maths (0: all cores).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    threads: Option<usize>,
-    #[command(flatten)]
-    #[serde(flatten)]
-    select: actor::select::SelectArgs,
-    #[command(flatten)]
-    #[serde(flatten)]
-    cluster: clusterer::flags::ClusterArgs,
-    /// Assessment value of buffer members: reward, q, target-q, advantage (Q less its mean over
-    /// policy samples at the state) or expert (1 for expert members, 0 otherwise).
-    #[arg(long, value_enum)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    eta: Option<learner::config::Eta>,
-    /// Expert demonstrations: a Minari dataset folder, or a Minari / D4RL HDF5 file.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    expert_dataset: Option<PathBuf>,
-    /// SACfD: put the expert transitions into the replay buffer too.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    sacfd: Option<bool>,
-    /// RLPD-style: this fraction of every minibatch from the expert data (e.g. 0.5).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    expert_mix: Option<f64>,
-    /// IBRL's bootstrap proposal: the critic's target also takes the nearest expert action at the
-    /// next state where the target critics value it above the policy's (needs --proposals).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    bootstrap_proposals: Option<bool>,
-    /// Picture observations: filters of every convolution of the image encoder.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    encoder_filters: Option<usize>,
-    /// Picture observations: the encoder's 3×3 convolutions (the first with stride 2).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    encoder_layers: Option<usize>,
-    /// Picture observations: the features the encoder hands to the policy and critics.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    encoder_features: Option<usize>,
-    /// Picture observations: Polyak factor of the critics' target encoder.
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    encoder_tau: Option<f64>,
-    /// Picture observations: DrQ's random shift of every training image, in pixels (0: none).
-    #[arg(long)]
-    #[serde(skip_serializing_if = "Option::is_none")]
-    shift: Option<usize>,
+/// `args`' hyperparameters that `given` (the ids set on the command line) names, as TOML.
+fn given_settings(hyper: &TrainConfig, given: &[String]) -> anyhow::Result<toml::Table> {
+    let mut table = toml::Table::try_from(hyper).context("reading flags")?;
+    table.retain(|key, _| given.iter().any(|g| g == key));
+    Ok(table)
 }
 
-#[derive(Clone, Copy, clap::ValueEnum, Serialize)]
-#[serde(rename_all = "kebab-case")]
-enum LogStdArg {
-    TanhRescale,
-    Clamp,
-}
-
-impl From<LogStdArg> for LogStdMode {
-    fn from(a: LogStdArg) -> Self {
-        match a {
-            LogStdArg::TanhRescale => LogStdMode::TanhRescale,
-            LogStdArg::Clamp => LogStdMode::Clamp,
-        }
-    }
-}
-
-fn train(args: TrainArgs) -> anyhow::Result<()> {
+fn train(args: TrainArgs, given: &[String]) -> anyhow::Result<()> {
     let resume = args.resume.is_some();
     let out = match (&args.resume, &args.out) {
         (Some(Some(dir)), _) | (_, Some(dir)) => dir.clone(),
         _ => anyhow::bail!("--out DIR is required (or --resume DIR)"),
     };
-    let mut flags = toml::Table::try_from(&args.hyper).context("reading flags")?;
+    let mut flags = given_settings(&args.hyper, given)?;
     if let Some(p) = args.preset {
         flags.insert("preset".into(), toml::Value::try_from(p)?);
     }
@@ -338,6 +178,9 @@ fn train(args: TrainArgs) -> anyhow::Result<()> {
         flags.insert("env".into(), toml::Value::String(e.clone()));
     }
     let preset = args.preset.unwrap_or(Preset::Cleanrl);
+    if !args.net.listen.is_empty() || !args.net.connect.is_empty() {
+        TrainConfig::refuse_foreign(&flags, config_file.as_deref())?;
+    }
     let cfg = TrainConfig::resolve(preset, &env, config_file.as_deref(), flags)?;
     if !resume && out.join("checkpoint").exists() {
         anyhow::bail!("{} already holds a run; pass --resume to continue it or choose another --out", out.display());
@@ -410,8 +253,7 @@ fn record(
     let (obs_space, act_space) = (env.spec().observation.clone(), env.spec().action.clone());
     data.write_minari(out, id, &obs_space, &act_space, author)?;
     let returns = data.returns();
-    let mean = returns.iter().sum::<f64>() / returns.len().max(1) as f64;
-    let std = (returns.iter().map(|r| (r - mean).powi(2)).sum::<f64>() / returns.len().max(1) as f64).sqrt();
+    let (mean, std) = proto::stats::mean_std(&returns);
     let summary = serde_json::json!({"dataset_id": id, "env": env_name, "episodes": returns.len(), "steps": data.total_steps(), "return_mean": mean, "return_std": std, "returns": returns, "source_run": source});
     std::fs::write(out.join("returns.json"), serde_json::to_vec_pretty(&summary)?)?;
     println!(
@@ -446,16 +288,20 @@ fn load_run_policy(run: &std::path::Path) -> anyhow::Result<(TrainConfig, proto:
 
 fn main() -> anyhow::Result<()> {
     proto::telemetry::init_logs();
-    let cli = Cli::parse();
+    let matches = Cli::command().get_matches();
+    let cli = Cli::from_arg_matches(&matches).unwrap_or_else(|e| e.exit());
     let Some(command) = cli.command else {
         anyhow::ensure!(
             !cli.serve.net.listen.is_empty() || !cli.serve.net.connect.is_empty(),
             "pass --listen ENDPOINT (or --connect) to train from actors, or use `learner train` for one process"
         );
-        return train(cli.serve);
+        return train(cli.serve, &proto::settings::given::<TrainConfig>(&matches));
     };
     match command {
-        Command::Train(args) => train(args),
+        Command::Train(args) => {
+            let given = matches.subcommand_matches("train").map(proto::settings::given::<TrainConfig>).unwrap_or_default();
+            train(args, &given)
+        }
         Command::Grid { file } => {
             print!("{}", learner::grid::run(&file)?);
             Ok(())

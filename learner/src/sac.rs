@@ -431,8 +431,9 @@ impl Sac {
         apply("policy", &self.policy_names, self.policy.tensors_mut(), grads.tensors(), &mut self.policy_opt)?;
         let mean_log_pi = log_pi_sum / b as f64;
         if self.hyper.alpha.is_none() {
-            // CleanRL's loss -exp(log α)·(log π + H̄), with log π from this step's sample (as SB3
-            // does) rather than a fresh forward pass: the same estimator, one pass cheaper.
+            // CleanRL's loss -exp(log α)·(log π + H̄), but not its estimator: CleanRL draws log π
+            // afresh from the policy after its step, this reuses the step's own sample (as SB3
+            // does). One pass cheaper; the two differ by one policy step's change in log π.
             let grad = -(alpha as f64) * (mean_log_pi + self.target_entropy);
             if grad.is_finite() {
                 let mut v = [self.log_alpha as f32];

@@ -25,7 +25,7 @@ use zenoh::Wait;
 
 use crate::config::TrainConfig;
 use crate::sac::Sac;
-use crate::train::{ExperienceSource, Incoming, Remote, Summary, Trainer, WeightPublisher};
+use crate::train::{Core, Driver, Incoming, Summary, Trainer};
 
 /// How the learner joins the network.
 #[derive(Clone, Debug)]
@@ -65,7 +65,7 @@ pub fn policy_weights(sac: &Sac, env: &str, version: u64, updates: u64) -> anyho
 }
 
 /// Trains from the actors until `cfg.steps` env steps have been inserted or `stop` is raised.
-pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions, stop: &AtomicBool) -> anyhow::Result<Summary> {
+pub fn serve(cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions, stop: &AtomicBool) -> anyhow::Result<Summary> {
     tm::serve(opts.metrics)?;
     anyhow::ensure!(opts.publish_every > 0, "--publish-every must be at least 1");
     anyhow::ensure!(cfg.envs == 1, "envs = {}: a distributed run's envs are its actors' (actor --envs N)", cfg.envs);
@@ -73,33 +73,26 @@ pub fn serve(mut cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions
         !cfg.bootstrap_proposals,
         "bootstrap_proposals needs the cluster model in the learner, and a distributed run's is the clusterer's"
     );
-    if cfg.exploration != actor::select::Exploration::Sac {
-        tracing::info!(exploration = ?cfg.exploration, "selection happens in the actors; the learner only trains");
-    }
-    cfg.exploration = actor::select::Exploration::Sac;
     let run = run_id(out, resume)?;
     let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
     let _span = tracing::info_span!("learner", run = %run).entered();
     tracing::info!(link = ?opts.link, "learner session open");
-    let spec_cfg = cfg.clone();
-    let mut trainer = Trainer::remote(cfg, out, resume, |sac, critic_updates| {
-        let mut remote = Zenoh::new(&session, run, &spec_cfg, sac.spec().clone(), opts.publish_every)?;
-        // A resumed learner serves its checkpointed policy at once, so actors need not wait
-        // for the next publication.
-        if critic_updates > 0 {
-            remote.publish(sac, critic_updates)?;
-        }
-        Ok(Box::new(remote) as Box<dyn Remote>)
-    })?;
+    let core = Core::for_actors(cfg.clone(), out, resume)?;
+    let mut zenoh = Zenoh::new(&session, run, &cfg, core.sac().spec().clone(), opts.publish_every)?;
     if resume {
         tracing::info!(
-            step = trainer.step(),
-            critic_updates = trainer.critic_updates(),
-            replay = trainer.replay_len(),
+            step = core.step(),
+            critic_updates = core.critic_updates(),
+            replay = core.replay_len(),
             "resumed from the checkpoint"
         );
+        // A resumed learner serves its checkpointed policy at once, so actors need not wait
+        // for the next publication.
+        if core.critic_updates() > 0 {
+            zenoh.publish(core.sac(), core.critic_updates())?;
+        }
     }
-    let summary = trainer.run(stop)?;
+    let summary = Trainer::with_driver(core, zenoh).run(stop)?;
     let _ = session.close().wait();
     Ok(summary)
 }
@@ -138,7 +131,10 @@ struct Zenoh {
 impl Zenoh {
     fn new(session: &bus::Session, run: RunId, cfg: &TrainConfig, spec: NetSpec, publish_every: u64) -> anyhow::Result<Self> {
         let hello = Latest::serve(session, keys::hello(run))?;
-        hello.set(wire::encode(run, &Body::Hello(Hello { env: cfg.env.clone(), spec: spec.clone() }))?);
+        hello.set(wire::encode(
+            run,
+            &Body::Hello(Hello { env: cfg.env.clone(), spec: spec.clone(), learning_starts: cfg.learning_starts }),
+        )?);
         // Sized for many actors' windows; actors never have more than a few batches in flight.
         let transitions = bus::queue(session, &keys::all_transitions(run), 4096)?;
         let live: Arc<Mutex<HashMap<u32, Instant>>> = Arc::default();
@@ -202,12 +198,13 @@ impl Zenoh {
 
     /// Why a batch that decoded cannot be used, if it cannot.
     fn check(&self, b: &TransitionBatch) -> Option<&'static str> {
-        b.validate(self.spec.obs_dim, self.spec.act_dim).err().map(|e| e.reason())
+        b.validate(self.spec.obs_dim, &self.spec.action_low, &self.spec.action_high).err().map(|e| e.reason())
     }
 }
 
-impl ExperienceSource for Zenoh {
-    fn receive(&mut self) -> anyhow::Result<Option<Incoming>> {
+/// Experience from the actors, weights and acknowledgements back to them.
+impl Driver for Zenoh {
+    fn next(&mut self, _core: &mut Core) -> anyhow::Result<Option<Incoming>> {
         let since = *self.waiting_since.get_or_insert_with(Instant::now);
         let sample = match self.transitions.recv_timeout(Duration::from_millis(100)) {
             Ok(Some(s)) => s,
@@ -236,7 +233,7 @@ impl ExperienceSource for Zenoh {
         Ok(Some(Incoming { actor_id: batch.actor_id, seq: batch.seq, transitions: batch.transitions, episodes }))
     }
 
-    fn consumed(&mut self, batch: &Incoming, step: u64, _critic_updates: u64) -> anyhow::Result<()> {
+    fn consumed(&mut self, batch: &Incoming, step: u64) -> anyhow::Result<()> {
         ::metrics::counter!(tm::LEARNER_ENV_STEPS).absolute(step);
         let (run, session) = (self.run, &self.session);
         let sender = self.acks.entry(batch.actor_id).or_insert_with(|| Sender::new(session, run, keys::ack(run, batch.actor_id)));
@@ -246,10 +243,8 @@ impl ExperienceSource for Zenoh {
         }
         Ok(())
     }
-}
 
-impl WeightPublisher for Zenoh {
-    fn updated(&mut self, sac: &Sac, critic_updates: u64, _step: u64) -> anyhow::Result<()> {
+    fn updated(&mut self, sac: &Sac, critic_updates: u64) -> anyhow::Result<()> {
         ::metrics::counter!(tm::LEARNER_UPDATES).absolute(critic_updates);
         if publication_due(self.version, critic_updates, self.publish_every) {
             self.publish(sac, critic_updates)?;

@@ -1,11 +1,10 @@
 //! The training loop: insert experience, update SAC, evaluate, write metrics and checkpoints.
-//! Experience comes from a local env (the synchronous run: env stepping from the `actor` crate,
-//! in this process) or from a [`Remote`] (the distributed learner, [`crate::serve`]); the
-//! schedule of updates, evaluations, logs and checkpoints is the same code for both.
+//! Experience comes through a [`Driver`]: the run's own envs in this process ([`LocalEnvs`],
+//! env stepping from the `actor` crate) or actors elsewhere (the distributed learner,
+//! [`crate::serve`]); the schedule of updates, evaluations, logs and checkpoints is
+//! [`Trainer::run`]'s, one ingest path for both.
 
-use std::num::NonZeroU64;
 use std::path::{Path, PathBuf};
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Instant;
 
@@ -14,8 +13,7 @@ use proto::nets::NetSpec;
 
 use actor::collect::{Collector, EpisodeEnd};
 use actor::env;
-use actor::explore::{Decision, Explorer, STREAM_EXPLORE, STREAM_SELECT};
-use actor::informed::ReturnCorrelation;
+use actor::explore::{Explorer, STREAM_EXPLORE, STREAM_SELECT};
 use actor::rollout::Rollout;
 use actor::select::Exploration;
 use clusterer::rebuild::{Rebuilder, Schedule};
@@ -23,6 +21,7 @@ use proto::cluster::{ClusterModel, Source};
 
 use crate::checkpoint::{self, FORMAT_VERSION, LoopState};
 use crate::config::{Eta, TrainConfig};
+use crate::diagnostics::SelectionStats;
 use crate::metrics::csv;
 use crate::metrics::plot::{self, Curve};
 use crate::metrics::run_log::{Cell, RunLog, Table};
@@ -31,7 +30,7 @@ use crate::replay::ReplayBuffer;
 use crate::rng::{Rng64, stream};
 use crate::sac::{ActorStats, CriticStats, Sac, UpdateError};
 
-/// Transitions from elsewhere, as one batch.
+/// Transitions that arrived together: one step of the local envs, or one actor's batch.
 pub struct Incoming {
     pub actor_id: u32,
     pub seq: u64,
@@ -39,44 +38,28 @@ pub struct Incoming {
     pub episodes: Vec<EpisodeEnd>,
 }
 
-/// Experience from elsewhere (the actors, over Zenoh in [`crate::serve`]).
-pub trait ExperienceSource {
-    /// The next batch, or `None` after a short wait without one (the loop then checks for a
-    /// stop signal and asks again).
-    fn receive(&mut self) -> anyhow::Result<Option<Incoming>>;
-    /// The batch has been inserted and trained on: its sender may send more.
-    fn consumed(&mut self, batch: &Incoming, step: u64, critic_updates: u64) -> anyhow::Result<()>;
-}
-
-/// Where the trained policy goes when experience comes from elsewhere.
-pub trait WeightPublisher {
-    /// Called after every update round: publishes the weights when they are due.
-    fn updated(&mut self, sac: &Sac, critic_updates: u64, step: u64) -> anyhow::Result<()>;
+/// Where a run's experience comes from, and what it is told back: the one seam between the
+/// training loop and the two ways of running it.
+pub trait Driver {
+    /// The next arrival, or `None` after a short wait without one (the loop then checks for a
+    /// stop signal and asks again). `core` is the run to act with.
+    fn next(&mut self, core: &mut Core) -> anyhow::Result<Option<Incoming>>;
+    /// After every update round (publishes the weights when they are due).
+    fn updated(&mut self, _sac: &Sac, _critic_updates: u64) -> anyhow::Result<()> {
+        Ok(())
+    }
     /// After each evaluation.
     fn evaluated(&mut self, _mean: f64) {}
-}
-
-/// A remote source is also its publisher: over Zenoh an acknowledgement carries the policy
-/// version it was trained against, so the two share state.
-pub trait Remote: ExperienceSource + WeightPublisher {}
-impl<T: ExperienceSource + WeightPublisher> Remote for T {}
-
-type Connect<'a> = Box<dyn FnOnce(&Sac, u64) -> anyhow::Result<Box<dyn Remote>> + 'a>;
-
-/// A run's source while the trainer is being built (the remote one needs the networks first).
-enum Pending<'a> {
-    Local(Vec<Collector>),
-    Remote(Connect<'a>),
-}
-
-/// Where a run's experience comes from.
-enum Experience {
-    /// The trainer's own env, stepped with the live networks (so nothing is published), and
-    /// how its actions are chosen: the distributed actor's code, with one env, the run's seed
-    /// and actor 0's streams.
-    Local(Rollout),
-    /// Actors elsewhere. The trainer then holds no training env of its own.
-    Remote(Box<dyn Remote>),
+    /// The arrival has been inserted and trained on: its sender may send more.
+    fn consumed(&mut self, _batch: &Incoming, _step: u64) -> anyhow::Result<()> {
+        Ok(())
+    }
+    /// The env evaluation borrows where the run has none of its own (an exclusive simulator).
+    fn borrow_env(&mut self) -> Option<&mut Collector> {
+        None
+    }
+    /// Adds what a checkpoint keeps of the driver (its envs, its streams) to `state`.
+    fn save(&self, _state: &mut LoopState, _selective: bool) {}
 }
 
 /// How a run ended.
@@ -108,20 +91,14 @@ const STREAM_CLUSTER: u64 = 5;
 /// the training env's seed.
 const EVAL_SEED_OFFSET: u64 = 1_000_000;
 
-fn mean_std(v: &[f64]) -> (f64, f64) {
-    let n = v.len().max(1) as f64;
-    let mean = v.iter().sum::<f64>() / n;
-    let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
-    (mean, var.sqrt())
-}
-
-pub struct Trainer {
+/// A run's state, whatever drives it: the networks, the replay, the counters and streams,
+/// the logs, selective sampling's model.
+pub struct Core {
     cfg: TrainConfig,
     out: PathBuf,
     sac: Sac,
     replay: ReplayBuffer,
-    experience: Experience,
-    /// None where the env is exclusive and local: evaluation then borrows the collector's.
+    /// None where the env is exclusive and local: evaluation then borrows the driver's.
     eval_env: Option<Box<dyn env::Env>>,
     sample_rng: Rng64,
     update_rng: Rng64,
@@ -138,6 +115,12 @@ pub struct Trainer {
     /// The expert data as a buffer of its own, for `expert_mix` minibatches.
     expert_replay: Option<ReplayBuffer>,
     _lock: crate::lock::RunLock,
+}
+
+/// A run and its driver.
+pub struct Trainer<D> {
+    core: Core,
+    driver: D,
 }
 
 /// η from the critics: min(Q1, Q2) of each member, or its advantage over the policy's own
@@ -171,54 +154,31 @@ struct Selective {
     embed: Option<proto::nets::Encoder>,
     rebuilder: Rebuilder<Rng64>,
     last_build: Option<clusterer::build::BuildStats>,
-    // Since the last `selection.csv` row:
-    selections: u64,
-    select_s: f64,
-    entropy_sum: f64,
-    fallbacks: u64,
-    one_cluster: u64,
-    /// Choices that took an expert proposal over the policy's samples.
-    proposed: u64,
-    spread_sum: f64,
-    spread_count: u64,
-    /// Over a rolling window of choices, not reset between rows: the chosen value, and its
-    /// margin over the candidates' mean, against the return that followed.
-    returns: ReturnCorrelation,
-    margins: ReturnCorrelation,
+    stats: SelectionStats,
 }
 
-/// Choices are scored against the discounted return of this many following steps, over the
-/// latest `RETURN_WINDOW` of them.
-const RETURN_HORIZON: u32 = 100;
-const RETURN_WINDOW: usize = 5000;
 /// Policy samples per buffer member that the advantage's baseline averages over.
 const ADVANTAGE_SAMPLES: usize = 8;
 
-impl Trainer {
-    /// A new run in `out` that steps its own env, or — with `resume` — the run saved there.
-    pub fn new(cfg: TrainConfig, out: &Path, resume: bool) -> anyhow::Result<Self> {
-        Self::build(cfg, out, resume, None)
-    }
+/// The first half of a run's construction, the same for both drivers: the lock, the
+/// networks and replay (restored, on resume, with the checkpoint's loop state).
+struct Opened {
+    cfg: TrainConfig,
+    out: PathBuf,
+    lock: crate::lock::RunLock,
+    spec: NetSpec,
+    sac: Sac,
+    replay: ReplayBuffer,
+    state: Option<LoopState>,
+}
 
-    /// A run fed by `connect`'s source, called once the networks exist (restored, on resume)
-    /// so it can serve them at once. Selection then happens where the experience is made.
-    pub fn remote(
-        mut cfg: TrainConfig,
-        out: &Path,
-        resume: bool,
-        connect: impl FnOnce(&Sac, u64) -> anyhow::Result<Box<dyn Remote>>,
-    ) -> anyhow::Result<Self> {
-        cfg.exploration = Exploration::Sac;
-        Self::build(cfg, out, resume, Some(Box::new(connect)))
-    }
-
-    fn build(cfg: TrainConfig, out: &Path, resume: bool, connect: Option<Connect<'_>>) -> anyhow::Result<Self> {
+impl Opened {
+    /// Also returns the env the networks' shapes were read from, for the driver to use.
+    fn open(cfg: TrainConfig, out: &Path, resume: bool) -> anyhow::Result<(Self, Box<dyn env::Env>)> {
         std::fs::create_dir_all(out).with_context(|| format!("cannot create {}", out.display()))?;
         // Before anything in `out` is read or truncated.
         let lock = crate::lock::RunLock::acquire(out)?;
         proto::nets::kernel::init_threads(cfg.threads);
-        // A remote run's one env is for evaluation; a local run's is for training (evaluation
-        // gets a second unless the env is exclusive, like a simulator connection).
         let first_env = env::make_with(&cfg.env, &cfg.env_config)?;
         let mut spec = NetSpec::for_env(first_env.spec(), cfg.hidden.clone(), cfg.log_std);
         spec.encoder = first_env.picture().map(|p| cfg.encoder_spec(p));
@@ -227,180 +187,144 @@ impl Trainer {
             "bootstrap_proposals needs vector observations: {}'s are pictures, whose proposals live in the encoder's embedding",
             cfg.env
         );
-        let hyper = cfg.sac_hyper();
-        let mut sac = Sac::new(spec.clone(), hyper, &mut stream(cfg.seed, STREAM_INIT))?;
+        let mut sac = Sac::new(spec.clone(), cfg.sac_hyper(), &mut stream(cfg.seed, STREAM_INIT))?;
         let mut replay = match spec.encoder {
             Some(_) => ReplayBuffer::for_pictures(spec.obs_dim, spec.act_dim, cfg.buffer_size),
             None => ReplayBuffer::new(spec.obs_dim, spec.act_dim, cfg.buffer_size),
         };
-        let (mut source, eval_env) = match connect {
-            None => {
-                let collector = Collector::new(first_env, cfg.seed).with_context(|| format!("starting {}", cfg.env))?;
-                let eval_env = match collector.env().exclusive() {
-                    true => None,
-                    false => Some(env::make_with(&cfg.env, &cfg.env_config)?),
-                };
-                anyhow::ensure!(
-                    cfg.envs == 1 || eval_env.is_some(),
-                    "envs = {}: {} is one simulator, which only one env can drive",
-                    cfg.envs,
-                    cfg.env
-                );
-                let mut collectors = vec![collector];
-                for i in 1..cfg.envs {
-                    let env = env::make_with(&cfg.env, &cfg.env_config)?;
-                    let seed = cfg.seed.wrapping_add(i as u64);
-                    collectors.push(Collector::new(env, seed).with_context(|| format!("starting {} env {i}", cfg.env))?);
-                }
-                (Pending::Local(collectors), eval_env)
+        let state = match resume {
+            true => {
+                let s = checkpoint::load(out, &mut sac, &mut replay)?;
+                tracing::info!(step = s.step, replay = replay.len(), "resuming from the checkpoint");
+                Some(s)
             }
-            Some(connect) => (Pending::Remote(connect), Some(first_env)),
+            false => None,
         };
-        let mut state = None;
-        if resume {
-            let s = checkpoint::load(out, &mut sac, &mut replay)?;
-            if let Pending::Local(collectors) = &mut source {
-                let saved = s.collector.as_ref().with_context(|| {
-                    format!("{} was saved by a distributed learner, which has no training env to resume", out.display())
-                })?;
-                anyhow::ensure!(
-                    s.extra_collectors.len() + 1 == collectors.len(),
-                    "{} was saved with {} training envs, and this run has envs = {}",
-                    out.display(),
-                    s.extra_collectors.len() + 1,
-                    collectors.len()
-                );
-                for (i, (c, saved)) in collectors.iter_mut().zip(std::iter::once(saved).chain(&s.extra_collectors)).enumerate() {
-                    c.restore(saved).with_context(|| format!("restoring training env {i}"))?;
-                }
-            }
-            tracing::info!(step = s.step, replay = replay.len(), "resuming from the checkpoint");
-            state = Some(s);
+        Ok((Self { cfg, out: out.to_path_buf(), lock, spec, sac, replay, state }, first_env))
+    }
+}
+
+/// The expert dataset's parts a run uses: its rows for the clustering buffer, its
+/// transitions in the replay (SACfD, on a fresh run) and as a buffer of their own (RLPD's mix).
+fn load_expert(
+    cfg: &TrainConfig,
+    spec: &NetSpec,
+    replay: &mut ReplayBuffer,
+    fresh: bool,
+) -> anyhow::Result<(Option<clusterer::build::Rows>, Option<ReplayBuffer>)> {
+    let Some(path) = &cfg.expert_dataset else { return Ok((None, None)) };
+    let data = actor::dataset::Dataset::load(path)?;
+    data.check_dims(path, spec.obs_dim, spec.act_dim)?;
+    let transitions = data.transitions();
+    tracing::info!(path = %path.display(), episodes = data.episodes.len(), steps = transitions.len(), "expert dataset loaded");
+    // SACfD: the demonstrations seed the replay (a resumed replay already holds them).
+    if cfg.sacfd && fresh {
+        for t in &transitions {
+            replay.push(t)?;
         }
-        let keep = state.as_ref().map(|s| s.step);
-        std::fs::write(out.join("config.toml"), cfg.to_toml()?)?;
-        std::fs::write(out.join("net_spec.json"), serde_json::to_vec_pretty(&spec)?)?;
-        let mut expert_replay = None;
-        let expert = match &cfg.expert_dataset {
-            None => None,
-            Some(path) => {
-                let data = actor::dataset::Dataset::load(path)?;
-                data.check_dims(path, spec.obs_dim, spec.act_dim)?;
-                let transitions = data.transitions();
-                tracing::info!(path = %path.display(), episodes = data.episodes.len(), steps = transitions.len(), "expert dataset loaded");
-                // SACfD: the demonstrations seed the replay (a resumed replay already holds them).
-                if cfg.sacfd && state.is_none() {
-                    for t in &transitions {
-                        replay.push(t)?;
-                    }
-                }
-                if cfg.expert_mix > 0.0 {
-                    // A minibatch share of nothing cannot be sampled (it panicked in the sampler).
-                    anyhow::ensure!(
-                        !transitions.is_empty(),
-                        "--expert-mix {}: {} holds no transitions to mix into the minibatches",
-                        cfg.expert_mix,
-                        path.display()
-                    );
-                    let mut buf = ReplayBuffer::new(spec.obs_dim, spec.act_dim, transitions.len());
-                    for t in &transitions {
-                        buf.push(t)?;
-                    }
-                    expert_replay = Some(buf);
-                }
-                Some(clusterer::build::Rows::from_transitions(&transitions))
-            }
+    }
+    let mut expert_replay = None;
+    if cfg.expert_mix > 0.0 {
+        // A minibatch share of nothing cannot be sampled (it panicked in the sampler).
+        anyhow::ensure!(
+            !transitions.is_empty(),
+            "--expert-mix {}: {} holds no transitions to mix into the minibatches",
+            cfg.expert_mix,
+            path.display()
+        );
+        let mut buf = ReplayBuffer::new(spec.obs_dim, spec.act_dim, transitions.len());
+        for t in &transitions {
+            buf.push(t)?;
+        }
+        expert_replay = Some(buf);
+    }
+    Ok((Some(clusterer::build::Rows::from_transitions(&transitions)), expert_replay))
+}
+
+impl Selective {
+    fn new(
+        cfg: &TrainConfig,
+        spec: &NetSpec,
+        expert: Option<clusterer::build::Rows>,
+        state: Option<&LoopState>,
+    ) -> anyhow::Result<Self> {
+        let embed = match (&spec.encoder, state.and_then(|s| s.cluster_encoder.as_ref())) {
+            (Some(es), Some(w)) => Some(
+                proto::nets::Encoder::from_weights_named(es, w, CLUSTER_ENCODER, true)
+                    .context("the checkpoint's cluster_encoder")?,
+            ),
+            _ => None,
         };
-        let selective = match cfg.exploration {
+        let saved_stats = state.and_then(|s| s.select_returns.clone().zip(s.select_margins.clone()));
+        Ok(Self {
+            expert,
+            model: state.and_then(|s| s.cluster_model.clone()),
+            embed,
+            rebuilder: Rebuilder::new(
+                cfg.cluster.clone(),
+                Schedule { first: cfg.learning_starts, every: cfg.cluster.every },
+                1,
+                state.map_or(0, |s| s.step),
+                state.map_or(0, |s| s.cluster_version),
+                state.and_then(|s| s.cluster_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_CLUSTER)),
+            ),
+            last_build: state.and_then(|s| s.cluster_stats.clone()),
+            stats: SelectionStats::new(cfg.gamma, saved_stats),
+        })
+    }
+}
+
+impl Core {
+    /// The second half: the files of the run, the expert data, selective sampling's state and
+    /// the counters (from the checkpoint, on resume). `distributed`: a learner fed by actors,
+    /// whose config.toml leaves out what only they and the clusterer use.
+    fn new(o: Opened, eval_env: Option<Box<dyn env::Env>>, distributed: bool) -> anyhow::Result<Self> {
+        let Opened { cfg, out, lock, spec, sac, mut replay, state } = o;
+        let saved = match distributed {
+            true => cfg.to_toml_learner_only()?,
+            false => cfg.to_toml()?,
+        };
+        std::fs::write(out.join("config.toml"), saved)?;
+        std::fs::write(out.join("net_spec.json"), serde_json::to_vec_pretty(&spec)?)?;
+        let (expert, expert_replay) = load_expert(&cfg, &spec, &mut replay, state.is_none())?;
+        let selective = match cfg.select.mode {
             Exploration::Sac => None,
-            _ => Some(Selective {
-                expert,
-                model: state.as_ref().and_then(|s| s.cluster_model.clone()),
-                embed: match (&spec.encoder, state.as_ref().and_then(|s| s.cluster_encoder.as_ref())) {
-                    (Some(es), Some(w)) => Some(
-                        proto::nets::Encoder::from_weights_named(es, w, CLUSTER_ENCODER, true)
-                            .context("the checkpoint's cluster_encoder")?,
-                    ),
-                    _ => None,
-                },
-                rebuilder: Rebuilder::new(
-                    cfg.cluster_config()?,
-                    Schedule {
-                        first: cfg.learning_starts,
-                        every: NonZeroU64::new(cfg.cluster_every).context("cluster_every must be at least 1")?,
-                    },
-                    1,
-                    state.as_ref().map_or(0, |s| s.step),
-                    state.as_ref().map_or(0, |s| s.cluster_version),
-                    state.as_ref().and_then(|s| s.cluster_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_CLUSTER)),
-                ),
-                last_build: state.as_ref().and_then(|s| s.cluster_stats.clone()),
-                selections: 0,
-                select_s: 0.0,
-                entropy_sum: 0.0,
-                fallbacks: 0,
-                one_cluster: 0,
-                proposed: 0,
-                spread_sum: 0.0,
-                spread_count: 0,
-                returns: state
-                    .as_ref()
-                    .and_then(|s| s.select_returns.clone())
-                    .unwrap_or_else(|| ReturnCorrelation::new(RETURN_HORIZON, cfg.gamma, RETURN_WINDOW)),
-                margins: state
-                    .as_ref()
-                    .and_then(|s| s.select_margins.clone())
-                    .unwrap_or_else(|| ReturnCorrelation::new(RETURN_HORIZON, cfg.gamma, RETURN_WINDOW)),
-            }),
+            _ => Some(Selective::new(&cfg, &spec, expert, state.as_ref())?),
         };
         let mut tables = vec![Table::Eval, Table::Episodes, Table::Train];
         tables.extend(selective.as_ref().map(|_| Table::Selection));
-        let experience = match source {
-            Pending::Local(collectors) => Experience::Local(Rollout::from_parts(
-                collectors,
-                Explorer::resume(
-                    cfg.select_config(),
-                    state.as_ref().and_then(|s| s.explore_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_EXPLORE)),
-                    state.as_ref().and_then(|s| s.select_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_SELECT)),
-                ),
-            )),
-            Pending::Remote(connect) => Experience::Remote(connect(&sac, state.as_ref().map_or(0, |s| s.critic_updates))?),
-        };
-        let mut t = Self {
+        let s = state.as_ref();
+        Ok(Self {
+            log: RunLog::open(&out, &tables, s.map(|s| s.step))?,
             selective,
             expert_replay,
             _lock: lock,
-            experience,
             eval_env,
-            sample_rng: stream(cfg.seed, STREAM_SAMPLE),
-            update_rng: stream(cfg.seed, STREAM_UPDATE),
-            step: 0,
-            critic_updates: 0,
-            policy_updates: 0,
-            rejected_updates: 0,
-            wall_offset: 0.0,
-            last_return: None,
+            sample_rng: s.map_or_else(|| stream(cfg.seed, STREAM_SAMPLE), |s| s.sample_rng.clone()),
+            update_rng: s.map_or_else(|| stream(cfg.seed, STREAM_UPDATE), |s| s.update_rng.clone()),
+            step: s.map_or(0, |s| s.step),
+            critic_updates: s.map_or(0, |s| s.critic_updates),
+            policy_updates: s.map_or(0, |s| s.policy_updates),
+            rejected_updates: s.map_or(0, |s| s.rejected_updates),
+            wall_offset: s.map_or(0.0, |s| s.wall_s),
+            last_return: s.and_then(|s| s.last_return),
             last_critic: CriticStats::default(),
             last_actor: ActorStats::default(),
-            log: RunLog::open(out, &tables, keep)?,
             cfg,
-            out: out.to_path_buf(),
+            out,
             sac,
             replay,
-        };
-        if let Some(s) = state {
-            t.step = s.step;
-            t.critic_updates = s.critic_updates;
-            t.policy_updates = s.policy_updates;
-            t.rejected_updates = s.rejected_updates;
-            t.wall_offset = s.wall_s;
-            t.sample_rng = s.sample_rng;
-            t.update_rng = s.update_rng;
-            t.last_return = s.last_return;
-        }
-        Ok(t)
+        })
     }
 
+    /// A run fed by actors elsewhere: its one env is for evaluation, and selection happens
+    /// where the experience is made. The networks exist (restored, on resume) once this
+    /// returns, so the caller can serve them before the first batch.
+    pub fn for_actors(mut cfg: TrainConfig, out: &Path, resume: bool) -> anyhow::Result<Self> {
+        cfg.select.mode = Exploration::Sac;
+        let (opened, first_env) = Opened::open(cfg, out, resume)?;
+        Self::new(opened, Some(first_env), true)
+    }
     pub fn step(&self) -> u64 {
         self.step
     }
@@ -417,6 +341,7 @@ impl Trainer {
         &self.sac
     }
 
+    /// The loop state a checkpoint keeps, less the driver's part ([`Driver::save`]).
     fn loop_state(&self, wall_s: f64) -> LoopState {
         LoopState {
             format_version: FORMAT_VERSION,
@@ -428,55 +353,22 @@ impl Trainer {
             log_alpha: self.sac.scalars().log_alpha,
             adam_steps: self.sac.scalars().adam_steps,
             encoder_adam_steps: self.sac.scalars().encoder_adam_steps,
-            explore_rng: self.rollout().map(|r| r.explorer().streams().0.clone()),
+            explore_rng: None,
             sample_rng: self.sample_rng.clone(),
             update_rng: self.update_rng.clone(),
-            collector: self.rollout().map(|r| r.collectors()[0].save()),
-            extra_collectors: self.rollout().map_or_else(Vec::new, |r| r.collectors()[1..].iter().map(|c| c.save()).collect()),
+            collector: None,
+            extra_collectors: Vec::new(),
             replay_head: self.replay.head(),
             replay_inserted: self.replay.inserted(),
             last_return: self.last_return,
             cluster_model: self.selective.as_ref().and_then(|s| s.model.clone()),
             cluster_version: self.selective.as_ref().map_or(0, |s| s.rebuilder.version()),
             cluster_rng: self.selective.as_ref().map(|s| s.rebuilder.rng().clone()),
-            select_rng: self.selective.as_ref().and(self.rollout()).map(|r| r.explorer().streams().1.clone()),
+            select_rng: None,
             cluster_stats: self.selective.as_ref().and_then(|s| s.last_build.clone()),
-            select_returns: self.selective.as_ref().map(|s| s.returns.clone()),
-            select_margins: self.selective.as_ref().map(|s| s.margins.clone()),
+            select_returns: self.selective.as_ref().map(|s| s.stats.saved().0),
+            select_margins: self.selective.as_ref().map(|s| s.stats.saved().1),
             cluster_encoder: self.selective.as_ref().and_then(|s| s.embed.as_ref()).map(|e| e.weights_named(CLUSTER_ENCODER)),
-        }
-    }
-
-    fn rollout(&self) -> Option<&Rollout> {
-        match &self.experience {
-            Experience::Local(r) => Some(r),
-            Experience::Remote(_) => None,
-        }
-    }
-
-    /// Adds one step's choice to the selection diagnostics.
-    fn note_decision(&mut self, decision: &Decision, act_s: f64, track_return: bool) {
-        let Some(sel) = self.selective.as_mut() else { return };
-        sel.selections += 1;
-        sel.select_s += act_s;
-        match decision {
-            Decision::Sample { fallback } => sel.fallbacks += u64::from(*fallback),
-            Decision::Chosen(choice) => {
-                sel.entropy_sum += choice.entropy() as f64;
-                sel.one_cluster += u64::from(choice.one_cluster);
-                sel.proposed += u64::from(choice.proposed);
-                if let Some(spread) = choice.value_spread {
-                    sel.spread_sum += spread as f64;
-                    sel.spread_count += 1;
-                }
-                if let Some(v) = choice.value.filter(|_| track_return) {
-                    sel.returns.chose(v);
-                }
-                if let Some(v) = choice.margin.filter(|_| track_return) {
-                    sel.margins.chose(v);
-                }
-            }
-            Decision::Uniform => {}
         }
     }
 
@@ -529,37 +421,15 @@ impl Trainer {
     }
 
     fn log_selection(&mut self, wall_s: f64) -> anyhow::Result<()> {
-        let step = self.step;
         let Some(sel) = self.selective.as_mut() else { return Ok(()) };
-        let n = sel.selections.max(1) as f64;
-        let (select_us, entropy, one_cluster) = (sel.select_s / n * 1e6, sel.entropy_sum / n, sel.one_cluster as f64 / n);
-        let proposed = sel.proposed as f64 / n;
-        let spread = (sel.spread_count > 0).then(|| sel.spread_sum / sel.spread_count as f64);
-        let return_corr = sel.returns.spearman();
-        let margin_corr = sel.margins.spearman();
-        let cell = |v: Option<f64>| v.map_or(Cell::Blank, |v| Cell::Fixed(v, 4));
-        let b = sel.last_build.clone().unwrap_or_default();
-        let cells = [
-            Cell::Int(b.n_clusters as u64),
-            Cell::Fixed(b.linkage_s + b.kmeans_s, 4),
-            Cell::Fixed(select_us, 1),
-            Cell::Fixed(entropy, 4),
-            Cell::F32(b.expert_fraction_top5),
-            Cell::Int(sel.fallbacks),
-            Cell::Int(sel.rebuilder.version()),
-            Cell::Fixed(one_cluster, 4),
-            cell(spread),
-            cell(return_corr),
-            cell(margin_corr),
-            Cell::Fixed(proposed, 4),
-        ];
-        (sel.selections, sel.select_s, sel.entropy_sum, sel.one_cluster, sel.proposed) = (0, 0.0, 0.0, 0, 0);
-        (sel.spread_sum, sel.spread_count) = (0.0, 0);
-        self.log.row(Table::Selection, step, wall_s, &cells)
+        let cells = sel.stats.row(&sel.last_build.clone().unwrap_or_default(), sel.rebuilder.version());
+        self.log.row(Table::Selection, self.step, wall_s, &cells)
     }
 
-    pub fn checkpoint(&self, wall_s: f64) -> anyhow::Result<()> {
-        checkpoint::save(&self.out, &self.sac, &self.replay, &self.loop_state(wall_s))
+    fn checkpoint(&self, driver: &impl Driver, wall_s: f64) -> anyhow::Result<()> {
+        let mut state = self.loop_state(wall_s);
+        driver.save(&mut state, self.selective.is_some());
+        checkpoint::save(&self.out, &self.sac, &self.replay, &state)
             .with_context(|| format!("writing a checkpoint in {}", self.out.display()))
     }
 
@@ -614,17 +484,15 @@ impl Trainer {
         Ok(())
     }
 
-    fn evaluate(&mut self, wall_s: f64) -> anyhow::Result<(f64, f64)> {
+    fn evaluate(&mut self, driver: &mut impl Driver, wall_s: f64) -> anyhow::Result<(f64, f64)> {
         let policy = self.sac.policy();
-        let (episodes, seed) = (self.cfg.eval_episodes, self.cfg.seed + EVAL_SEED_OFFSET);
-        let returns = match (self.eval_env.as_mut(), &mut self.experience) {
+        let (episodes, seed) = (self.cfg.eval_episodes, self.cfg.seed.wrapping_add(EVAL_SEED_OFFSET));
+        let returns = match (self.eval_env.as_mut(), driver.borrow_env()) {
             (Some(env), _) => actor::eval::evaluate(env.as_mut(), policy, episodes, seed)?,
-            (None, Experience::Local(rollout)) => {
-                rollout.collectors_mut()[0].borrow_env(|env| actor::eval::evaluate(env, policy, episodes, seed))??
-            }
-            (None, Experience::Remote(_)) => unreachable!("a remote run always has its own eval env"),
+            (None, Some(collector)) => collector.borrow_env(|env| actor::eval::evaluate(env, policy, episodes, seed))??,
+            (None, None) => anyhow::bail!("{}: no env to evaluate on", self.cfg.env),
         };
-        let (mean, std) = mean_std(&returns);
+        let (mean, std) = proto::stats::mean_std(&returns);
         let min = returns.iter().copied().fold(f64::INFINITY, f64::min);
         let max = returns.iter().copied().fold(f64::NEG_INFINITY, f64::max);
         let cells = [Cell::F64(mean), Cell::F64(std), Cell::F64(min), Cell::F64(max)];
@@ -653,104 +521,6 @@ impl Trainer {
         self.log.flush()
     }
 
-    /// One step of the local env: warm-up or exploration action, with a cluster rebuild first
-    /// when one is due.
-    fn local_step(&mut self) -> anyhow::Result<Incoming> {
-        // A model is built as learning starts, then every `cluster_every` steps.
-        self.rebuild_clusters()?;
-        // Uniform actions until learning starts, then the policy (and the selection).
-        let learning = self.step >= self.cfg.learning_starts;
-        let policy = learning.then(|| self.sac.policy());
-        let critic = (self.cfg.exploration == Exploration::ArgmaxQ).then(|| self.sac.critics());
-        let model = self.selective.as_ref().and_then(|s| s.model.as_ref());
-        let Experience::Local(rollout) = &mut self.experience else { unreachable!("only local runs step an env") };
-        let embed = self.selective.as_ref().and_then(|s| s.embed.as_ref());
-        let stepped = rollout.step(policy, model, critic, embed)?;
-        if learning {
-            for (i, d) in stepped.decisions.iter().enumerate() {
-                // The return that followed a choice is followed in the first env only.
-                self.note_decision(d, stepped.act_s, i == 0);
-            }
-        }
-        // A lost simulator loses its episode, and its step is not counted.
-        if let (Some(sel), Some(first), true) = (self.selective.as_mut(), stepped.transitions.first(), learning) {
-            let end = first.terminated || first.truncated;
-            sel.returns.reward(first.reward as f64, end);
-            sel.margins.reward(first.reward as f64, end);
-        }
-        Ok(Incoming { actor_id: 0, seq: 0, transitions: stepped.transitions, episodes: stepped.episodes })
-    }
-
-    /// Trains until `cfg.steps` env steps, or until `stop` is raised (then checkpoints).
-    pub fn run(&mut self, stop: &AtomicBool) -> anyhow::Result<Summary> {
-        let clock = Instant::now();
-        let wall = |offset: f64| offset + clock.elapsed().as_secs_f64();
-        let mut progress = Progress::new(self.cfg.steps, self.step);
-        let mut final_eval = None;
-        let mut rate_mark = (Instant::now(), self.step);
-        let mut steps_per_s = 0.0;
-        while self.step < self.cfg.steps {
-            if stop.load(Ordering::Relaxed) {
-                self.checkpoint(wall(self.wall_offset))?;
-                progress.finish(&format!("interrupted at step {}; checkpoint written", self.step));
-                return Ok(Summary { outcome: Outcome::Interrupted { step: self.step }, step: self.step, final_eval });
-            }
-            let incoming = match &mut self.experience {
-                Experience::Remote(remote) => match remote.receive()? {
-                    Some(batch) => batch,
-                    None => continue,
-                },
-                Experience::Local(_) => self.local_step()?,
-            };
-            let mut checkpoint_due = false;
-            for transition in &incoming.transitions {
-                if self.step == self.cfg.steps {
-                    break;
-                }
-                self.replay.push(transition).with_context(|| format!("{} at env step {}", self.cfg.env, self.step + 1))?;
-                self.step += 1;
-                if self.step > self.cfg.learning_starts && self.step % self.cfg.update_every == 0 {
-                    self.update_round()?;
-                    if let Experience::Remote(remote) = &mut self.experience {
-                        remote.updated(&self.sac, self.critic_updates, self.step)?;
-                    }
-                }
-                if self.step % self.cfg.log_every == 0 {
-                    let (t0, s0) = rate_mark;
-                    steps_per_s = (self.step - s0) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
-                    rate_mark = (Instant::now(), self.step);
-                    self.log_train(wall(self.wall_offset), steps_per_s)?;
-                    self.log_selection(wall(self.wall_offset))?;
-                }
-                let at_end = self.step == self.cfg.steps;
-                if at_end || (self.cfg.eval_every > 0 && self.step % self.cfg.eval_every == 0) {
-                    let eval = self.evaluate(wall(self.wall_offset))?;
-                    if let Experience::Remote(remote) = &mut self.experience {
-                        remote.evaluated(eval.0);
-                    }
-                    final_eval = Some(eval);
-                }
-                checkpoint_due |= self.cfg.checkpoint_every > 0 && self.step % self.cfg.checkpoint_every == 0 && !at_end;
-            }
-            for end in &incoming.episodes {
-                self.log_episode(*end, wall(self.wall_offset))?;
-            }
-            // After the whole arrival: a checkpoint inside it would save envs (or an actor's
-            // batch) ahead of the replay.
-            if checkpoint_due {
-                self.checkpoint(wall(self.wall_offset))?;
-            }
-            if let Experience::Remote(remote) = &mut self.experience {
-                remote.consumed(&incoming, self.step, self.critic_updates)?;
-            }
-            progress.update(self.step, self.last_return, final_eval.map(|e| e.0), steps_per_s);
-        }
-        self.checkpoint(wall(self.wall_offset))?;
-        self.plot()?;
-        progress.finish(&format!("done: {} steps, final eval {:?}", self.step, final_eval.map(|e| e.0)));
-        Ok(Summary { outcome: Outcome::Finished, step: self.step, final_eval })
-    }
-
     /// `DIR/curve.png` from `DIR/eval.csv`.
     pub fn plot(&self) -> anyhow::Result<()> {
         let (_, rows) = csv::read(&self.out.join("eval.csv"))?;
@@ -760,11 +530,184 @@ impl Trainer {
     }
 }
 
-/// Raises the returned flag on SIGINT or SIGTERM, so the loop can checkpoint and exit.
-pub fn stop_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handlers")?;
+impl Trainer<LocalEnvs> {
+    /// A new run in `out` that steps its own envs, or — with `resume` — the run saved there.
+    pub fn new(cfg: TrainConfig, out: &Path, resume: bool) -> anyhow::Result<Self> {
+        let (opened, first_env) = Opened::open(cfg, out, resume)?;
+        let (driver, eval_env) = LocalEnvs::new(&opened.cfg, first_env, opened.state.as_ref(), out)?;
+        Ok(Self { core: Core::new(opened, eval_env, false)?, driver })
     }
-    Ok(stop)
 }
+
+impl<D: Driver> Trainer<D> {
+    /// `core` fed by `driver` (a distributed learner: [`Core::for_actors`] and its Zenoh side).
+    pub fn with_driver(core: Core, driver: D) -> Self {
+        Self { core, driver }
+    }
+
+    pub fn core(&self) -> &Core {
+        &self.core
+    }
+
+    pub fn checkpoint(&self, wall_s: f64) -> anyhow::Result<()> {
+        self.core.checkpoint(&self.driver, wall_s)
+    }
+
+    /// Trains until `cfg.steps` env steps, or until `stop` is raised (then checkpoints).
+    pub fn run(&mut self, stop: &AtomicBool) -> anyhow::Result<Summary> {
+        let Self { core, driver } = self;
+        let clock = Instant::now();
+        let wall = |offset: f64| offset + clock.elapsed().as_secs_f64();
+        let mut progress = Progress::new(core.cfg.steps, core.step);
+        let mut final_eval = None;
+        let mut rate_mark = (Instant::now(), core.step);
+        let mut steps_per_s = 0.0;
+        while core.step < core.cfg.steps {
+            if stop.load(Ordering::Relaxed) {
+                core.checkpoint(driver, wall(core.wall_offset))?;
+                progress.finish(&format!("interrupted at step {}; checkpoint written", core.step));
+                return Ok(Summary { outcome: Outcome::Interrupted { step: core.step }, step: core.step, final_eval });
+            }
+            let Some(incoming) = driver.next(core)? else { continue };
+            let mut checkpoint_due = false;
+            for transition in &incoming.transitions {
+                if core.step == core.cfg.steps {
+                    break;
+                }
+                core.replay.push(transition).with_context(|| format!("{} at env step {}", core.cfg.env, core.step + 1))?;
+                core.step += 1;
+                if core.step > core.cfg.learning_starts && core.step % core.cfg.update_every == 0 {
+                    core.update_round()?;
+                    driver.updated(&core.sac, core.critic_updates)?;
+                }
+                if core.step % core.cfg.log_every == 0 {
+                    let (t0, s0) = rate_mark;
+                    steps_per_s = (core.step - s0) as f64 / t0.elapsed().as_secs_f64().max(1e-9);
+                    rate_mark = (Instant::now(), core.step);
+                    core.log_train(wall(core.wall_offset), steps_per_s)?;
+                    core.log_selection(wall(core.wall_offset))?;
+                }
+                let at_end = core.step == core.cfg.steps;
+                if at_end || (core.cfg.eval_every > 0 && core.step % core.cfg.eval_every == 0) {
+                    let eval = core.evaluate(driver, wall(core.wall_offset))?;
+                    driver.evaluated(eval.0);
+                    final_eval = Some(eval);
+                }
+                checkpoint_due |= core.cfg.checkpoint_every > 0 && core.step % core.cfg.checkpoint_every == 0 && !at_end;
+            }
+            for end in &incoming.episodes {
+                core.log_episode(*end, wall(core.wall_offset))?;
+            }
+            // After the whole arrival: a checkpoint inside it would save envs (or an actor's
+            // batch) ahead of the replay.
+            if checkpoint_due {
+                core.checkpoint(driver, wall(core.wall_offset))?;
+            }
+            driver.consumed(&incoming, core.step)?;
+            progress.update(core.step, core.last_return, final_eval.map(|e| e.0), steps_per_s);
+        }
+        core.checkpoint(driver, wall(core.wall_offset))?;
+        core.plot()?;
+        progress.finish(&format!("done: {} steps, final eval {:?}", core.step, final_eval.map(|e| e.0)));
+        Ok(Summary { outcome: Outcome::Finished, step: core.step, final_eval })
+    }
+}
+
+/// The run's own envs (`envs` of them, in lockstep), stepped with the live networks (so
+/// nothing is published), and how their actions are chosen: the distributed actor's code,
+/// with the run's seed and actor 0's streams.
+pub struct LocalEnvs {
+    rollout: Rollout,
+}
+
+impl LocalEnvs {
+    /// The training envs (the first is `first`, env `i` seeded `seed + i`), restored from
+    /// `state` on resume, and the env evaluation runs on: a second instance, unless the env is
+    /// exclusive (a simulator connection), when evaluation borrows the first.
+    fn new(
+        cfg: &TrainConfig,
+        first: Box<dyn env::Env>,
+        state: Option<&LoopState>,
+        out: &Path,
+    ) -> anyhow::Result<(Self, Option<Box<dyn env::Env>>)> {
+        let collector = Collector::new(first, cfg.seed).with_context(|| format!("starting {}", cfg.env))?;
+        let eval_env = match collector.env().exclusive() {
+            true => None,
+            false => Some(env::make_with(&cfg.env, &cfg.env_config)?),
+        };
+        anyhow::ensure!(
+            cfg.envs == 1 || eval_env.is_some(),
+            "envs = {}: {} is one simulator, which only one env can drive",
+            cfg.envs,
+            cfg.env
+        );
+        let mut collectors = vec![collector];
+        for i in 1..cfg.envs {
+            let env = env::make_with(&cfg.env, &cfg.env_config)?;
+            let seed = cfg.seed.wrapping_add(i as u64);
+            collectors.push(Collector::new(env, seed).with_context(|| format!("starting {} env {i}", cfg.env))?);
+        }
+        if let Some(s) = state {
+            let saved = s.collector.as_ref().with_context(|| {
+                format!("{} was saved by a distributed learner, which has no training env to resume", out.display())
+            })?;
+            anyhow::ensure!(
+                s.extra_collectors.len() + 1 == collectors.len(),
+                "{} was saved with {} training envs, and this run has envs = {}",
+                out.display(),
+                s.extra_collectors.len() + 1,
+                collectors.len()
+            );
+            for (i, (c, saved)) in collectors.iter_mut().zip(std::iter::once(saved).chain(&s.extra_collectors)).enumerate() {
+                c.restore(saved).with_context(|| format!("restoring training env {i}"))?;
+            }
+        }
+        let explorer = Explorer::resume(
+            cfg.select,
+            state.and_then(|s| s.explore_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_EXPLORE)),
+            state.and_then(|s| s.select_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_SELECT)),
+        );
+        Ok((Self { rollout: Rollout::from_parts(collectors, explorer) }, eval_env))
+    }
+}
+
+impl Driver for LocalEnvs {
+    /// One step of the envs: warm-up or exploration actions, with a cluster rebuild first when
+    /// one is due (a model is built as learning starts, then every `cluster_every` steps).
+    fn next(&mut self, core: &mut Core) -> anyhow::Result<Option<Incoming>> {
+        core.rebuild_clusters()?;
+        // Uniform actions until learning starts, then the policy (and the selection).
+        let learning = core.step >= core.cfg.learning_starts;
+        let policy = learning.then(|| core.sac.policy());
+        let critic = (core.cfg.select.mode == Exploration::ArgmaxQ).then(|| core.sac.critics());
+        let model = core.selective.as_ref().and_then(|s| s.model.as_ref());
+        let embed = core.selective.as_ref().and_then(|s| s.embed.as_ref());
+        let stepped = self.rollout.step(policy, model, critic, embed)?;
+        if let (Some(sel), true) = (core.selective.as_mut(), learning) {
+            for (i, d) in stepped.decisions.iter().enumerate() {
+                // The return that followed a choice is followed in the first env only.
+                sel.stats.note(d, stepped.act_s, i == 0);
+            }
+            // A lost simulator loses its episode, and its step is not counted.
+            if let Some(first) = stepped.transitions.first() {
+                sel.stats.reward(first.reward as f64, first.terminated || first.truncated);
+            }
+        }
+        Ok(Some(Incoming { actor_id: 0, seq: 0, transitions: stepped.transitions, episodes: stepped.episodes }))
+    }
+
+    fn borrow_env(&mut self) -> Option<&mut Collector> {
+        self.rollout.collectors_mut().first_mut()
+    }
+
+    fn save(&self, state: &mut LoopState, selective: bool) {
+        let (explore, select) = self.rollout.explorer().streams();
+        state.explore_rng = Some(explore.clone());
+        state.select_rng = selective.then(|| select.clone());
+        state.collector = self.rollout.collectors().first().map(|c| c.save());
+        state.extra_collectors = self.rollout.collectors()[1..].iter().map(|c| c.save()).collect();
+    }
+}
+
+/// One copy of the signal set-up for every process: the actor's.
+pub use actor::remote::stop_on_signals;

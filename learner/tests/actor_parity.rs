@@ -28,23 +28,23 @@ fn through_the_wire(sac: &Sac, env: &str) -> TanhGaussian {
     actor::remote::load_policy(&w, env, &want).unwrap()
 }
 
+/// The weights an actor loads are the learner's, bit for bit, shapes and spec included. (That
+/// the actor then acts as the learner would is `compare`'s job below: there the actor's rollout
+/// and the trainer are built separately and their transitions compared, since sampling from two
+/// equal policies through one function could not fail.)
 #[test]
-fn an_actor_given_the_learners_weights_draws_the_same_actions() {
+fn an_actor_loads_the_learners_weights_bit_for_bit() {
     let env = "hopper-v3";
     let spec = NetSpec::for_env(actor::env::make(env).unwrap().spec(), vec![64, 64], Default::default());
     let hyper = TrainConfig::preset(Preset::Cleanrl, env).sac_hyper();
-    let sac = Sac::new(spec, hyper, &mut stream(11, 1)).unwrap();
+    let sac = Sac::new(spec.clone(), hyper, &mut stream(11, 1)).unwrap();
     let policy = through_the_wire(&sac, env);
     assert_eq!(&policy, sac.policy());
-    let obs: Vec<f32> = (0..11).map(|i| (i as f32 * 0.37).sin()).collect();
-    let (mut a, mut b) = (stream(5, 2), stream(5, 2));
-    for _ in 0..20 {
-        let ours = sac.sample_action(&obs, &mut a);
-        let theirs = policy.sample(obs.clone(), 1, &mut b);
-        assert_eq!(ours.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), theirs.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
-        let ours = sac.sample_candidates(&obs, 30, &mut a);
-        let theirs = policy.sample_repeated(&obs, 30, &mut b);
-        assert_eq!(ours.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), theirs.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
+    let (ours, theirs) = (sac.policy().weights(&spec), policy.weights(&spec));
+    assert_eq!(ours.len(), theirs.len());
+    for (name, t) in &ours {
+        let bits = |a: &proto::nets::Array| a.data.iter().map(|v| v.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(t), bits(&theirs[name]), "{name}");
     }
 }
 
@@ -59,12 +59,12 @@ fn compare(cfg: TrainConfig, dir: &Path) -> (usize, usize) {
     let state: LoopState = serde_json::from_str(&std::fs::read_to_string(ck.join("state.json")).unwrap()).unwrap();
     let replay = io::load(&ck.join("replay.safetensors")).unwrap();
     assert_eq!(replay["reward"].data.len() as u64, cfg.steps);
-    let sac = trainer.sac();
+    let sac = trainer.core().sac();
     let policy = through_the_wire(sac, &cfg.env);
     let model = state.cluster_model.clone();
-    assert_eq!(model.is_some(), cfg.exploration.uses_clusters(), "the run's model");
+    assert_eq!(model.is_some(), cfg.select.mode.uses_clusters(), "the run's model");
 
-    let mut rollout = Rollout::new(|| Ok(actor::env::make(&cfg.env)?), 1, cfg.seed, 0, cfg.select_config()).unwrap();
+    let mut rollout = Rollout::new(|| Ok(actor::env::make(&cfg.env)?), 1, cfg.seed, 0, cfg.select).unwrap();
     let (o, a) = (sac.spec().obs_dim, sac.spec().act_dim);
     let mut ends = Vec::new();
     let (mut terminations, mut truncations) = (0, 0);
@@ -110,11 +110,11 @@ fn one_actor_collects_the_synchronous_trainers_transitions_bit_for_bit() {
     let tmp = std::env::temp_dir().join(format!("actor-parity-{}", std::process::id()));
     // Selective sampling with the expert data; hopper's episodes end by termination.
     let mut cfg = no_updates("hopper-v3", 1500, 400);
-    cfg.exploration = actor::select::Exploration::Softmax;
+    cfg.select.mode = actor::select::Exploration::Softmax;
     cfg.expert_dataset = Some(datasets().join("hopper-v3-expert"));
-    cfg.cluster_size = 256;
+    cfg.cluster.size = 256;
     // One model, built as learning starts: the one the checkpoint keeps.
-    cfg.cluster_every = 1 << 40;
+    cfg.cluster.every = std::num::NonZeroU64::new(1 << 40).unwrap();
     let (terminated, _) = compare(cfg, &tmp.join("hopper"));
     assert!(terminated > 0, "no hopper episode terminated: the comparison never crossed a reset");
     // Plain SAC; pendulum's episodes end by the time limit only.

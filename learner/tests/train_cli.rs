@@ -166,6 +166,57 @@ fn bad_flags_and_configs_are_named_in_the_error() {
     assert!(!out.status.success() && err.contains("holds no transitions") && err.contains("empty-expert"), "{err}");
 }
 
+/// Only the flags typed override the file: a flag left at its default does not undo the file.
+#[test]
+fn typed_flags_override_the_file_and_defaults_do_not() {
+    let d = tempdir("override");
+    std::fs::write(d.join("c.toml"), "preset = \"paper\"\nbatch_size = 64\ngamma = 0.98\nratio = \"211\"\n").unwrap();
+    ok(train(&d.join("run"), &["--config", d.join("c.toml").to_str().unwrap(), "--gamma", "0.95", "--steps", "50"]));
+    let saved: toml::Table = toml::from_str(&std::fs::read_to_string(d.join("run/config.toml")).unwrap()).unwrap();
+    let get = |k: &str| saved.get(k).unwrap_or_else(|| panic!("config.toml has no {k}")).clone();
+    // QUICK passes --batch-size 32 and --hidden 32,32: typed, so they win over the file.
+    assert_eq!(get("batch_size").as_integer(), Some(32));
+    assert_eq!(get("gamma").as_float(), Some(0.95));
+    assert_eq!(get("ratio").as_str(), Some("211"), "the file's, under a flag left untyped");
+    assert_eq!(get("q_lr").as_float(), Some(3e-4), "the file's preset, not the flags' defaults (cleanrl's 1e-3)");
+    assert_eq!(get("critic_updates").as_integer(), Some(2));
+}
+
+/// A learner that trains from actors refuses the settings its actors and clusterer take, by
+/// the process that takes them, and its config.toml records none of them.
+#[test]
+fn a_distributed_learner_refuses_the_other_processes_settings() {
+    let d = tempdir("foreign");
+    let listen = |extra: &[&str]| {
+        Command::new(BIN)
+            .args(["--listen", "tcp/127.0.0.1:0", "--env", "pendulum-v1", "--out"])
+            .arg(d.join("run"))
+            .args(extra)
+            .output()
+            .unwrap()
+    };
+    for (flag, value, process) in [
+        ("--ratio", "112", "clusterer"),
+        ("--valuation", "knn:16", "clusterer"),
+        ("--exploration", "softmax", "actors"),
+        ("--candidates", "8", "actors"),
+        ("--eta", "advantage", "learner train"),
+    ] {
+        let out = listen(&[flag, value]);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && err.contains(flag) && err.contains(process), "{flag}: {err}");
+    }
+    std::fs::write(d.join("c.toml"), "steps = 100\nratio = \"211\"\n").unwrap();
+    let out = listen(&["--config", d.join("c.toml").to_str().unwrap()]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("ratio") && err.contains("c.toml") && err.contains("clusterer"), "{err}");
+    assert!(!d.join("run/config.toml").exists(), "nothing written for a refused run");
+    // The same settings train one process.
+    ok(train(&d.join("local"), &["--steps", "50", "--ratio", "110", "--exploration", "softmax"]));
+    let saved = std::fs::read_to_string(d.join("local/config.toml")).unwrap();
+    assert!(saved.contains("ratio = \"110\""), "{saved}");
+}
+
 fn oracle_python() -> PathBuf {
     let py = Path::new(env!("CARGO_MANIFEST_DIR")).join("../.deps/venv/bin/python");
     assert!(py.is_file(), "{} is missing: run `scripts/setup-deps.sh --oracle`", py.display());
@@ -210,19 +261,20 @@ fn every_exploration_mode_trains_and_logs_its_diagnostics() {
     for mode in ["softmax", "argmax-group", "argmax-q"] {
         let d = tempdir(&format!("mode-{mode}"));
         ok(train(&d, &[&["--steps", "800", "--exploration", mode][..], &SELECTIVE].concat()));
-        let (_, rows) = learner::metrics::csv::read(&d.join("selection.csv")).unwrap();
+        let (header, rows) = learner::metrics::csv::read(&d.join("selection.csv")).unwrap();
         let last = rows.last().unwrap();
-        // step, wall, n_clusters, rebuild_s, select_us, entropy, expert_top5, fallbacks, version
-        assert_eq!(last[0], 800.0);
+        let get =
+            |name: &str| last[header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}: {header:?}"))];
+        assert_eq!(get("step"), 800.0);
         if mode == "argmax-q" {
-            assert_eq!(last[8], 0.0, "arg-max-Q needs no cluster model");
+            assert_eq!(get("model_version"), 0.0, "arg-max-Q needs no cluster model");
         } else {
-            assert!((8.0..=64.0).contains(&last[2]), "{mode}: N_c {} outside the default [8, 64]", last[2]);
-            assert_eq!(last[8], 3.0, "{mode}: built at 300 (learning starts), rebuilt at 400 and 600");
-            assert_eq!(last[7], 0.0, "{mode}: a model existed from the first learning step");
+            assert!((8.0..=64.0).contains(&get("n_clusters")), "{mode}: N_c {} outside the default [8, 64]", get("n_clusters"));
+            assert_eq!(get("model_version"), 3.0, "{mode}: built at 300 (learning starts), rebuilt at 400 and 600");
+            assert_eq!(get("fallbacks"), 0.0, "{mode}: a model existed from the first learning step");
         }
         if mode == "softmax" {
-            assert!(last[5] > 0.0, "softmax choices have entropy");
+            assert!(get("group_entropy") > 0.0, "softmax choices have entropy");
         }
     }
 }
@@ -399,8 +451,9 @@ fn recorded_datasets_load_in_minari_and_d4rl_files_load_here() {
     args.extend(["--ratio", "112"]);
     args.extend(&SELECTIVE[2..]);
     ok(train(&ss, &args));
-    let (_, rows) = learner::metrics::csv::read(&ss.join("selection.csv")).unwrap();
-    let expert_top5 = rows.last().unwrap()[6];
+    let (header, rows) = learner::metrics::csv::read(&ss.join("selection.csv")).unwrap();
+    let expert_top5 =
+        rows.last().unwrap()[header.iter().position(|h| h == "expert_fraction_top5").expect("an expert_fraction_top5 column")];
     assert!((0.0..=1.0).contains(&expert_top5) && expert_top5 > 0.0, "expert fraction in the top-5 clusters: {expert_top5}");
     let mismatched = Command::new(BIN)
         .args(["train", "--env", "reacher-v2", "--sacfd", "true", "--expert-dataset", &data_s, "--out"])

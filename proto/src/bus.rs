@@ -138,10 +138,6 @@ impl Sender {
         Self { session: session.clone(), run, key }
     }
 
-    pub fn key(&self) -> &str {
-        &self.key
-    }
-
     /// Encodes and publishes; returns the frame size.
     pub fn send(&self, body: &Body) -> Result<usize, BusError> {
         let frame = wire::encode(self.run, body).map_err(|source| BusError::Encode { kind: body.kind(), source })?;

@@ -14,7 +14,7 @@ use crate::nets::NetSpec;
 pub const MAGIC: [u8; 4] = *b"SSZ1";
 /// Bumped whenever a message changes shape; peers with another schema are refused.
 /// 4: `NetSpec` carries the image encoder. 5: `ClusterModel` carries expert proposals.
-pub const SCHEMA_VERSION: u16 = 5;
+pub const SCHEMA_VERSION: u16 = 6;
 const HEADER: usize = 4 + 2 + 16;
 /// No frame may exceed this: a 512-512 policy is ~2.5 MB, a transition batch far less.
 pub const MAX_FRAME: usize = 64 << 20;
@@ -62,7 +62,7 @@ pub struct TransitionBatch {
 }
 
 /// Why a batch that decoded cannot be used by a run.
-#[derive(Debug, thiserror::Error, PartialEq, Eq)]
+#[derive(Debug, thiserror::Error, PartialEq)]
 pub enum BatchError {
     #[error(
         "transition {index} has obs/next_obs/action of {obs}/{next_obs}/{action} values, the run's env {want_obs}/{want_obs}/{want_act}"
@@ -70,6 +70,8 @@ pub enum BatchError {
     Shape { index: usize, obs: usize, next_obs: usize, action: usize, want_obs: usize, want_act: usize },
     #[error("transition {index} holds a non-finite value")]
     NotFinite { index: usize },
+    #[error("transition {index}: action[{dim}] = {value} is outside the env's bounds [{low}, {high}]")]
+    OutOfBounds { index: usize, dim: usize, value: f32, low: f64, high: f64 },
 }
 
 impl BatchError {
@@ -78,14 +80,21 @@ impl BatchError {
         match self {
             BatchError::Shape { .. } => "shape",
             BatchError::NotFinite { .. } => "non_finite",
+            BatchError::OutOfBounds { .. } => "out_of_bounds",
         }
     }
 }
 
+/// How far past a bound an action may lie and still count as inside: the policy's
+/// `tanh · scale + bias` in f32 can round one ulp past it, which a clip would undo.
+const BOUND_SLACK: f64 = 1e-5;
+
 impl TransitionBatch {
-    /// Checks every transition against the run's spaces: the learner and the clusterer take
-    /// batches from any peer, so neither may let one of another env or with a NaN in.
-    pub fn validate(&self, obs_dim: usize, act_dim: usize) -> Result<(), BatchError> {
+    /// Checks every transition against the run's spaces (observation size, the action box
+    /// `low`..`high`): the learner and the clusterer take batches from any peer, so neither may
+    /// let one of another env, with a NaN, or with an action the env could not take in.
+    pub fn validate(&self, obs_dim: usize, low: &[f64], high: &[f64]) -> Result<(), BatchError> {
+        let act_dim = low.len();
         for (index, t) in self.transitions.iter().enumerate() {
             if t.obs.len() != obs_dim || t.next_obs.len() != obs_dim || t.action.len() != act_dim {
                 return Err(BatchError::Shape {
@@ -99,6 +108,12 @@ impl TransitionBatch {
             }
             if !(t.reward.is_finite() && t.obs.iter().chain(&t.next_obs).chain(&t.action).all(|v| v.is_finite())) {
                 return Err(BatchError::NotFinite { index });
+            }
+            for (dim, ((&value, &lo), &hi)) in t.action.iter().zip(low).zip(high).enumerate() {
+                let slack = BOUND_SLACK * (hi - lo).abs().max(1.0);
+                if !((lo - slack)..=(hi + slack)).contains(&(value as f64)) {
+                    return Err(BatchError::OutOfBounds { index, dim, value, low: lo, high: hi });
+                }
             }
         }
         Ok(())
@@ -142,6 +157,10 @@ pub struct Ack {
 pub struct Hello {
     pub env: String,
     pub spec: NetSpec,
+    /// Env steps (over all actors) before the learner starts updating: the clusterer's first
+    /// model waits for them, as a one-process run's does, so it is never built from warm-up
+    /// actions alone.
+    pub learning_starts: u64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -99,6 +99,11 @@ fn learner_clusterer_and_two_actors_learn_pendulum() {
             fail(&format!("{} never used a cluster model", a.name), &[a, &c]);
         }
     }
+    // The learner records what it used: the actors' and clusterer's settings are theirs.
+    let saved = std::fs::read_to_string(out.join("config.toml")).expect("the learner's config.toml");
+    for key in ["exploration", "ratio", "cluster_every", "candidates", "eta"] {
+        assert!(!saved.lines().any(|l| l.starts_with(&format!("{key} ="))), "config.toml records {key}:\n{saved}");
+    }
 }
 
 #[test]
@@ -314,6 +319,25 @@ fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted(
             sent += 1;
         }
     }
+    // A well-formed batch of the run's shapes whose action pendulum-v1 ([-2, 2]) cannot take.
+    let wild = proto::wire::Body::Transitions(proto::wire::TransitionBatch {
+        actor_id: 77,
+        seq: 1,
+        policy_version: 0,
+        env_steps: 1,
+        transitions: vec![proto::Transition {
+            obs: vec![0.0; 3],
+            action: vec![5.0],
+            reward: 0.0,
+            next_obs: vec![0.0; 3],
+            terminated: false,
+            truncated: false,
+        }],
+        episodes: vec![],
+    });
+    proto::bus::Sender::new(&session, run, proto::keys::transitions(run, 77))
+        .put_raw(proto::wire::encode(run, &wild).expect("encodes"))
+        .expect("injecting an out-of-bounds batch");
     let updates = learner_metric(&net, "ss_learner_updates_total");
     std::thread::sleep(Duration::from_secs(3));
     let mut l = l;
@@ -329,7 +353,7 @@ fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted(
         "every process should count rejected frames (learner, clusterer, actor): {rejected:?} of {sent} sent"
     );
     let learner_text = scrape(&net.learner_metrics);
-    for reason in ["truncated", "foreign", "schema", "foreign_run", "oversized", "unexpected_kind"] {
+    for reason in ["truncated", "foreign", "schema", "foreign_run", "oversized", "unexpected_kind", "out_of_bounds"] {
         assert!(learner_text.contains(&format!("reason=\"{reason}\"")), "the learner has no rejected frame counted as {reason}");
     }
     if !wait_until(Duration::from_secs(20), || learner_metric(&net, "ss_learner_updates_total") > updates + 200.0) {

@@ -5,6 +5,18 @@
 //! `terminations`, `truncations`, and attributes `id`, `total_steps`, `seed`; plus
 //! `DIR/data/metadata.json` (dataset id, spaces, totals). D4RL: one file with flat
 //! `observations`, `actions`, `rewards`, `terminals`, `timeouts` (and `next_observations`).
+//!
+//! ```
+//! use std::path::Path;
+//!
+//! let data = dataset::Dataset::load(Path::new("../../datasets/hopper-v3-expert"))?;
+//! assert_eq!((data.obs_dim, data.act_dim), (11, 3));
+//! assert!(!data.transitions().is_empty());
+//! // A file that is not a dataset is an error that names it.
+//! let err = dataset::Dataset::load(Path::new("Cargo.toml")).unwrap_err();
+//! assert!(err.to_string().contains("Cargo.toml"), "{err}");
+//! # Ok::<(), dataset::DatasetError>(())
+//! ```
 
 use std::path::{Path, PathBuf};
 
@@ -94,9 +106,10 @@ impl Dataset {
 
     /// Loads a Minari dataset folder (or its `main_data.hdf5`) or a D4RL-style HDF5 file.
     ///
-    /// The file is read in a forked child: libhdf5 itself can crash on a malformed file (fuzzing
-    /// found a segfault in `H5Dopen2` of Debian's 1.10.8), and a bad dataset must be an error
-    /// naming the file, not the end of a run that has a replay and checkpoints to lose.
+    /// The file is read in a child process (this program, started again): libhdf5 itself can
+    /// crash on a malformed file (fuzzing found a segfault in `H5Dopen2` of Debian's 1.10.8),
+    /// and a bad dataset must be an error naming the file, not the end of a run that has a
+    /// replay and checkpoints to lose.
     pub fn load(path: &Path) -> Result<Self, DatasetError> {
         isolate::load(path)
     }

@@ -17,9 +17,10 @@ pub struct FrameStack {
 }
 
 impl FrameStack {
-    pub fn new(inner: Box<dyn Env>, k: usize) -> Result<Self, EnvError> {
+    /// Stacks `k` pictures of `inner`, the env registered as `env` (named in errors).
+    pub fn new(inner: Box<dyn Env>, k: usize, env: &'static str) -> Result<Self, EnvError> {
         let id = inner.spec().id.clone();
-        let bad = |message: String| EnvError::Option { env: "frame_stack", key: "frame_stack".into(), message };
+        let bad = |message: String| EnvError::Option { env, key: "frame_stack".into(), message };
         let Some(picture) = inner.picture() else {
             return Err(bad(format!("{id} observes a vector; frame_stack stacks pictures (e.g. observation=image)")));
         };
@@ -132,6 +133,13 @@ mod tests {
     fn a_bad_frame_stack_names_the_env() {
         let err = make_with("lane-change-v0", &config(&["observation=image", "frame_stack=two"])).err().unwrap().to_string();
         assert!(err.starts_with("lane-change-v0: --env-config frame_stack: 'two'"), "{err}");
+        // The checks FrameStack itself makes, too.
+        for (options, says) in
+            [(&["frame_stack=2"][..], "observes a vector"), (&["observation=image", "frame_stack=40"], "1 to 16")]
+        {
+            let err = make_with("lane-change-v0", &config(options)).err().unwrap().to_string();
+            assert!(err.starts_with("lane-change-v0: --env-config frame_stack: ") && err.contains(says), "{err}");
+        }
     }
 
     /// Slot j of the stack at step t is the plain env's picture at t − (K − 1 − j), the first

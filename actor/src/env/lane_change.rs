@@ -29,7 +29,7 @@ use super::{Env, EnvError, EnvRng, PhysicsState, Step, check_action, check_state
 const ID: &str = "lane-change-v0";
 /// Control period (s).
 pub const DT: f64 = 0.1;
-pub const LANE_WIDTH: f64 = 3.5;
+pub use super::table3::{LANE_WIDTH, MAX_SPEED};
 /// Length of the straight section, then the curve's radius and angle (left turn).
 const STRAIGHT: f64 = 60.0;
 const RADIUS: f64 = 60.0;
@@ -41,7 +41,6 @@ const WHEELBASE: f64 = 2.7;
 const MAX_STEER: f64 = 0.5;
 const MAX_THROTTLE: f64 = 3.0;
 const MAX_BRAKE: f64 = 6.0;
-pub const MAX_SPEED: f64 = 20.0;
 const CAR_LENGTH: f64 = 4.6;
 const CAR_WIDTH: f64 = 1.9;
 /// The kerb on the right, and the double yellow line on the left, as offsets from the reference.

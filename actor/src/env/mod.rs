@@ -50,9 +50,70 @@ use serde::{Deserialize, Serialize};
 pub use options::{EnvConfig, EnvOption};
 pub use pendulum::Pendulum;
 
+/// One built-in env: its command-line name, how it is built from its options, and its bare
+/// MuJoCo simulation with its frame skip (for `actor bench`'s raw `mj_step` speed), if any.
+struct Registered {
+    name: &'static str,
+    build: fn(&'static str, &EnvConfig) -> Result<Box<dyn Env>, EnvError>,
+    raw_sim: fn() -> Result<Option<(mujoco::Sim, usize)>, EnvError>,
+}
+
+fn mujoco_env<T: mujoco::Task>(name: &'static str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
+    config.expect_none(name)?;
+    Ok(Box::new(mujoco::MujocoEnv::<T>::new()?))
+}
+
+fn mujoco_sim<T: mujoco::Task>() -> Result<Option<(mujoco::Sim, usize)>, EnvError> {
+    Ok(Some((mujoco::Sim::load(T::ID, T::XML, false)?, T::FRAME_SKIP)))
+}
+
+fn no_sim() -> Result<Option<(mujoco::Sim, usize)>, EnvError> {
+    Ok(None)
+}
+
+fn pendulum_env(name: &'static str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
+    config.expect_none(name)?;
+    Ok(Box::new(Pendulum::new()))
+}
+
+fn lane_change_env(_: &'static str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
+    Ok(Box::new(lane_change::LaneChange::from_config(config)?))
+}
+
+fn svl_env(_: &'static str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
+    Ok(Box::new(svl::SvlEnv::new(svl::SvlOptions::parse(config)?)))
+}
+
+/// Every built-in env, the one list of them (`gym:ID` envs are built from their prefix).
+const REGISTRY: [Registered; 8] = [
+    Registered { name: "hopper-v3", build: mujoco_env::<hopper::Hopper>, raw_sim: mujoco_sim::<hopper::Hopper> },
+    Registered {
+        name: "halfcheetah-v3",
+        build: mujoco_env::<half_cheetah::HalfCheetah>,
+        raw_sim: mujoco_sim::<half_cheetah::HalfCheetah>,
+    },
+    Registered { name: "walker2d-v3", build: mujoco_env::<walker2d::Walker2d>, raw_sim: mujoco_sim::<walker2d::Walker2d> },
+    Registered { name: "ant-v3", build: mujoco_env::<ant::Ant>, raw_sim: mujoco_sim::<ant::Ant> },
+    Registered { name: "reacher-v2", build: mujoco_env::<reacher::Reacher>, raw_sim: mujoco_sim::<reacher::Reacher> },
+    Registered { name: "pendulum-v1", build: pendulum_env, raw_sim: no_sim },
+    Registered { name: "lane-change-v0", build: lane_change_env, raw_sim: no_sim },
+    Registered { name: svl::ID, build: svl_env, raw_sim: no_sim },
+];
+
 /// The names accepted on the command line.
-pub const ENV_NAMES: [&str; 8] =
-    ["hopper-v3", "halfcheetah-v3", "walker2d-v3", "ant-v3", "reacher-v2", "pendulum-v1", "lane-change-v0", svl::ID];
+pub const ENV_NAMES: [&str; REGISTRY.len()] = {
+    let mut names = [""; REGISTRY.len()];
+    let mut i = 0;
+    while i < names.len() {
+        names[i] = REGISTRY[i].name;
+        i += 1;
+    }
+    names
+};
+
+fn registered(name: &str) -> Result<&'static Registered, EnvError> {
+    REGISTRY.iter().find(|r| r.name == name).ok_or_else(|| EnvError::UnknownEnv { name: name.to_string() })
+}
 
 /// The RNG behind reset noise. Pcg64 is small, fast, and its state serialises for checkpoints.
 pub type EnvRng = rand_pcg::Pcg64;
@@ -209,13 +270,15 @@ pub fn check(name: &str, config: &EnvConfig) -> Result<(), EnvError> {
 
 /// Builds an environment by its command-line name with its `--env-config` options.
 pub fn make_with(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvError> {
-    if name == svl::ID {
-        return Ok(Box::new(svl::SvlEnv::new(svl::SvlOptions::parse(config)?)));
-    }
     if name.starts_with(gym::PREFIX) {
         return Ok(Box::new(gym::GymEnv::new(gym::GymOptions::parse(name, config)?)?));
     }
-    let known = ENV_NAMES.iter().find(|&&n| n == name).ok_or_else(|| EnvError::UnknownEnv { name: name.to_string() })?;
+    let entry = registered(name)?;
+    let known = entry.name;
+    // The simulator's options are its own (it renders and stacks nothing here).
+    if known == svl::ID {
+        return (entry.build)(known, config);
+    }
     // Any picture env stacks frames; the option is the wrapper's, not the env's.
     let (stack, config) = config.without("frame_stack");
     if let Some(k) = stack {
@@ -224,40 +287,17 @@ pub fn make_with(name: &str, config: &EnvConfig) -> Result<Box<dyn Env>, EnvErro
             key: "frame_stack".into(),
             message: format!("'{k}': {e}"),
         })?;
-        return Ok(Box::new(frame_stack::FrameStack::new(make_with(name, &config)?, k)?));
+        return Ok(Box::new(frame_stack::FrameStack::new(make_with(name, &config)?, k, known)?));
     }
-    let config = &config;
-    if *known != "lane-change-v0" {
-        config.expect_none(known)?;
-    }
-    Ok(match name {
-        "hopper-v3" => Box::new(mujoco::MujocoEnv::<hopper::Hopper>::new()?),
-        "halfcheetah-v3" => Box::new(mujoco::MujocoEnv::<half_cheetah::HalfCheetah>::new()?),
-        "walker2d-v3" => Box::new(mujoco::MujocoEnv::<walker2d::Walker2d>::new()?),
-        "ant-v3" => Box::new(mujoco::MujocoEnv::<ant::Ant>::new()?),
-        "reacher-v2" => Box::new(mujoco::MujocoEnv::<reacher::Reacher>::new()?),
-        "pendulum-v1" => Box::new(Pendulum::new()),
-        "lane-change-v0" => Box::new(lane_change::LaneChange::from_config(config)?),
-        _ => return Err(EnvError::UnknownEnv { name: name.to_string() }),
-    })
+    (entry.build)(known, &config)
 }
 
 /// The bare simulation behind a MuJoCo env and its frame skip, for measuring raw `mj_step` speed.
 pub(crate) fn raw_sim(name: &str) -> Result<Option<(mujoco::Sim, usize)>, EnvError> {
-    use mujoco::{Sim, Task};
-    fn load<T: Task>() -> Result<Option<(Sim, usize)>, EnvError> {
-        Ok(Some((Sim::load(T::ID, T::XML, false)?, T::FRAME_SKIP)))
+    if name.starts_with(gym::PREFIX) {
+        return Ok(None);
     }
-    match name {
-        "hopper-v3" => load::<hopper::Hopper>(),
-        "halfcheetah-v3" => load::<half_cheetah::HalfCheetah>(),
-        "walker2d-v3" => load::<walker2d::Walker2d>(),
-        "ant-v3" => load::<ant::Ant>(),
-        "reacher-v2" => load::<reacher::Reacher>(),
-        "pendulum-v1" | "lane-change-v0" | svl::ID => Ok(None),
-        _ if name.starts_with(gym::PREFIX) => Ok(None),
-        _ => Err(EnvError::UnknownEnv { name: name.to_string() }),
-    }
+    (registered(name)?.raw_sim)()
 }
 
 pub(crate) fn new_rng() -> EnvRng {

@@ -6,6 +6,12 @@
 //! more than 5 m past the goal ends the episode with no penalty beyond the lost goal reward
 //! (otherwise the road beyond pays 2.4 per metre for speeding past the goal).
 
+/// The lane width (m) both envs scale their vector observation by (Shalun's lanes, and the
+/// native road's, are 3.5 m).
+pub const LANE_WIDTH: f64 = 3.5;
+/// The speed (m/s) both envs scale speeds by.
+pub const MAX_SPEED: f64 = 20.0;
+
 pub const NEAR_GOAL: f64 = 5.0;
 pub const AT_GOAL: f64 = 2.0;
 pub const NEAR_GOAL_STEPS: u32 = 10;

@@ -75,21 +75,20 @@ struct Stats {
     wall_s: f64,
 }
 
-fn quantile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
+/// Raises the returned flag on SIGINT or SIGTERM, so a process's loop can stop cleanly (an
+/// actor closes its session, a learner checkpoints).
+pub fn stop_on_signals() -> anyhow::Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handlers")?;
     }
-    let i = ((sorted.len() - 1) as f64 * q).round() as usize;
-    sorted[i.min(sorted.len() - 1)]
+    Ok(stop)
 }
 
 /// Runs until `max_steps` or SIGINT/SIGTERM (then writes `stats_out` and closes the session).
 pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
     let start = Instant::now();
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        signal_hook::flag::register(sig, Arc::clone(&stop)).context("installing signal handlers")?;
-    }
+    let stop = stop_on_signals()?;
     tm::serve(opts.metrics)?;
     // Exported at 0 from the start, so that "nothing lost" and "never fell back" are data and
     // not absent series (the dashboard plots both).
@@ -175,8 +174,8 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             ack_timeouts: w.ack_timeouts,
             fallback_steps: fallbacks,
             weight_updates: lat.len(),
-            weight_latency_p50_ms: quantile(&lat, 0.5) * 1e3,
-            weight_latency_p99_ms: quantile(&lat, 0.99) * 1e3,
+            weight_latency_p50_ms: proto::stats::quantile(&lat, 0.5) * 1e3,
+            weight_latency_p99_ms: proto::stats::quantile(&lat, 0.99) * 1e3,
             weight_latency_max_ms: lat.last().copied().unwrap_or(f64::NAN) * 1e3,
             weight_latencies_ms: lat.iter().map(|s| s * 1e3).collect(),
             rejected_weights: s.rejected_weights,

@@ -38,6 +38,8 @@ pub enum Refused {
     Env { got: String, want: String },
     #[error("weights for obs {obs} / action {act} dims, the env has {want_obs} / {want_act}")]
     Dims { obs: usize, act: usize, want_obs: usize, want_act: usize },
+    #[error("weights for actions in [{low:?}, {high:?}], the env's are in [{want_low:?}, {want_high:?}]")]
+    Bounds { low: Vec<f64>, high: Vec<f64>, want_low: Vec<f64>, want_high: Vec<f64> },
     #[error("weights do not load: {0}")]
     Load(String),
 }
@@ -48,12 +50,16 @@ pub fn load_policy(w: &PolicyWeights, env: &str, want: &NetSpec) -> Result<TanhG
         return Err(Refused::Env { got: w.env.clone(), want: env.into() });
     }
     let s = &w.spec;
-    if s.obs_dim != want.obs_dim
-        || s.act_dim != want.act_dim
-        || s.action_low != want.action_low
-        || s.action_high != want.action_high
-    {
+    if s.obs_dim != want.obs_dim || s.act_dim != want.act_dim {
         return Err(Refused::Dims { obs: s.obs_dim, act: s.act_dim, want_obs: want.obs_dim, want_act: want.act_dim });
+    }
+    if s.action_low != want.action_low || s.action_high != want.action_high {
+        return Err(Refused::Bounds {
+            low: s.action_low.clone(),
+            high: s.action_high.clone(),
+            want_low: want.action_low.clone(),
+            want_high: want.action_high.clone(),
+        });
     }
     let weights = proto::nets::io::from_bytes(&w.safetensors).map_err(|e| Refused::Load(e.to_string()))?;
     TanhGaussian::from_weights(s, &weights, true).map_err(|e| Refused::Load(e.to_string()))
@@ -235,6 +241,41 @@ mod tests {
             proposals: None,
             encoder_version,
         }
+    }
+
+    /// Weights of other shapes or other action bounds are refused, each naming what differs.
+    #[test]
+    fn weights_for_other_dims_or_bounds_are_refused_by_what_differs() {
+        let want = NetSpec {
+            obs_dim: 3,
+            act_dim: 1,
+            hidden: vec![8],
+            log_std: Default::default(),
+            action_low: vec![-2.0],
+            action_high: vec![2.0],
+            encoder: None,
+        };
+        let weights = |spec: &NetSpec| {
+            let policy = TanhGaussian::init(spec, &mut rand_pcg::Pcg64::seed_from_u64(1)).unwrap();
+            PolicyWeights {
+                version: 1,
+                updates: 0,
+                env: "pendulum-v1".into(),
+                spec: spec.clone(),
+                sent_unix_ns: 0,
+                safetensors: proto::nets::io::to_bytes(&policy.weights(spec)).unwrap(),
+            }
+        };
+        assert!(load_policy(&weights(&want), "pendulum-v1", &want).is_ok());
+        let wider = NetSpec { action_low: vec![-1.0], action_high: vec![1.0], ..want.clone() };
+        let err = load_policy(&weights(&wider), "pendulum-v1", &want).err().expect("other bounds are refused");
+        assert!(matches!(err, Refused::Bounds { .. }), "{err}");
+        assert!(err.to_string().contains("[[-1.0], [1.0]]") && err.to_string().contains("[[-2.0], [2.0]]"), "{err}");
+        let bigger = NetSpec { obs_dim: 4, ..want.clone() };
+        let err = load_policy(&weights(&bigger), "pendulum-v1", &want).err().expect("other dims are refused");
+        assert!(matches!(err, Refused::Dims { obs: 4, want_obs: 3, .. }), "{err}");
+        let err = load_policy(&weights(&want), "hopper-v3", &want).err().expect("another env is refused");
+        assert!(matches!(err, Refused::Env { .. }), "{err}");
     }
 
     /// A picture model is read with the encoder it names, found among the actor's recent ones;

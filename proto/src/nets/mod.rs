@@ -58,7 +58,7 @@ pub enum NetError {
 }
 
 /// How the policy's log-std head is bounded.
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize, Default, clap::ValueEnum)]
 #[serde(rename_all = "kebab-case")]
 pub enum LogStdMode {
     /// CleanRL: `min + (max - min) * (tanh(x) + 1) / 2` with `[-5, 2]`; smooth, never saturates hard.

@@ -61,6 +61,7 @@ fn samples() -> Vec<Body> {
         Body::Heartbeat(Heartbeat { role: Role::Actor, id: 1, uptime_s: 12.5 }),
         Body::Hello(Hello {
             env: "hopper-v3".into(),
+            learning_starts: 5000,
             spec: NetSpec {
                 obs_dim: 11,
                 act_dim: 3,
@@ -151,11 +152,23 @@ fn batches_of_another_shape_or_with_a_nan_are_named() {
         transitions: ts,
         episodes: vec![],
     };
-    assert_eq!(batch(vec![t.clone(), t.clone()]).validate(3, 1), Ok(()));
-    let err = batch(vec![t.clone()]).validate(11, 3).unwrap_err();
+    let (low, high) = ([-1.0], [1.0]);
+    assert_eq!(batch(vec![t.clone(), t.clone()]).validate(3, &low, &high), Ok(()));
+    let err = batch(vec![t.clone()]).validate(11, &[-1.0; 3], &[1.0; 3]).unwrap_err();
     assert_eq!(err.reason(), "shape");
     assert!(err.to_string().contains("11/11/3"), "{err}");
     let mut nan = t.clone();
     nan.next_obs[1] = f32::NAN;
-    assert_eq!(batch(vec![t, nan]).validate(3, 1), Err(BatchError::NotFinite { index: 1 }));
+    assert_eq!(batch(vec![t.clone(), nan]).validate(3, &low, &high), Err(BatchError::NotFinite { index: 1 }));
+    // An action the env could not take: named by transition, dimension and bounds.
+    let mut wild = t.clone();
+    wild.action[0] = 1.5;
+    let err = batch(vec![t.clone(), wild]).validate(3, &low, &high).unwrap_err();
+    assert_eq!(err, BatchError::OutOfBounds { index: 1, dim: 0, value: 1.5, low: -1.0, high: 1.0 });
+    assert_eq!(err.reason(), "out_of_bounds");
+    assert!(err.to_string().contains("action[0] = 1.5") && err.to_string().contains("[-1, 1]"), "{err}");
+    // The bound itself, and a rounding step past it, are inside.
+    let mut edge = t;
+    edge.action[0] = 1.0 + f32::EPSILON;
+    assert_eq!(batch(vec![edge]).validate(3, &low, &high), Ok(()));
 }

@@ -47,8 +47,8 @@ fn use_body(body: &Body) -> bool {
     match body {
         Body::Transitions(b) => {
             let (o, a) = b.transitions.first().map_or((1, 1), |t| (t.obs.len(), t.action.len()));
-            let _ = b.validate(11, 3);
-            b.validate(o, a).is_ok()
+            let _ = b.validate(11, &[-1.0; 3], &[1.0; 3]);
+            b.validate(o, &vec![f64::MIN; a], &vec![f64::MAX; a]).is_ok()
         }
         Body::Weights(w) => io::from_bytes(&w.safetensors).is_ok_and(|t| use_weights(&w.spec, &t)),
         Body::ClusterModel(m) => use_model(m),
@@ -121,7 +121,7 @@ fn scratch(name: &str) -> PathBuf {
 
 /// An expert dataset file (Minari's `main_data.hdf5` or a D4RL file), as `--expert-dataset` reads it.
 ///
-/// Under the forked reader's kind of memory cap (`dataset::cap_memory`), set once for the whole
+/// Under the reader process's kind of memory cap (`dataset::cap_memory`), set once for the whole
 /// process: libhdf5's own allocations are C `malloc`s that no Rust allocator sees, and a hostile
 /// header can make them huge. Capped, they fail and the open is an error; an allocation of ours
 /// past the cap still aborts, which is a finding. 448 MB keeps the process under fuzz.sh's 512 MB.

@@ -225,7 +225,7 @@ mod seeds {
             ("model-knn", Body::ClusterModel(model(true))),
             ("ack", Body::Ack(Ack { actor_id: 3, seq: 11, learner_steps: 8192, policy_version: 17 })),
             ("heartbeat", Body::Heartbeat(Heartbeat { role: Role::Clusterer, id: 0, uptime_s: 12.5 })),
-            ("hello", Body::Hello(Hello { env: "hopper-v3".into(), spec: spec.clone() })),
+            ("hello", Body::Hello(Hello { env: "hopper-v3".into(), spec: spec.clone(), learning_starts: 5000 })),
             (
                 // A policy with an image encoder in front, as a picture run publishes it.
                 "weights-pictures",

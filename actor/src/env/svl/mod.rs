@@ -24,13 +24,10 @@ pub use client::{Client, SvlError};
 use protocol::{AgentState, Control, Event, Sensor, Transform, Vec3};
 
 use super::options::EnvConfig;
-use super::table3::{Ending, GoalCounter, NEAR_GOAL, NEAR_GOAL_STEPS, Outcome};
+use super::table3::{Ending, GoalCounter, LANE_WIDTH, MAX_SPEED, NEAR_GOAL, NEAR_GOAL_STEPS, Outcome};
 use super::{Env, EnvError, EnvRng, PhysicsState, Step, check_action, check_state_field};
 
 pub const ID: &str = "lgsvl-shalun-v0";
-/// The lane width the vector observation is scaled by (Shalun's lanes are about 3.5 m).
-const LANE_WIDTH: f64 = 3.5;
-const MAX_SPEED: f64 = 20.0;
 pub const VECTOR_DIM: usize = 7;
 /// `simulator/load_scene` loads a map: far slower than any other command.
 const LOAD_WAIT: Duration = Duration::from_secs(300);
