@@ -23,6 +23,7 @@ use rand::SeedableRng;
 
 use crate::build::{ClusterConfig, Pool, Rows};
 use crate::rebuild::{Rebuilder, Rebuilt, Schedule};
+use proto::rows::ObsRows;
 
 #[derive(Clone, Debug)]
 pub struct ClustererOptions {
@@ -38,18 +39,13 @@ pub struct ClustererOptions {
     pub metrics: Option<SocketAddr>,
 }
 
-/// Observations as they are kept: pictures as bytes (a 64×64 RGB state is 12 KB, not 48).
-enum Observations {
-    Vector(Vec<f32>),
-    Pictures(Vec<u8>),
-}
-
 /// The newest `capacity` transitions' observations, actions and rewards.
 struct Recent {
     obs_dim: usize,
     act_dim: usize,
     capacity: usize,
-    obs: Observations,
+    /// Pictures as bytes (a 64×64 RGB state is 12 KB, not 48).
+    obs: ObsRows,
     actions: Vec<f32>,
     rewards: Vec<f32>,
     /// Index of the oldest item once full.
@@ -63,30 +59,25 @@ struct NotPicture(f32);
 
 impl Recent {
     fn new(obs_dim: usize, act_dim: usize, capacity: usize, pictures: bool) -> Self {
-        let obs = if pictures { Observations::Pictures(Vec::new()) } else { Observations::Vector(Vec::new()) };
+        let obs = if pictures { ObsRows::U8(Vec::new()) } else { ObsRows::F32(Vec::new()) };
         Self { obs_dim, act_dim, capacity, obs, actions: Vec::new(), rewards: Vec::new(), head: 0 }
     }
 
     /// Checks a batch's observations before any of it goes in.
     fn accepts(&self, batch: &wire::TransitionBatch) -> Result<(), NotPicture> {
-        if let Observations::Pictures(_) = self.obs {
-            let bad = batch.transitions.iter().flat_map(|t| &t.obs).find(|&&v| !proto::nets::is_pixel(v));
-            if let Some(&v) = bad {
-                return Err(NotPicture(v));
-            }
+        match batch.transitions.iter().find(|t| !self.obs.fits(&t.obs)) {
+            Some(t) => Err(NotPicture(t.obs.iter().copied().find(|&v| !proto::nets::is_pixel(v)).unwrap_or(f32::NAN))),
+            None => Ok(()),
         }
-        Ok(())
     }
 
     fn push(&mut self, obs: &[f32], action: &[f32], reward: f32) {
         let full = self.rewards.len() == self.capacity;
         let (o, at) = (self.obs_dim, self.head);
-        match (&mut self.obs, full) {
-            (Observations::Vector(v), false) => v.extend_from_slice(obs),
-            (Observations::Vector(v), true) => v[at * o..(at + 1) * o].copy_from_slice(obs),
-            // Whole numbers in 0..=255 (checked by `accepts`), so the cast is exact.
-            (Observations::Pictures(v), false) => v.extend(obs.iter().map(|&x| x as u8)),
-            (Observations::Pictures(v), true) => v[at * o..(at + 1) * o].iter_mut().zip(obs).for_each(|(b, &x)| *b = x as u8),
+        // Pictures are whole numbers in 0..=255 (checked by `accepts`), so a byte holds each.
+        match full {
+            false => self.obs.push(obs),
+            true => self.obs.write(at * o, obs),
         }
         if full {
             let a = self.act_dim;
@@ -108,10 +99,7 @@ impl Pool for Recent {
     fn item(&self, i: usize, out: &mut Vec<f32>) -> f32 {
         let j = (self.head + i) % self.rewards.len();
         let (o, a) = (self.obs_dim, self.act_dim);
-        match &self.obs {
-            Observations::Vector(v) => out.extend_from_slice(&v[j * o..(j + 1) * o]),
-            Observations::Pictures(v) => out.extend(v[j * o..(j + 1) * o].iter().map(|&b| b as f32)),
-        }
+        self.obs.extend_into(j * o, o, out);
         out.extend_from_slice(&self.actions[j * a..(j + 1) * a]);
         self.rewards[j]
     }

@@ -1,11 +1,13 @@
 //! The replay buffer: a ring of transitions in flat arrays, sampled uniformly. Picture
-//! observations are held as bytes (100k 64×64×3 frames, obs and next obs: 2.5 GB, not 9.8).
+//! observations are held as frames, each once ([`crate::frames`]): with `frame_stack=3` a
+//! 64×64×3 transition costs about 12 KiB, where two stacked observations as f32 cost 288 KiB.
 
 use proto::Transition;
 use proto::nets::io::{ByteArray, ByteWeights};
 use proto::nets::{Array, Weights, io};
 use rand::Rng;
 
+use crate::frames::{FrameLayout, FrameStore};
 use crate::rng::Rng64;
 
 /// A sampled minibatch: row-major `len × dim` arrays.
@@ -29,55 +31,19 @@ pub struct ReplayBuffer {
     head: usize,
     /// Transitions ever inserted.
     inserted: u64,
-    obs: Rows,
+    obs: Observations,
     action: Vec<f32>,
     reward: Vec<f32>,
-    next_obs: Rows,
     done: Vec<f32>,
 }
 
-/// Observation rows: `f32`, or one byte per value for pictures (whole numbers 0–255).
+/// How the observations of the ring's slots are kept.
 #[derive(Clone, Debug)]
-enum Rows {
-    F32(Vec<f32>),
-    U8(Vec<u8>),
-}
-
-impl Rows {
-    fn fits(&self, v: &[f32]) -> bool {
-        match self {
-            Rows::F32(_) => true,
-            Rows::U8(_) => v.iter().all(|&x| proto::nets::is_pixel(x)),
-        }
-    }
-
-    fn push(&mut self, v: &[f32]) {
-        match self {
-            Rows::F32(d) => d.extend_from_slice(v),
-            Rows::U8(d) => d.extend(v.iter().map(|&x| x as u8)),
-        }
-    }
-
-    fn write(&mut self, start: usize, v: &[f32]) {
-        match self {
-            Rows::F32(d) => d[start..start + v.len()].copy_from_slice(v),
-            Rows::U8(d) => d[start..start + v.len()].iter_mut().zip(v).for_each(|(b, &x)| *b = x as u8),
-        }
-    }
-
-    fn extend_into(&self, start: usize, len: usize, out: &mut Vec<f32>) {
-        match self {
-            Rows::F32(d) => out.extend_from_slice(&d[start..start + len]),
-            Rows::U8(d) => out.extend(d[start..start + len].iter().map(|&b| f32::from(b))),
-        }
-    }
-
-    fn empty_like(&self) -> Rows {
-        match self {
-            Rows::F32(_) => Rows::F32(Vec::new()),
-            Rows::U8(_) => Rows::U8(Vec::new()),
-        }
-    }
+enum Observations {
+    /// Vectors: `obs` and `next_obs` rows of every slot.
+    Rows { obs: Vec<f32>, next_obs: Vec<f32> },
+    /// Pictures: each slot's `obs` and `next_obs` as `frames` ids each into `store`.
+    Frames { store: FrameStore, obs_ids: Vec<u64>, next_ids: Vec<u64>, scratch: Vec<u8> },
 }
 
 #[derive(Debug, thiserror::Error)]
@@ -92,15 +58,22 @@ pub enum ReplayError {
 
 impl ReplayBuffer {
     pub fn new(obs_dim: usize, act_dim: usize, capacity: usize) -> Self {
-        Self::with_rows(obs_dim, act_dim, capacity, Rows::F32(Vec::new()))
+        let obs = Observations::Rows { obs: Vec::new(), next_obs: Vec::new() };
+        Self::with_obs(obs_dim, act_dim, capacity, obs)
     }
 
-    /// A buffer for picture observations, held as bytes.
-    pub fn for_pictures(obs_dim: usize, act_dim: usize, capacity: usize) -> Self {
-        Self::with_rows(obs_dim, act_dim, capacity, Rows::U8(Vec::new()))
+    /// A buffer for picture observations laid out as `layout`, each frame kept once.
+    pub fn for_pictures(layout: FrameLayout, act_dim: usize, capacity: usize) -> Self {
+        let obs = Observations::Frames {
+            store: FrameStore::new(layout),
+            obs_ids: Vec::new(),
+            next_ids: Vec::new(),
+            scratch: Vec::new(),
+        };
+        Self::with_obs(layout.obs_dim(), act_dim, capacity, obs)
     }
 
-    fn with_rows(obs_dim: usize, act_dim: usize, capacity: usize, rows: Rows) -> Self {
+    fn with_obs(obs_dim: usize, act_dim: usize, capacity: usize, obs: Observations) -> Self {
         // Grown on demand so a 1M-capacity buffer for a short run costs what it holds.
         Self {
             obs_dim,
@@ -109,11 +82,33 @@ impl ReplayBuffer {
             len: 0,
             head: 0,
             inserted: 0,
-            next_obs: rows.empty_like(),
-            obs: rows,
+            obs,
             action: Vec::new(),
             reward: Vec::new(),
             done: Vec::new(),
+        }
+    }
+
+    /// Bytes the observations take (picture frames, or the f32 rows).
+    pub fn observation_bytes(&self) -> usize {
+        match &self.obs {
+            Observations::Rows { obs, next_obs } => (obs.len() + next_obs.len()) * 4,
+            Observations::Frames { store, obs_ids, next_ids, .. } => store.bytes() + (obs_ids.len() + next_ids.len()) * 8,
+        }
+    }
+
+    /// The observations of `slot`, `obs` (or `next_obs`), appended to `out`.
+    fn extend_obs(&self, slot: usize, next: bool, out: &mut Vec<f32>) {
+        let o = self.obs_dim;
+        match &self.obs {
+            Observations::Rows { obs, next_obs } => {
+                out.extend_from_slice(&(if next { next_obs } else { obs })[slot * o..(slot + 1) * o])
+            }
+            Observations::Frames { store, obs_ids, next_ids, .. } => {
+                let k = store.layout().frames;
+                let ids = if next { next_ids } else { obs_ids };
+                store.extend_into(&ids[slot * k..(slot + 1) * k], out);
+            }
         }
     }
 
@@ -157,21 +152,20 @@ impl ReplayBuffer {
                 return Err(ReplayError::NotFinite { field, index, value });
             }
         }
-        if !self.obs.fits(&t.obs) || !self.next_obs.fits(&t.next_obs) {
-            return Err(ReplayError::NotPicture);
+        if let Observations::Frames { .. } = self.obs {
+            if !t.obs.iter().chain(&t.next_obs).all(|&x| proto::nets::is_pixel(x)) {
+                return Err(ReplayError::NotPicture);
+            }
         }
         let done = if t.terminated { 1.0 } else { 0.0 };
+        self.put_obs(&t.obs, &t.next_obs);
         if self.len < self.capacity {
-            self.obs.push(&t.obs);
-            self.next_obs.push(&t.next_obs);
             self.action.extend_from_slice(&t.action);
             self.reward.push(t.reward);
             self.done.push(done);
             self.len += 1;
         } else {
-            let (i, o, a) = (self.head, self.obs_dim, self.act_dim);
-            self.obs.write(i * o, &t.obs);
-            self.next_obs.write(i * o, &t.next_obs);
+            let (i, a) = (self.head, self.act_dim);
             self.action[i * a..(i + 1) * a].copy_from_slice(&t.action);
             self.reward[i] = t.reward;
             self.done[i] = done;
@@ -179,6 +173,46 @@ impl ReplayBuffer {
         self.head = (self.head + 1) % self.capacity;
         self.inserted += 1;
         Ok(())
+    }
+
+    /// Writes `obs` and `next_obs` into slot `head` (appending while the ring fills).
+    fn put_obs(&mut self, obs: &[f32], next: &[f32]) {
+        let (i, o, full) = (self.head, self.obs_dim, self.len == self.capacity);
+        let last = (i + self.capacity - 1) % self.capacity;
+        let has_last = self.len > 0;
+        match &mut self.obs {
+            Observations::Rows { obs: rows, next_obs } => match full {
+                false => {
+                    rows.extend_from_slice(obs);
+                    next_obs.extend_from_slice(next);
+                }
+                true => {
+                    rows[i * o..(i + 1) * o].copy_from_slice(obs);
+                    next_obs[i * o..(i + 1) * o].copy_from_slice(next);
+                }
+            },
+            Observations::Frames { store, obs_ids, next_ids, scratch } => {
+                let k = store.layout().frames;
+                // The previous transition's next_obs is this obs, within an episode.
+                let hints: Vec<u64> = if has_last { next_ids[last * k..(last + 1) * k].to_vec() } else { Vec::new() };
+                let o_ids = store.insert(obs, &hints, scratch);
+                let n_ids = store.insert(next, &o_ids, scratch);
+                match full {
+                    false => {
+                        obs_ids.extend_from_slice(&o_ids);
+                        next_ids.extend_from_slice(&n_ids);
+                    }
+                    true => {
+                        // Inserted first, released after: frames the two share stay.
+                        let old: Vec<u64> =
+                            obs_ids[i * k..(i + 1) * k].iter().chain(&next_ids[i * k..(i + 1) * k]).copied().collect();
+                        obs_ids[i * k..(i + 1) * k].copy_from_slice(&o_ids);
+                        next_ids[i * k..(i + 1) * k].copy_from_slice(&n_ids);
+                        store.release(&old);
+                    }
+                }
+            }
+        }
     }
 
     /// The stored transitions as `obs`, `action`, `reward`, `next_obs`, `done` (rows in ring
@@ -192,11 +226,22 @@ impl ReplayBuffer {
             ("done".to_string(), array(vec![n], &self.done)),
         ]);
         let mut u8s = ByteWeights::new();
-        for (name, rows) in [("obs", &self.obs), ("next_obs", &self.next_obs)] {
-            match rows {
-                Rows::F32(d) => f32s.insert(name.into(), array(vec![n, o], d)).map(|_| ()),
-                Rows::U8(d) => u8s.insert(name.into(), ByteArray { shape: vec![n, o], data: d.clone() }).map(|_| ()),
-            };
+        match &self.obs {
+            Observations::Rows { obs, next_obs } => {
+                f32s.insert("obs".into(), array(vec![n, o], obs));
+                f32s.insert("next_obs".into(), array(vec![n, o], next_obs));
+            }
+            // The frames once, and each slot's ids relative to the first as little-endian u32s.
+            Observations::Frames { store, obs_ids, next_ids, .. } => {
+                let (frames, first) = store.export();
+                let k = store.layout().frames;
+                let frame_len = if frames.is_empty() { 0 } else { frames.len() / store.len() };
+                u8s.insert("frames".into(), ByteArray { shape: vec![store.len(), frame_len], data: frames });
+                for (name, ids) in [("obs_ids", obs_ids), ("next_ids", next_ids)] {
+                    let data = ids.iter().flat_map(|&id| ((id - first) as u32).to_le_bytes()).collect();
+                    u8s.insert(name.into(), ByteArray { shape: vec![n, k * 4], data });
+                }
+            }
         }
         (f32s, u8s)
     }
@@ -216,19 +261,37 @@ impl ReplayBuffer {
         );
         let (o, a) = (self.obs_dim, self.act_dim);
         let take = |name: &str, shape: &[usize]| -> anyhow::Result<Vec<f32>> { Ok(io::take(t, name, shape, true)?.data.clone()) };
-        let rows = |name: &str| -> anyhow::Result<Rows> {
-            Ok(match &self.obs {
-                Rows::F32(_) => Rows::F32(take(name, &[n, o])?),
-                Rows::U8(_) => {
-                    let b = bytes.get(name).ok_or_else(|| anyhow::anyhow!("missing byte tensor '{name}' (a picture replay)"))?;
-                    anyhow::ensure!(b.shape == [n, o], "tensor '{name}' has shape {:?}, expected {:?}", b.shape, [n, o]);
-                    Rows::U8(b.data.clone())
-                }
-            })
+        let byte_tensor = |name: &str, shape: &[usize]| -> anyhow::Result<&ByteArray> {
+            let b = bytes.get(name).ok_or_else(|| anyhow::anyhow!("missing byte tensor '{name}' (a picture replay)"))?;
+            anyhow::ensure!(b.shape == shape, "tensor '{name}' has shape {:?}, expected {shape:?}", b.shape);
+            Ok(b)
         };
-        let (obs, action, reward, next_obs, done) =
-            (rows("obs")?, take("action", &[n, a])?, take("reward", &[n])?, rows("next_obs")?, take("done", &[n])?);
-        (self.obs, self.action, self.reward, self.next_obs, self.done) = (obs, action, reward, next_obs, done);
+        let obs = match &self.obs {
+            Observations::Rows { .. } => Observations::Rows { obs: take("obs", &[n, o])?, next_obs: take("next_obs", &[n, o])? },
+            Observations::Frames { store, .. } => {
+                let layout = store.layout();
+                let k = layout.frames;
+                let frames =
+                    bytes.get("frames").ok_or_else(|| anyhow::anyhow!("missing byte tensor 'frames' (a picture replay)"))?;
+                anyhow::ensure!(
+                    frames.shape.len() == 2 && frames.shape[1] == layout.pixels * layout.channels,
+                    "tensor 'frames' has shape {:?}, expected [_, {}]",
+                    frames.shape,
+                    layout.pixels * layout.channels
+                );
+                let ids = |name: &str| -> anyhow::Result<Vec<u64>> {
+                    let b = byte_tensor(name, &[n, k * 4])?;
+                    Ok(b.data.chunks_exact(4).map(|c| u64::from(u32::from_le_bytes([c[0], c[1], c[2], c[3]]))).collect())
+                };
+                let (obs_ids, next_ids) = (ids("obs_ids")?, ids("next_ids")?);
+                let all: Vec<u64> = obs_ids.iter().chain(&next_ids).copied().collect();
+                let store =
+                    FrameStore::import(layout, &frames.data, &all).map_err(|e| anyhow::anyhow!("tensor 'frames': {e}"))?;
+                Observations::Frames { store, obs_ids, next_ids, scratch: Vec::new() }
+            }
+        };
+        let (action, reward, done) = (take("action", &[n, a])?, take("reward", &[n])?, take("done", &[n])?);
+        (self.obs, self.action, self.reward, self.done) = (obs, action, reward, done);
         (self.len, self.head, self.inserted) = (n, head, inserted);
         Ok(())
     }
@@ -248,19 +311,19 @@ impl ReplayBuffer {
             }
             out
         };
-        let obs_rows = |src: &Rows| -> Vec<f32> {
+        let obs_rows = |next: bool| -> Vec<f32> {
             let mut out = Vec::with_capacity(n * o);
             for &i in idx {
-                src.extend_into(i * o, o, &mut out);
+                self.extend_obs(i, next, &mut out);
             }
             out
         };
         Batch {
             len: n,
-            obs: obs_rows(&self.obs),
+            obs: obs_rows(false),
             action: rows(&self.action, a),
             reward: rows(&self.reward, 1),
-            next_obs: obs_rows(&self.next_obs),
+            next_obs: obs_rows(true),
             done: rows(&self.done, 1),
         }
     }
@@ -287,7 +350,7 @@ impl clusterer::build::Pool for ReplayBuffer {
 
     fn item(&self, i: usize, out: &mut Vec<f32>) -> f32 {
         let slot = if self.len < self.capacity { i } else { (self.head + i) % self.capacity };
-        self.obs.extend_into(slot * self.obs_dim, self.obs_dim, out);
+        self.extend_obs(slot, false, out);
         out.extend_from_slice(&self.action[slot * self.act_dim..(slot + 1) * self.act_dim]);
         self.reward[slot]
     }
@@ -353,7 +416,8 @@ mod tests {
 
     #[test]
     fn pictures_are_held_as_bytes_and_come_back_as_they_went_in() {
-        let mut b = ReplayBuffer::for_pictures(3, 1, 4);
+        let layout = FrameLayout { pixels: 3, channels: 1, frames: 1 };
+        let mut b = ReplayBuffer::for_pictures(layout, 1, 4);
         let pic = |x: f32| Transition {
             obs: vec![0.0, x, 255.0],
             action: vec![0.5],
@@ -374,12 +438,62 @@ mod tests {
             assert!(matches!(b.push(&t), Err(ReplayError::NotPicture)), "{bad}");
         }
         let (f32s, u8s) = b.tensors();
-        assert!(!f32s.contains_key("obs") && u8s["obs"].data == [0, 7, 255, 0, 200, 255]);
-        let mut back = ReplayBuffer::for_pictures(3, 1, 4);
+        assert!(!f32s.contains_key("obs") && u8s.contains_key("frames"));
+        let mut back = ReplayBuffer::for_pictures(layout, 1, 4);
         back.restore(&f32s, &u8s, b.head(), b.inserted()).unwrap();
         assert_eq!(back.gather(&[0, 1]).obs, b.gather(&[0, 1]).obs);
+        assert_eq!(back.gather(&[0, 1]).next_obs, b.gather(&[0, 1]).next_obs);
         // A vector replay's checkpoint is not a picture replay's.
         let mut vector = ReplayBuffer::new(3, 1, 4);
         assert!(vector.restore(&f32s, &u8s, b.head(), b.inserted()).is_err());
+    }
+
+    /// Episodes of stacked pictures through a wrapping ring: every sample is what went in, a
+    /// transition costs about one frame, and a restored replay samples the same.
+    #[test]
+    fn stacked_pictures_keep_each_frame_once_through_the_ring_and_a_restore() {
+        let layout = FrameLayout { pixels: 4, channels: 3, frames: 3 };
+        let capacity = 50;
+        let mut b = ReplayBuffer::for_pictures(layout, 1, capacity);
+        // Frame t of an episode: pixel p, channel c holds (7t + 3p + c) % 256; the reset fills
+        // every slot with frame 0, as actor's FrameStack does.
+        let frame = |e: usize, t: usize| -> Vec<f32> {
+            (0..4).flat_map(|p| (0..3).map(move |c| ((31 * e + 7 * t + 3 * p + c) % 256) as f32)).collect()
+        };
+        let stacked = |e: usize, t: usize| -> Vec<f32> {
+            let slots: Vec<Vec<f32>> = (0..3).map(|j| frame(e, (t + j).saturating_sub(2))).collect();
+            (0..4).flat_map(|p| slots.iter().flat_map(move |s| s[p * 3..(p + 1) * 3].to_vec())).collect()
+        };
+        let mut pushed = Vec::new();
+        for e in 0..6 {
+            for t in 0..20 {
+                let tr = Transition {
+                    obs: stacked(e, t),
+                    action: vec![t as f32 / 20.0],
+                    reward: t as f32,
+                    next_obs: stacked(e, t + 1),
+                    terminated: t == 19,
+                    truncated: false,
+                };
+                b.push(&tr).unwrap();
+                pushed.push(tr);
+            }
+        }
+        // The ring holds the last 50 transitions; slot i holds push (i - head) mod 50 of them.
+        let first = pushed.len() - capacity;
+        for slot in 0..capacity {
+            let k = first + (slot + capacity - b.head()) % capacity;
+            let got = b.gather(&[slot]);
+            assert_eq!((got.obs, got.next_obs), (pushed[k].obs.clone(), pushed[k].next_obs.clone()), "slot {slot}");
+        }
+        // About one 12-byte frame a transition (plus the episode's first), not six.
+        let Observations::Frames { store, .. } = &b.obs else { panic!("a picture replay") };
+        assert!(store.len() <= capacity + 3 + 8, "{} frames for {capacity} transitions", store.len());
+        let (f32s, u8s) = b.tensors();
+        let mut back = ReplayBuffer::for_pictures(layout, 1, capacity);
+        back.restore(&f32s, &u8s, b.head(), b.inserted()).unwrap();
+        let all: Vec<usize> = (0..capacity).collect();
+        let (x, y) = (b.gather(&all), back.gather(&all));
+        assert_eq!((x.obs, x.next_obs, x.reward), (y.obs, y.next_obs, y.reward));
     }
 }

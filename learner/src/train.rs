@@ -22,6 +22,7 @@ use proto::cluster::{ClusterModel, Source};
 use crate::checkpoint::{self, FORMAT_VERSION, LoopState};
 use crate::config::{Eta, TrainConfig};
 use crate::diagnostics::SelectionStats;
+use crate::frames::FrameLayout;
 use crate::metrics::csv;
 use crate::metrics::plot::{self, Curve};
 use crate::metrics::run_log::{Cell, RunLog, Table};
@@ -188,8 +189,11 @@ impl Opened {
             cfg.env
         );
         let mut sac = Sac::new(spec.clone(), cfg.sac_hyper(), &mut stream(cfg.seed, STREAM_INIT))?;
-        let mut replay = match spec.encoder {
-            Some(_) => ReplayBuffer::for_pictures(spec.obs_dim, spec.act_dim, cfg.buffer_size),
+        let mut replay = match first_env.picture() {
+            Some(p) => {
+                let layout = FrameLayout { pixels: p.height * p.width, channels: p.channels / p.frames, frames: p.frames };
+                ReplayBuffer::for_pictures(layout, spec.act_dim, cfg.buffer_size)
+            }
             None => ReplayBuffer::new(spec.obs_dim, spec.act_dim, cfg.buffer_size),
         };
         let state = match resume {
@@ -607,6 +611,11 @@ impl<D: Driver> Trainer<D> {
             progress.update(core.step, core.last_return, final_eval.map(|e| e.0), steps_per_s);
         }
         core.checkpoint(driver, wall(core.wall_offset))?;
+        tracing::info!(
+            transitions = core.replay.len(),
+            observation_bytes_per_transition = core.replay.observation_bytes() / core.replay.len().max(1),
+            "replay memory"
+        );
         core.plot()?;
         progress.finish(&format!("done: {} steps, final eval {:?}", core.step, final_eval.map(|e| e.0)));
         Ok(Summary { outcome: Outcome::Finished, step: core.step, final_eval })

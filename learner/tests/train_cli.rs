@@ -732,12 +732,18 @@ fn stacked_pictures_train_and_resume_exactly() {
     assert_eq!(resumed, returns(&whole));
     let w = proto::nets::io::load(&whole.join("checkpoint/weights.safetensors")).unwrap();
     assert_eq!(w["encoder.conv0.weight"].shape, vec![8, 6, 3, 3]);
+    // Each 16×16×3 frame once: the stack of 2 and obs/next_obs share theirs, so 500
+    // transitions hold at most about one frame each (one more per episode; identical pictures,
+    // the car standing still, are one frame), not four.
     let (_, bytes) = proto::nets::io::load_mixed(&whole.join("checkpoint/replay.safetensors")).unwrap();
-    assert_eq!(bytes["obs"].shape, vec![500, 16 * 16 * 6]);
+    let frames = &bytes["frames"].shape;
+    assert_eq!(frames[1], 16 * 16 * 3);
+    assert!(frames[0] > 0 && frames[0] < 600, "{} frames for 500 transitions", frames[0]);
+    assert_eq!(bytes["obs_ids"].shape, vec![500, 2 * 4]);
 }
 
 /// Picture observations end to end: the lane-change camera through the image encoder, the
-/// replay holding bytes, and a stopped run resuming to the same returns.
+/// replay holding each frame once as bytes, and a stopped run resuming to the same returns.
 #[test]
 fn picture_runs_train_the_encoder_checkpoint_it_and_resume_exactly() {
     let (whole, parts) = (tempdir("pixels-whole"), tempdir("pixels-parts"));
@@ -758,7 +764,8 @@ fn picture_runs_train_the_encoder_checkpoint_it_and_resume_exactly() {
     assert!(opt.contains_key("encoder_opt.m.encoder.conv0.weight"));
     let (f32s, bytes) = proto::nets::io::load_mixed(&ck.join("replay.safetensors")).unwrap();
     assert!(!f32s.contains_key("obs"));
-    assert_eq!(bytes["obs"].shape, vec![500, 16 * 16 * 3]);
+    let frames = &bytes["frames"].shape;
+    assert!(frames[1] == 16 * 16 * 3 && frames[0] > 0 && frames[0] < 600, "frames {frames:?} for 500 transitions");
     // Training moved the encoder away from its initialisation in the early checkpoint.
     let early = tempdir("pixels-early");
     ok(run(&early, "200"));

@@ -20,6 +20,7 @@ pub mod bus;
 pub mod cluster;
 pub mod keys;
 pub mod nets;
+pub mod rows;
 pub mod settings;
 pub mod space;
 pub mod stats;

@@ -33,7 +33,7 @@ impl FrameStack {
             |v: &[f64]| -> Vec<f64> { v.chunks_exact(c).flat_map(|px| (0..k).flat_map(move |_| px.iter().copied())).collect() };
         let observation = BoxSpace::new(repeat(space.low()), repeat(space.high())).map_err(|e| bad(e.to_string()))?;
         let spec = EnvSpec { observation, ..inner.spec().clone() };
-        let picture = Picture { channels: c * k, ..picture };
+        let picture = Picture { channels: c * k, frames: picture.frames * k, ..picture };
         Ok(Self { inner, k, picture, spec, obs: Vec::new(), info: Vec::new() })
     }
 

@@ -267,7 +267,9 @@ impl Env for LaneChange {
 
     fn picture(&self) -> Option<super::Picture> {
         match self.observation {
-            Observation::Image { size } => Some(super::Picture { height: size as usize, width: size as usize, channels: 3 }),
+            Observation::Image { size } => {
+                Some(super::Picture { height: size as usize, width: size as usize, channels: 3, frames: 1 })
+            }
             Observation::Vector => None,
         }
     }

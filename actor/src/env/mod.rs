@@ -250,7 +250,10 @@ pub trait Env: Send {
 pub struct Picture {
     pub height: usize,
     pub width: usize,
+    /// All of a pixel's values: `frames` pictures' channels, one after the other.
     pub channels: usize,
+    /// Pictures stacked in the channels (`frame_stack=K`: K), each `channels / frames` wide.
+    pub frames: usize,
 }
 
 /// Builds an environment by its command-line name, with no options.

@@ -243,18 +243,23 @@ mod tests {
         }
     }
 
-    /// Weights of other shapes or other action bounds are refused, each naming what differs.
-    #[test]
-    fn weights_for_other_dims_or_bounds_are_refused_by_what_differs() {
-        let want = NetSpec {
-            obs_dim: 3,
+    /// A small vector policy's spec: `obs` values, one action in [−`bound`, `bound`].
+    fn vector_spec(obs: usize, bound: f64) -> NetSpec {
+        NetSpec {
+            obs_dim: obs,
             act_dim: 1,
             hidden: vec![8],
             log_std: Default::default(),
-            action_low: vec![-2.0],
-            action_high: vec![2.0],
+            action_low: vec![-bound],
+            action_high: vec![bound],
             encoder: None,
-        };
+        }
+    }
+
+    /// Weights of other shapes or other action bounds are refused, each naming what differs.
+    #[test]
+    fn weights_for_other_dims_or_bounds_are_refused_by_what_differs() {
+        let want = vector_spec(3, 2.0);
         let weights = |spec: &NetSpec| {
             let policy = TanhGaussian::init(spec, &mut rand_pcg::Pcg64::seed_from_u64(1)).unwrap();
             PolicyWeights {
@@ -307,15 +312,7 @@ mod tests {
         let vector = with(picture_model(None, 4));
         assert!(vector.model.is_some() && vector.embed.is_none());
         // A vector actor refuses a picture model, and a picture actor a vector one.
-        let want = NetSpec {
-            obs_dim: 243,
-            act_dim: 1,
-            hidden: vec![8],
-            log_std: Default::default(),
-            action_low: vec![-1.0],
-            action_high: vec![1.0],
-            encoder: None,
-        };
+        let want = vector_spec(243, 1.0);
         let fresh: Mutex<Shared> = Mutex::default();
         install_model(&fresh, picture_model(Some(3), 4), &want, false);
         install_model(&fresh, picture_model(None, 4), &want, true);

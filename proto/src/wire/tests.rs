@@ -172,3 +172,41 @@ fn batches_of_another_shape_or_with_a_nan_are_named() {
     edge.action[0] = 1.0 + f32::EPSILON;
     assert_eq!(batch(vec![edge]).validate(3, &low, &high), Ok(()));
 }
+
+/// A picture batch crosses the wire as bytes: a quarter of the f32 frame, values and bits
+/// unchanged; a vector observation (or one with −0) keeps its f32s.
+#[test]
+fn pictures_cross_the_wire_as_bytes_and_vectors_as_f32() {
+    let picture: Vec<f32> = (0..64 * 64 * 3).map(|i| (i % 256) as f32).collect();
+    let t = |obs: Vec<f32>| Transition {
+        obs: obs.clone(),
+        action: vec![0.25, -1.0],
+        reward: 1.5,
+        next_obs: obs,
+        terminated: false,
+        truncated: false,
+    };
+    let batch = |obs: Vec<f32>| {
+        Body::Transitions(TransitionBatch {
+            actor_id: 1,
+            seq: 1,
+            policy_version: 0,
+            env_steps: 32,
+            transitions: vec![t(obs); 32],
+            episodes: vec![],
+        })
+    };
+    let pictures = batch(picture.clone());
+    let frame = encode(RUN, &pictures).unwrap();
+    // 32 transitions × 2 pictures × 12,288 bytes, and little else.
+    let raw = 32 * 2 * 64 * 64 * 3;
+    assert!(frame.len() > raw && frame.len() < raw + 32 * 64, "{} bytes", frame.len());
+    assert_eq!(decode(&frame, Some(RUN)).unwrap().1, pictures);
+    for vector in [vec![0.5, 3.0, -2.0], vec![-0.0, 1.0, 2.0]] {
+        let body = batch(vector);
+        let (_, back) = decode(&encode(RUN, &body).unwrap(), Some(RUN)).unwrap();
+        let (Body::Transitions(a), Body::Transitions(b)) = (&back, &body) else { panic!("not transitions") };
+        let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+        assert_eq!(bits(&a.transitions[0].obs), bits(&b.transitions[0].obs));
+    }
+}
