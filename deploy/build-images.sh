@@ -21,7 +21,7 @@ esac
 
 scripts/setup-deps.sh
 if [ -z "$bins" ]; then
-  cargo build --release --locked -q -p learner -p actor -p clusterer
+  scripts/build.sh   # the suite's build, so the images hold the binaries the tests ran
   bins=$root/target/release
 fi
 for b in learner actor clusterer; do

@@ -10,7 +10,7 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 secs=${1:-30}
-cargo build --release --locked -q -p learner -p actor -p clusterer
+scripts/build.sh   # the suite's build, shared by every script
 bin=target/release
 out=results/distributed
 mkdir -p "$out"

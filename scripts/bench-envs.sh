@@ -7,7 +7,7 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 steps=${1:-100000}
 scripts/setup-deps.sh --oracle
-cargo build --release -q -p actor
+scripts/build.sh   # the suite's build, shared by every script
 py=.deps/venv/bin/python
 mkdir -p results
 csv=results/bench-envs.csv

@@ -10,7 +10,7 @@ cd "$root"
 hopper_steps=${1:-20000}
 race_steps=${2:-300}
 scripts/setup-deps.sh --oracle
-cargo build --release -q -p actor
+scripts/build.sh   # the suite's build, shared by every script
 py=$root/.deps/venv/bin/python
 race_config='{"action": {"type": "ContinuousAction", "longitudinal": true, "lateral": true}}'
 echo "CPU: $(lscpu | sed -n 's/^Model name: *//p')"

@@ -11,7 +11,7 @@ cd "$root"
 steps=$1; envs=$2; seeds=$3; preset=${4:-cleanrl}; shift $(( $# < 4 ? $# : 4 ))
 extra=("$@")
 scripts/setup-deps.sh
-cargo build --release -q -p learner
+scripts/build.sh   # the suite's build, shared by every script
 jobs=()
 for env in $envs; do for seed in $seeds; do jobs+=("$env $seed"); done; done
 run_one() {

@@ -10,7 +10,7 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 env=${1:-hopper-v3}; steps=${2:-15000}
 scripts/setup-deps.sh
-cargo build --release -q -p learner
+scripts/build.sh   # the suite's build, shared by every script
 data="datasets/$env-expert"
 [ -d "$data" ] || { echo "bench-overhead: $data is missing (an expert dataset is needed for the 112 ratio)" >&2; exit 1; }
 tmp=$(mktemp -d)

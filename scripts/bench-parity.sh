@@ -20,7 +20,7 @@ steps=${1:-100000}
 seeds=${2:-"1 2 3 4 5"}
 modes=${3:-"sync dist-1 dist-1-nolag dist-2 dist-4"}
 scripts/setup-deps.sh
-cargo build --release -q -p learner -p actor
+scripts/build.sh   # the suite's build, shared by every script
 # A copy, so that rebuilding target/ under a running benchmark cannot change its binaries.
 bin=$(mktemp -d /tmp/bench-parity-bin.XXXX)
 cp target/release/learner target/release/actor "$bin/"

@@ -11,7 +11,7 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 rounds=${1:-8}
 threads=${2:-2}
 learner="$root/target/release/learner"
-[ -x "$learner" ] || { echo "build first: cargo build --release -p learner" >&2; exit 1; }
+[ -x "$learner" ] || { echo "build first: scripts/build.sh" >&2; exit 1; }
 echo "cpu: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores; torch $("$BENCH_PY" -c 'import torch; print(torch.__version__)'); threads $threads"
 echo "| round | ours ms | ours GFLOP/s | ours vs own 1024³ ceiling | torch ms | torch / ours |"
 echo "|---|---|---|---|---|---|"

@@ -7,7 +7,7 @@ root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 n=${1:-4096}
 scripts/setup-deps.sh --oracle
-cargo build --release -q -p clusterer
+scripts/build.sh   # the suite's build, shared by every script
 tmp=$(mktemp -d)
 mkdir -p results
 echo "env,n,dim,ours_nc,ours_tree_s,ours_kmeans_s,ours_total_s,sk_nc,sk_tree_s,sk_kmeans_s,sk_total_s" > results/bench-rebuild.csv

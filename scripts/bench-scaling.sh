@@ -12,7 +12,7 @@ cd "$root"
 secs=${1:-60}
 counts=${2:-"1 2 4"}
 utds=${3:-"4 1"}
-cargo build --release --locked -q -p learner -p actor
+scripts/build.sh   # the suite's build, shared by every script
 bin=$(mktemp -d /tmp/bench-scaling-bin.XXXX)
 cp target/release/learner target/release/actor "$bin/"
 tmp=$(mktemp -d)

@@ -13,7 +13,7 @@ n=${1:-10000}
 total=$((5000 + n))
 : "${CLEANRL_DIR:?set CLEANRL_DIR to a CleanRL checkout}" "${BENCH_PY:?set BENCH_PY to a Python with torch}"
 scripts/setup-deps.sh
-cargo build --release -q -p learner
+scripts/build.sh   # the suite's build, shared by every script
 tmp=$(mktemp -d)
 ours() { # threads -> steps/s over the learning phase (train.csv rows after step 6000)
   target/release/learner train --env hopper-v3 --steps "$total" --eval-every 0 --log-every 1000 \

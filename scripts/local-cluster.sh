@@ -39,7 +39,7 @@ if [[ "$ratio" =~ ^..[1-9]$ && -z "$expert" && "$exploration" != sac ]]; then
 fi
 
 scripts/setup-deps.sh
-cargo build --release --locked -q -p learner -p actor -p clusterer
+scripts/build.sh   # the suite's build: nothing to rebuild after scripts/test.sh or train.sh
 bin=target/release
 mkdir -p "$out/logs"
 endpoint="tcp/127.0.0.1:$port"

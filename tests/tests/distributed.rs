@@ -731,9 +731,10 @@ fn two_picture_actors_train_a_learner_with_an_image_encoder() {
     };
     let steps = metric(&scrape(&actor_metrics[0]), "ss_actor_env_steps_total");
     let bytes = sent(&actor_metrics[0], "transitions");
-    // Two 16×16×3 pictures (obs and next obs) per transition, as f32.
+    // Two 16×16×3 pictures (obs and next obs) per transition, as bytes (a quarter of their
+    // f32s), and little else.
     let per_step = bytes / steps.max(1.0);
-    assert!(per_step >= 2.0 * 768.0 * 4.0, "{bytes} transition bytes for {steps} steps");
+    assert!((2.0 * 768.0..2.0 * 768.0 * 1.25).contains(&per_step), "{bytes} transition bytes for {steps} steps");
     assert!(sent(&net.learner_metrics, "weights") > 0.0, "the learner's weights traffic is not counted");
     if !l.wait_exit(Duration::from_secs(300)).is_some_and(|s| s.success()) {
         fail("the picture learner did not finish", &[&l, &c, &actors[0], &actors[1]]);
