@@ -23,6 +23,9 @@ sent() { # port → transition bytes the actor published
   curl -s "127.0.0.1:$1/metrics" | awk '/^ss_bytes_sent_total\{.*kind="transitions"/ { s += $2 } END { printf "%.0f\n", s + 0 }'
 }
 
+steps() { # env steps both actors have taken
+  python3 -c "print(sum(map(float, '$(metric 17813 ss_actor_env_steps_total) $(metric 17814 ss_actor_env_steps_total)'.split())))"
+}
 ep=tcp/127.0.0.1:17801
 measure() { # phase learning_starts: start the four processes, measure $secs seconds, stop them
   local name=$1 starts=$2 b0 s0 b1 s1
@@ -42,9 +45,10 @@ measure() { # phase learning_starts: start the four processes, measure $secs sec
   # Past start-up (and, learning, past learning_starts: updates set the pace).
   sleep 10
   until [ "$starts" -gt 100000 ] || [ "$(metric 17811 ss_learner_updates_total)" != "0.000000" ]; do sleep 2; done
-  b0=$(( $(sent 17813) + $(sent 17814) )); s0=$(metric 17811 ss_learner_env_steps_total)
+  # Per transition the actors sent (the learner may have taken fewer yet: its window).
+  b0=$(( $(sent 17813) + $(sent 17814) )); s0=$(steps)
   sleep "$secs"
-  b1=$(( $(sent 17813) + $(sent 17814) )); s1=$(metric 17811 ss_learner_env_steps_total)
+  b1=$(( $(sent 17813) + $(sent 17814) )); s1=$(steps)
   kill "${pids[@]}" 2>/dev/null || true
   wait "${pids[@]}" 2>/dev/null || true
   python3 - "$name" "$b0" "$b1" "$s0" "$s1" "$secs" <<'PY'
@@ -61,6 +65,6 @@ PY
   measure warm-up 1000000000
   measure learning 2000
 } | tee "$tmp/rows.jsonl"
-python3 -c "import json,sys; json.dump([json.loads(l) for l in open(sys.argv[1])], open(sys.argv[2],'w'), indent=1)" \
+python3 -c "import json,sys; json.dump([json.loads(l) for l in open(sys.argv[1]) if l.startswith('{')], open(sys.argv[2],'w'), indent=1)" \
   "$tmp/rows.jsonl" "$out/pixels-wire.json"
 echo "wrote $out/pixels-wire.json (lscpu: $(lscpu | sed -n 's/^Model name: *//p'))"
