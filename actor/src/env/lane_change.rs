@@ -105,14 +105,7 @@ struct World {
     goal: GoalCounter,
 }
 
-/// What the agent sees (`--env-config observation=vector|image`).
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Observation {
-    /// The 13 values of [`LaneChange::observe`].
-    Vector,
-    /// An egocentric bird's-eye picture, `size`² RGB values 0..255 (row-major HWC, ahead up).
-    Image { size: u32 },
-}
+pub use super::table3::Observation;
 
 impl LaneChange {
     /// `observation` (vector or image) and `image_size` (64 by default, 128 as in the paper).
@@ -124,12 +117,7 @@ impl LaneChange {
         let cars: usize = r.get("traffic", 0)?;
         r.finish()?;
         let bad = |key: &str, message: String| EnvError::Option { env: ID, key: key.into(), message };
-        let observation = match kind.as_str() {
-            "vector" => Observation::Vector,
-            "image" if (8..=512).contains(&size) => Observation::Image { size },
-            "image" => return Err(bad("image_size", format!("{size}: must be 8 to 512 pixels"))),
-            other => return Err(bad("observation", format!("'{other}': expected 'vector' or 'image'"))),
-        };
+        let observation = Observation::parse(&kind, size, 512).map_err(|(key, message)| bad(key, message))?;
         if cars > traffic::MAX_CARS {
             return Err(bad("traffic", format!("{cars}: at most {} cars", traffic::MAX_CARS)));
         }
@@ -171,7 +159,7 @@ impl LaneChange {
         let action = BoxSpace::new(vec![-1.0, -1.0], vec![1.0, 1.0]).expect("constant bounds are ordered");
         let space = match observation {
             Observation::Vector => BoxSpace::unbounded(OBS_DIM),
-            Observation::Image { size } => {
+            Observation::Picture { size } => {
                 let n = (size * size * 3) as usize;
                 BoxSpace::new(vec![0.0; n], vec![255.0; n]).expect("constant bounds are ordered")
             }
@@ -210,7 +198,7 @@ impl LaneChange {
     /// The vector observation: pose relative to the road, speed, room to the kerb and the
     /// yellow line, the goal, the curve ahead and the slow car (13 values, each about unit scale).
     fn observe(&mut self) {
-        if let Observation::Image { size } = self.observation {
+        if let Observation::Picture { size } = self.observation {
             return render::draw(&self.w, &self.traffic, size, &mut self.obs);
         }
         let w = &self.w;
@@ -267,7 +255,7 @@ impl Env for LaneChange {
 
     fn picture(&self) -> Option<super::Picture> {
         match self.observation {
-            Observation::Image { size } => {
+            Observation::Picture { size } => {
                 Some(super::Picture { height: size as usize, width: size as usize, channels: 3, frames: 1 })
             }
             Observation::Vector => None,

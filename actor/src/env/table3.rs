@@ -12,6 +12,28 @@ pub const LANE_WIDTH: f64 = 3.5;
 /// The speed (m/s) both envs scale speeds by.
 pub const MAX_SPEED: f64 = 20.0;
 
+/// What a driving agent sees, in both driving envs (`--env-config observation=…`): its state as
+/// numbers, or a square RGB picture `size` pixels a side (lane-change's bird's-eye view, the
+/// SVL ego camera; `image` and `camera` name it alike in both).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub enum Observation {
+    Vector,
+    Picture { size: u32 },
+}
+
+impl Observation {
+    /// The `observation` option with the picture's `image_size`, which must lie in
+    /// 8..=`max_size`; an error names the option at fault.
+    pub fn parse(kind: &str, size: u32, max_size: u32) -> Result<Self, (&'static str, String)> {
+        match kind {
+            "vector" => Ok(Self::Vector),
+            "image" | "camera" if (8..=max_size).contains(&size) => Ok(Self::Picture { size }),
+            "image" | "camera" => Err(("image_size", format!("{size}: must be 8 to {max_size} pixels"))),
+            other => Err(("observation", format!("'{other}': expected 'vector' or 'image' (alike: 'camera')"))),
+        }
+    }
+}
+
 pub const NEAR_GOAL: f64 = 5.0;
 pub const AT_GOAL: f64 = 2.0;
 pub const NEAR_GOAL_STEPS: u32 = 10;

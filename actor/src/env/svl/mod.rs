@@ -24,6 +24,7 @@ pub use client::{Client, SvlError};
 use protocol::{AgentState, Control, Event, Sensor, Transform, Vec3};
 
 use super::options::EnvConfig;
+pub use super::table3::Observation;
 use super::table3::{Ending, GoalCounter, LANE_WIDTH, MAX_SPEED, NEAR_GOAL, NEAR_GOAL_STEPS, Outcome};
 use super::{Env, EnvError, EnvRng, PhysicsState, Step, check_action, check_state_field};
 
@@ -49,26 +50,6 @@ const KEYS: &[&str] = &[
     "timeout",
     "reconnect",
 ];
-
-/// What the agent sees.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub enum Observation {
-    /// Pose relative to the nearest lane, speed, the goal in the ego's frame, yaw rate.
-    Vector,
-    /// The ego's camera, `image_size`² RGB values 0..255 in row-major HWC order.
-    Camera,
-}
-
-impl std::str::FromStr for Observation {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "vector" => Ok(Self::Vector),
-            "camera" => Ok(Self::Camera),
-            _ => Err("expected 'vector' or 'camera'".into()),
-        }
-    }
-}
 
 /// The goal as metres forward and to the left of the spawn point: Shalun's own coordinates
 /// could not be read here (no map), and a relative goal serves any map.
@@ -131,7 +112,7 @@ impl SvlOptions {
             vehicle: r.get("vehicle", "Lincoln2017MKZ".to_string())?,
             spawn: r.get("spawn", 0)?,
             goal: r.get("goal", Goal { forward: 90.0, left: LANE_WIDTH })?,
-            observation: r.get("observation", Observation::Vector)?,
+            observation: Observation::Vector,
             camera: r.get("camera", "Main Camera".to_string())?,
             camera_folder: r.get("camera_folder", String::new()).map(|s| (!s.is_empty()).then(|| PathBuf::from(s)))?,
             sim_camera_folder: r.get("sim_camera_folder", String::new()).map(|s| (!s.is_empty()).then_some(s))?,
@@ -141,7 +122,10 @@ impl SvlOptions {
             timeout: r.get("timeout", 30.0)?,
             reconnect: r.get("reconnect", 5)?,
         };
+        let kind: String = r.get("observation", "vector".to_string())?;
         r.finish()?;
+        let mut o = o;
+        o.observation = Observation::parse(&kind, o.image_size, 1024).map_err(|(key, message)| bad(key, &message))?;
         if !o.url.starts_with("ws://") {
             return Err(bad("url", &format!("'{}' is not a ws:// address", o.url)));
         }
@@ -157,7 +141,7 @@ impl SvlOptions {
         if o.max_steps == 0 {
             return Err(bad("max_steps", "must be at least 1"));
         }
-        if o.observation == Observation::Camera && o.camera_folder.is_none() {
+        if o.observation != Observation::Vector && o.camera_folder.is_none() {
             return Err(bad("camera_folder", "observation=camera needs the folder the simulator saves frames into"));
         }
         Ok(o)
@@ -166,7 +150,7 @@ impl SvlOptions {
     pub fn obs_dim(&self) -> usize {
         match self.observation {
             Observation::Vector => VECTOR_DIM,
-            Observation::Camera => (self.image_size * self.image_size * 3) as usize,
+            Observation::Picture { size } => (size * size * 3) as usize,
         }
     }
 }
@@ -199,7 +183,7 @@ impl SvlEnv {
         let action = BoxSpace::new(vec![-1.0, -1.0], vec![1.0, 1.0]).expect("constant bounds are ordered");
         let observation = match opts.observation {
             Observation::Vector => BoxSpace::unbounded(VECTOR_DIM),
-            Observation::Camera => {
+            Observation::Picture { .. } => {
                 let n = opts.obs_dim();
                 BoxSpace::new(vec![0.0; n], vec![255.0; n]).expect("constant bounds are ordered")
             }
@@ -306,7 +290,7 @@ impl SvlEnv {
         // Without this the simulator reports no collisions for the agent.
         self.request("agent/on_collision", json!({"uid": uid}))?;
         self.camera = None;
-        if self.opts.observation == Observation::Camera {
+        if self.opts.observation != Observation::Vector {
             let sensors: Vec<Sensor> = {
                 let v = self.request("vehicle/sensors/get", json!({"uid": uid}))?;
                 self.parse("vehicle/sensors/get", &v)?
@@ -354,7 +338,7 @@ impl SvlEnv {
         self.state = state;
         match self.opts.observation {
             Observation::Vector => self.vector_obs(),
-            Observation::Camera => self.camera_obs()?,
+            Observation::Picture { .. } => self.camera_obs()?,
         }
         Ok(())
     }
