@@ -10,16 +10,8 @@ set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
 secs=${1:-30}
-scripts/build.sh   # the suite's build, shared by every script
-bin=target/release
-out=results/distributed
-mkdir -p "$out"
-tmp=$(mktemp -d)
-trap 'pkill -P $$ 2>/dev/null || true; rm -rf "$tmp"' EXIT
-
-metric() { # port name → summed value
-  curl -s "127.0.0.1:$1/metrics" | awk -v n="$2" '$1 == n || index($1, n "{") == 1 { s += $2 } END { printf "%.6f\n", s + 0 }'
-}
+# shellcheck source=scripts/distributed-bench-common.sh
+source scripts/distributed-bench-common.sh
 
 # --- ingest -----------------------------------------------------------------------------------
 "$bin/learner" --listen tcp/127.0.0.1:17701 --env pendulum-v1 --out "$tmp/ingest" --steps 1000000000 \
