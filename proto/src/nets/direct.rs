@@ -13,8 +13,10 @@
 //! the zero-padded output gradient with the flipped kernel ([`Packed::flipped`]), and the weight
 //! gradient a reduction over the same grid ([`weight_grad`]).
 //!
-//! The vector path needs AVX2 and FMA (every x86-64 CPU since 2013-2015); elsewhere, and for
-//! grids too small for one tile, a scalar loop computes the same sums (in another rounding).
+//! The vector path needs AVX2 and FMA (every x86-64 CPU since 2013-2015); with AVX-512 the
+//! correlation's tiles are wider (4 output channels × 96 positions in 32 registers), each
+//! output summed in the same order, so the two give the same bits. Elsewhere, and for grids too
+//! small for one tile, a scalar loop computes the same sums (in another rounding).
 
 /// One image's channel planes: channel `c`, row `y`, column `x` at `c · plane + y · pitch + x`,
 /// with `rows × cols` valid values per plane.
@@ -51,7 +53,14 @@ const CO: usize = 2;
 /// (measured: 1.2× slower).
 const LANES: usize = 48;
 
-/// A kernel laid out for the tiles: `[cout rounded up to CO][cin][9]`, zeros past `cout`.
+/// AVX-512's tile: 4 output channels × six 16-lane vectors: 24 accumulators, 4 broadcast
+/// weights and one input vector of the 32 registers. Each input load feeds 4 channels, not 2.
+const CO512: usize = 4;
+const LANES512: usize = 96;
+/// Output channels a packed kernel is padded to, for either tile.
+const PAD: usize = CO512;
+
+/// A kernel laid out for the tiles: `[cout rounded up to PAD][cin][9]`, zeros past `cout`.
 #[derive(Clone, Debug)]
 pub(crate) struct Packed {
     data: Vec<f32>,
@@ -62,7 +71,7 @@ pub(crate) struct Packed {
 impl Packed {
     /// From PyTorch's `[cout, cin, 3, 3]`.
     pub fn forward(w: &[f32], cout: usize, cin: usize) -> Self {
-        let mut data = vec![0.0; cout.next_multiple_of(CO) * cin * 9];
+        let mut data = vec![0.0; cout.next_multiple_of(PAD) * cin * 9];
         data[..cout * cin * 9].copy_from_slice(&w[..cout * cin * 9]);
         Self { data, cout, cin }
     }
@@ -70,7 +79,7 @@ impl Packed {
     /// The input gradient's kernel: `cin` outputs over `cout` inputs, `W'[i][o][t] = W[o][i][8 − t]`
     /// (the transpose, flipped in both directions).
     pub fn flipped(w: &[f32], cout: usize, cin: usize) -> Self {
-        let mut data = vec![0.0; cin.next_multiple_of(CO) * cout * 9];
+        let mut data = vec![0.0; cin.next_multiple_of(PAD) * cout * 9];
         for o in 0..cout {
             for i in 0..cin {
                 for t in 0..9 {
@@ -82,6 +91,38 @@ impl Packed {
     }
 }
 
+/// Runs `kernel(t0, cb, tile)` over every tile of C output channels × L wide-grid positions
+/// and stores its lanes: the last tile ends at `t_len`, overlapping the one before, whose
+/// lanes it then skips.
+fn tiles<const C: usize, const L: usize>(
+    g: Grid,
+    w: &Packed,
+    t_len: usize,
+    store: &mut impl FnMut(usize, usize, usize, &[f32]),
+    mut kernel: impl FnMut(usize, usize, &mut [[f32; L]; C]),
+) {
+    let (_, ow) = g.out();
+    let mut tile = [[0.0f32; L]; C];
+    for from in (0..t_len).step_by(L) {
+        let t0 = from.min(t_len - L);
+        for cb in (0..w.cout).step_by(C) {
+            kernel(t0, cb, &mut tile);
+            for (j, row) in tile.iter().enumerate().take(w.cout - cb) {
+                // The tile's lanes, split where the wide grid's rows end.
+                let mut k = from - t0;
+                let (mut oy, mut ox) = (from / g.pitch, from % g.pitch);
+                while k < L {
+                    let run = (g.pitch - ox).min(L - k);
+                    if ox < ow {
+                        store(cb + j, oy, ox, &row[k..k + run.min(ow - ox)]);
+                    }
+                    (k, oy, ox) = (k + run, oy + 1, 0);
+                }
+            }
+        }
+    }
+}
+
 /// The valid 3×3 correlation of one image: `x` holds `w.cin` planes laid out as `g`, and
 /// `store(o, oy, ox, values)` is called with runs of consecutive outputs `(oy, ox..)` of one row,
 /// once for every output channel `o` and every `(oy, ox)` of [`Grid::out`].
@@ -90,34 +131,23 @@ pub(crate) fn correlate(x: &[f32], g: Grid, w: &Packed, mut store: impl FnMut(us
     assert!(g.pitch >= g.cols && g.plane >= g.rows * g.pitch && x.len() >= (w.cin - 1) * g.plane + g.rows * g.pitch);
     let t_len = g.wide_len();
     #[cfg(target_arch = "x86_64")]
+    if t_len >= LANES512 && std::arch::is_x86_feature_detected!("avx512f") {
+        // SAFETY: AVX-512F was detected. The tile reads `x` at `i · plane` (i < cin) plus
+        // `t0 + lane + ky · pitch + kx` ≤ wide_len − 1 + 2 · pitch + 2, inside the plane
+        // (asserted), and `w.data` at `(cb + j) · cin · 9 + i · 9 + tap` for j < CO512, inside
+        // since `data` is padded to a multiple of PAD = CO512 output channels.
+        tiles::<CO512, LANES512>(g, w, t_len, &mut store, |t0, cb, tile| unsafe {
+            avx512::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
+        });
+        return;
+    }
+    #[cfg(target_arch = "x86_64")]
     if t_len >= LANES && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        let mut tile = [[0.0f32; LANES]; CO];
-        // The last tile ends at `t_len`, overlapping the one before: its first lanes were stored.
-        for from in (0..t_len).step_by(LANES) {
-            let t0 = from.min(t_len - LANES);
-            for cb in (0..w.cout).step_by(CO) {
-                // SAFETY: AVX2 and FMA were detected above. The tile reads `x` at plane offsets
-                // `i · plane` (i < cin) plus `t0 + lane + ky · pitch + kx` ≤ wide_len − 1 +
-                // 2 · pitch + 2 = (rows − 1) · pitch + cols − 1, inside the plane (asserted), and
-                // `w.data` at `(cb + j) · cin · 9 + i · 9 + tap`, inside since `data` is padded to
-                // a multiple of CO output channels.
-                unsafe {
-                    avx2::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), &mut tile);
-                }
-                for (j, row) in tile.iter().enumerate().take(w.cout - cb) {
-                    // The tile's lanes, split where the wide grid's rows end.
-                    let mut k = from - t0;
-                    let (mut oy, mut ox) = (from / g.pitch, from % g.pitch);
-                    while k < LANES {
-                        let run = (g.pitch - ox).min(LANES - k);
-                        if ox < ow {
-                            store(cb + j, oy, ox, &row[k..k + run.min(ow - ox)]);
-                        }
-                        (k, oy, ox) = (k + run, oy + 1, 0);
-                    }
-                }
-            }
-        }
+        // SAFETY: AVX2 and FMA were detected above; the bounds as for the AVX-512 tile, with
+        // CO ≤ PAD output channels.
+        tiles::<CO, LANES>(g, w, t_len, &mut store, |t0, cb, tile| unsafe {
+            avx2::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
+        });
         return;
     }
     let mut row = vec![0.0f32; ow];
@@ -342,12 +372,100 @@ mod avx2 {
     }
 }
 
+#[cfg(target_arch = "x86_64")]
+mod avx512 {
+    use std::arch::x86_64::*;
+
+    use super::{CO512, LANES512};
+
+    const NV: usize = LANES512 / 16;
+
+    /// [`super::avx2::tile`] with 16-lane vectors and CO512 output channels: each output lane
+    /// is summed over the same channels and taps in the same order.
+    #[target_feature(enable = "avx512f")]
+    pub(super) unsafe fn tile(
+        x: *const f32,
+        plane: usize,
+        pitch: usize,
+        cin: usize,
+        w: *const f32,
+        out: &mut [[f32; LANES512]; CO512],
+    ) {
+        let offs = [0, 1, 2, pitch, pitch + 1, pitch + 2, 2 * pitch, 2 * pitch + 1, 2 * pitch + 2];
+        let ws = cin * 9;
+        let mut acc = [[_mm512_setzero_ps(); NV]; CO512];
+        for i in 0..cin {
+            // SAFETY (all pointer arithmetic below): within the bounds `correlate` states.
+            let (xi, wi) = unsafe { (x.add(i * plane), w.add(i * 9)) };
+            for (tap, &off) in offs.iter().enumerate() {
+                let xp = unsafe { xi.add(off) };
+                let mut b = [_mm512_setzero_ps(); CO512];
+                for (j, bj) in b.iter_mut().enumerate() {
+                    *bj = _mm512_set1_ps(unsafe { *wi.add(j * ws + tap) });
+                }
+                for k in 0..NV {
+                    let xv = unsafe { _mm512_loadu_ps(xp.add(16 * k)) };
+                    for (row, &bj) in acc.iter_mut().zip(&b) {
+                        row[k] = _mm512_fmadd_ps(bj, xv, row[k]);
+                    }
+                }
+            }
+        }
+        for (row, a) in out.iter_mut().zip(&acc) {
+            for (k, &v) in a.iter().enumerate() {
+                // SAFETY: `row` holds LANES512 = 16 · NV floats.
+                unsafe { _mm512_storeu_ps(row.as_mut_ptr().add(16 * k), v) };
+            }
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn values(n: usize, seed: usize) -> Vec<f32> {
         (0..n).map(|i| (((i * 31 + seed * 17) % 23) as f32 - 11.0) / 13.0).collect()
+    }
+
+    /// The AVX-512 tile gives the AVX2 tile's bits (each output summed in the same order), on a
+    /// grid with a ragged last tile and channel counts that fill neither tile.
+    #[cfg(target_arch = "x86_64")]
+    #[test]
+    fn the_avx512_tile_gives_the_avx2_tiles_bits() {
+        let has = |f: &str| match f {
+            "avx512f" => std::arch::is_x86_feature_detected!("avx512f"),
+            _ => std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma"),
+        };
+        assert!(has("avx2"), "this suite runs on x86-64 with AVX2 (the project's floor)");
+        if !has("avx512f") {
+            eprintln!("no AVX-512 on this CPU: the AVX-512 tile is not exercised here");
+            return;
+        }
+        let (cin, cout, rows, cols, pitch) = (5, 7, 19, 17, 21);
+        let g = Grid { plane: rows * pitch + 4, pitch, rows, cols };
+        let x = values(cin * g.plane, 4);
+        let w = Packed::forward(&values(cout * cin * 9, 5), cout, cin);
+        let (oh, ow) = g.out();
+        let run = |wide: bool| {
+            let mut y = vec![f32::NAN; cout * oh * ow];
+            let mut store =
+                |o: usize, oy: usize, ox: usize, v: &[f32]| y[(o * oh + oy) * ow + ox..][..v.len()].copy_from_slice(v);
+            let t_len = g.wide_len();
+            if wide {
+                tiles::<CO512, LANES512>(g, &w, t_len, &mut store, |t0, cb, tile| unsafe {
+                    avx512::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
+                });
+            } else {
+                tiles::<CO, LANES>(g, &w, t_len, &mut store, |t0, cb, tile| unsafe {
+                    avx2::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
+                });
+            }
+            y
+        };
+        let (a, b) = (run(true), run(false));
+        assert!(a.iter().all(|v| v.is_finite()), "every output stored");
+        assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), b.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
     }
 
     /// The vector path against the plain definition, on a grid with a pitch wider than its
