@@ -268,53 +268,72 @@ pub(crate) fn weight_grad(dy: &[f32], dy_plane: usize, x: &[f32], g: Grid, acc: 
     }
 }
 
+/// The correlation's tile for one vector width: `out[j][lane] = Σ_i Σ_tap w[j · cin · 9 + i · 9 +
+/// tap] · x[i · plane + lane + off(tap)]` for the `$co` output channels at `w` and the `$lanes`
+/// positions at `x`, with `off(3ky + kx) = ky · pitch + kx`; `$width` lanes a vector.
+#[cfg(target_arch = "x86_64")]
+macro_rules! tile_kernel {
+    ($feature:literal, $co:ident, $lanes:ident, $width:literal, $vec:ty, $zero:ident, $set1:ident, $load:ident, $fma:ident, $store:ident) => {
+        #[target_feature(enable = $feature)]
+        pub(super) unsafe fn tile(
+            x: *const f32,
+            plane: usize,
+            pitch: usize,
+            cin: usize,
+            w: *const f32,
+            out: &mut [[f32; $lanes]; $co],
+        ) {
+            const NV: usize = $lanes / $width;
+            let offs = [0, 1, 2, pitch, pitch + 1, pitch + 2, 2 * pitch, 2 * pitch + 1, 2 * pitch + 2];
+            let ws = cin * 9;
+            let mut acc: [[$vec; NV]; $co] = [[$zero(); NV]; $co];
+            for i in 0..cin {
+                // SAFETY (all pointer arithmetic below): within the bounds `correlate` states.
+                let (xi, wi) = unsafe { (x.add(i * plane), w.add(i * 9)) };
+                for (tap, &off) in offs.iter().enumerate() {
+                    let xp = unsafe { xi.add(off) };
+                    let mut b: [$vec; $co] = [$zero(); $co];
+                    for (j, bj) in b.iter_mut().enumerate() {
+                        *bj = $set1(unsafe { *wi.add(j * ws + tap) });
+                    }
+                    for k in 0..NV {
+                        let xv = unsafe { $load(xp.add($width * k)) };
+                        for (row, &bj) in acc.iter_mut().zip(&b) {
+                            row[k] = $fma(bj, xv, row[k]);
+                        }
+                    }
+                }
+            }
+            for (row, a) in out.iter_mut().zip(&acc) {
+                for (k, &v) in a.iter().enumerate() {
+                    // SAFETY: `row` holds `$lanes` = `$width` · NV floats.
+                    unsafe { $store(row.as_mut_ptr().add($width * k), v) };
+                }
+            }
+        }
+    };
+}
+#[cfg(target_arch = "x86_64")]
+use tile_kernel;
+
 #[cfg(target_arch = "x86_64")]
 mod avx2 {
     use std::arch::x86_64::*;
 
     use super::{CO, LANES};
 
-    const NV: usize = LANES / 8;
-
-    /// `out[j][lane] = Σ_i Σ_tap w[j · cin · 9 + i · 9 + tap] · x[i · plane + lane + off(tap)]`
-    /// for the CO output channels at `w` and the LANES positions at `x`, with
-    /// `off(3ky + kx) = ky · pitch + kx`.
-    #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn tile(
-        x: *const f32,
-        plane: usize,
-        pitch: usize,
-        cin: usize,
-        w: *const f32,
-        out: &mut [[f32; LANES]; CO],
-    ) {
-        let offs = [0, 1, 2, pitch, pitch + 1, pitch + 2, 2 * pitch, 2 * pitch + 1, 2 * pitch + 2];
-        let ws = cin * 9;
-        let mut acc = [[_mm256_setzero_ps(); NV]; CO];
-        for i in 0..cin {
-            // SAFETY (all pointer arithmetic below): within the bounds `correlate` states.
-            let (xi, wi) = unsafe { (x.add(i * plane), w.add(i * 9)) };
-            for (tap, &off) in offs.iter().enumerate() {
-                let xp = unsafe { xi.add(off) };
-                let mut b = [_mm256_setzero_ps(); CO];
-                for (j, bj) in b.iter_mut().enumerate() {
-                    *bj = unsafe { _mm256_broadcast_ss(&*wi.add(j * ws + tap)) };
-                }
-                for k in 0..NV {
-                    let xv = unsafe { _mm256_loadu_ps(xp.add(8 * k)) };
-                    for (row, &bj) in acc.iter_mut().zip(&b) {
-                        row[k] = _mm256_fmadd_ps(bj, xv, row[k]);
-                    }
-                }
-            }
-        }
-        for (row, a) in out.iter_mut().zip(&acc) {
-            for (k, &v) in a.iter().enumerate() {
-                // SAFETY: `row` holds LANES = 8 · NV floats.
-                unsafe { _mm256_storeu_ps(row.as_mut_ptr().add(8 * k), v) };
-            }
-        }
-    }
+    super::tile_kernel!(
+        "avx2,fma",
+        CO,
+        LANES,
+        8,
+        __m256,
+        _mm256_setzero_ps,
+        _mm256_set1_ps,
+        _mm256_loadu_ps,
+        _mm256_fmadd_ps,
+        _mm256_storeu_ps
+    );
 
     /// Two output channels (`dy`, `dy + dy_plane`) × two input channels (`x`, `x + plane`) ×
     /// the three taps of one kernel row (`kx` = 0, 1, 2), summed over `t < t_len` into the
@@ -378,46 +397,20 @@ mod avx512 {
 
     use super::{CO512, LANES512};
 
-    const NV: usize = LANES512 / 16;
-
-    /// [`super::avx2::tile`] with 16-lane vectors and CO512 output channels: each output lane
-    /// is summed over the same channels and taps in the same order.
-    #[target_feature(enable = "avx512f")]
-    pub(super) unsafe fn tile(
-        x: *const f32,
-        plane: usize,
-        pitch: usize,
-        cin: usize,
-        w: *const f32,
-        out: &mut [[f32; LANES512]; CO512],
-    ) {
-        let offs = [0, 1, 2, pitch, pitch + 1, pitch + 2, 2 * pitch, 2 * pitch + 1, 2 * pitch + 2];
-        let ws = cin * 9;
-        let mut acc = [[_mm512_setzero_ps(); NV]; CO512];
-        for i in 0..cin {
-            // SAFETY (all pointer arithmetic below): within the bounds `correlate` states.
-            let (xi, wi) = unsafe { (x.add(i * plane), w.add(i * 9)) };
-            for (tap, &off) in offs.iter().enumerate() {
-                let xp = unsafe { xi.add(off) };
-                let mut b = [_mm512_setzero_ps(); CO512];
-                for (j, bj) in b.iter_mut().enumerate() {
-                    *bj = _mm512_set1_ps(unsafe { *wi.add(j * ws + tap) });
-                }
-                for k in 0..NV {
-                    let xv = unsafe { _mm512_loadu_ps(xp.add(16 * k)) };
-                    for (row, &bj) in acc.iter_mut().zip(&b) {
-                        row[k] = _mm512_fmadd_ps(bj, xv, row[k]);
-                    }
-                }
-            }
-        }
-        for (row, a) in out.iter_mut().zip(&acc) {
-            for (k, &v) in a.iter().enumerate() {
-                // SAFETY: `row` holds LANES512 = 16 · NV floats.
-                unsafe { _mm512_storeu_ps(row.as_mut_ptr().add(16 * k), v) };
-            }
-        }
-    }
+    // Each output lane is summed over the same channels and taps in the same order as
+    // `avx2::tile`'s, so the two give the same bits.
+    super::tile_kernel!(
+        "avx512f",
+        CO512,
+        LANES512,
+        16,
+        __m512,
+        _mm512_setzero_ps,
+        _mm512_set1_ps,
+        _mm512_loadu_ps,
+        _mm512_fmadd_ps,
+        _mm512_storeu_ps
+    );
 }
 
 #[cfg(test)]
