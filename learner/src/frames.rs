@@ -25,7 +25,8 @@ impl FrameLayout {
         self.pixels * self.channels * self.frames
     }
 
-    fn frame_len(&self) -> usize {
+    /// Values (bytes) in one frame.
+    pub fn frame_len(&self) -> usize {
         self.pixels * self.channels
     }
 

@@ -194,8 +194,8 @@ impl ReplayBuffer {
             Observations::Frames { store, obs_ids, next_ids, scratch } => {
                 let k = store.layout().frames;
                 // The previous transition's next_obs is this obs, within an episode.
-                let hints: Vec<u64> = if has_last { next_ids[last * k..(last + 1) * k].to_vec() } else { Vec::new() };
-                let o_ids = store.insert(obs, &hints, scratch);
+                let hints = if has_last { &next_ids[last * k..(last + 1) * k] } else { &[][..] };
+                let o_ids = store.insert(obs, hints, scratch);
                 let n_ids = store.insert(next, &o_ids, scratch);
                 match full {
                     false => {
@@ -235,7 +235,8 @@ impl ReplayBuffer {
             Observations::Frames { store, obs_ids, next_ids, .. } => {
                 let (frames, first) = store.export();
                 let k = store.layout().frames;
-                let frame_len = if frames.is_empty() { 0 } else { frames.len() / store.len() };
+                // The layout's width even with no frame yet, so an empty replay restores too.
+                let frame_len = store.layout().frame_len();
                 u8s.insert("frames".into(), ByteArray { shape: vec![store.len(), frame_len], data: frames });
                 for (name, ids) in [("obs_ids", obs_ids), ("next_ids", next_ids)] {
                     let data = ids.iter().flat_map(|&id| ((id - first) as u32).to_le_bytes()).collect();
@@ -443,6 +444,10 @@ mod tests {
         back.restore(&f32s, &u8s, b.head(), b.inserted()).unwrap();
         assert_eq!(back.gather(&[0, 1]).obs, b.gather(&[0, 1]).obs);
         assert_eq!(back.gather(&[0, 1]).next_obs, b.gather(&[0, 1]).next_obs);
+        // An empty picture replay (a run stopped before its first step) restores too.
+        let empty = ReplayBuffer::for_pictures(layout, 1, 4);
+        let (ef, eb) = empty.tensors();
+        ReplayBuffer::for_pictures(layout, 1, 4).restore(&ef, &eb, 0, 0).unwrap();
         // A vector replay's checkpoint is not a picture replay's.
         let mut vector = ReplayBuffer::new(3, 1, 4);
         assert!(vector.restore(&f32s, &u8s, b.head(), b.inserted()).is_err());
