@@ -45,7 +45,7 @@ mod tests {
 
     #[test]
     fn a_shift_moves_the_picture_and_repeats_its_edge() {
-        let spec = EncoderSpec { channels: 2, height: 5, width: 6, filters: 1, layers: 1, features: 1 };
+        let spec = EncoderSpec { channels: 2, height: 5, width: 6, filters: 1, layers: 1, strided: 1, features: 1 };
         let n = 2 * 5 * 6;
         let original: Vec<f32> = (0..n).map(|i| i as f32).collect();
         let mut rng = stream(1, 1);

@@ -54,7 +54,7 @@ fn encoder_macs(enc: &proto::nets::EncoderSpec) -> (f64, f64, f64) {
     let (mut h, mut w, mut cin) = (enc.height, enc.width, enc.channels);
     let (mut convs, mut first) = (0.0, 0.0);
     for l in 0..enc.layers {
-        let s = if l == 0 { 2 } else { 1 };
+        let s = enc.stride(l);
         (h, w) = ((h - 3) / s + 1, (w - 3) / s + 1);
         let macs = (h * w * enc.filters * cin * 9) as f64;
         if l == 0 {

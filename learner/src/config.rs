@@ -35,6 +35,11 @@ pub struct TrainConfig {
     /// Total environment steps.
     #[arg(long, default_value_t = 1_000_000)]
     pub steps: u64,
+    /// A budget in time: the run ends, evaluated and checkpointed as at its last step, once its
+    /// wall clock (summed over resumes) passes this many seconds (0: none). Protocols that cap
+    /// what a run may cost (issue 30: 2 hours on one core) set it.
+    #[arg(long, default_value_t = 0)]
+    pub wall_limit: u64,
     /// Seed of every random stream of the run, at most 2⁶³ − 1: a run's config.toml holds it,
     /// and TOML integers are signed 64-bit.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u64).range(..=i64::MAX as u64))]
@@ -148,9 +153,13 @@ pub struct TrainConfig {
     /// Picture observations: filters of every convolution of the image encoder.
     #[arg(long, default_value_t = 32)]
     pub encoder_filters: usize,
-    /// Picture observations: the encoder's 3×3 convolutions (the first with stride 2).
+    /// Picture observations: the encoder's 3×3 convolutions.
     #[arg(long, default_value_t = 4)]
     pub encoder_layers: usize,
+    /// Picture observations: the first this many convolutions have stride 2 (DrQ: 1; 2 is a
+    /// lighter encoder, a quarter of the work at 64×64).
+    #[arg(long, default_value_t = 1)]
+    pub encoder_strided: usize,
     /// Picture observations: the features the encoder hands to the policy and critics.
     #[arg(long, default_value_t = 50)]
     pub encoder_features: usize,
@@ -218,6 +227,7 @@ impl TrainConfig {
             width: picture.width,
             filters: self.encoder_filters,
             layers: self.encoder_layers,
+            strided: self.encoder_strided,
             features: self.encoder_features,
         }
     }
@@ -333,6 +343,7 @@ impl TrainConfig {
             ("log_every", self.log_every),
             ("encoder_filters", self.encoder_filters as u64),
             ("encoder_layers", self.encoder_layers as u64),
+            ("encoder_strided", self.encoder_strided as u64),
             ("encoder_features", self.encoder_features as u64),
         ];
         for (name, v) in positive {

@@ -79,12 +79,19 @@ fn check(config: &toml::Table) -> anyhow::Result<()> {
     Ok(())
 }
 
-/// Whether `dir/eval.csv` already has its final row.
-fn finished(dir: &Path, steps: u64) -> bool {
-    std::fs::read_to_string(dir.join("eval.csv"))
-        .ok()
-        .and_then(|t| t.lines().last().map(|l| l.starts_with(&format!("{steps},"))))
-        .unwrap_or(false)
+/// Whether `dir/eval.csv` already has its final row: at `steps`, or past the run's
+/// `wall_limit` seconds (its second column) when it has one.
+fn finished(dir: &Path, steps: u64, wall_limit: u64) -> bool {
+    let Ok(text) = std::fs::read_to_string(dir.join("eval.csv")) else { return false };
+    let Some(last) = text.lines().last() else { return false };
+    let mut cells = last.split(',');
+    let step = cells.next().and_then(|c| c.parse::<u64>().ok());
+    let wall = cells.next().and_then(|c| c.parse::<f64>().ok());
+    step == Some(steps) || (wall_limit > 0 && wall.is_some_and(|w| w >= wall_limit as f64))
+}
+
+fn wall_limit(config: &toml::Table) -> u64 {
+    config.get("wall_limit").and_then(|v| v.as_integer()).and_then(|v| u64::try_from(v).ok()).unwrap_or(0)
 }
 
 /// Asks a run to stop the way a user would, so that it writes its checkpoint first.
@@ -142,7 +149,7 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
         check(&job.config).with_context(|| format!("{}: the run {} would fail", file.display(), job.dir.display()))?;
     }
     let total = jobs.len();
-    let mut queue: Vec<Job> = jobs.into_iter().filter(|j| !finished(&j.dir, grid.steps)).collect();
+    let mut queue: Vec<Job> = jobs.into_iter().filter(|j| !finished(&j.dir, grid.steps, wall_limit(&j.config))).collect();
     queue.reverse();
     eprintln!("grid: {total} runs, {} to do, {} at a time", queue.len(), grid.parallel);
     let mut running: Vec<(Job, Child)> = Vec::new();
@@ -171,7 +178,7 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
         while i < running.len() {
             if let Some(status) = running[i].1.try_wait()? {
                 let (job, _) = running.swap_remove(i);
-                if status.success() && finished(&job.dir, grid.steps) {
+                if status.success() && finished(&job.dir, grid.steps, wall_limit(&job.config)) {
                     eprintln!("grid: done {}", job.dir.display());
                 } else if (forwarded || stop.load(Ordering::Relaxed)) && status.success() {
                     // Ctrl-C reaches the whole process group: a run may stop before the grid does.

@@ -86,6 +86,9 @@ enum Command {
         /// Minibatch size (default: the preset's).
         #[arg(long)]
         batch_size: Option<usize>,
+        /// Pictures: the encoder's strided convolutions (default: the preset's, DrQ's 1).
+        #[arg(long)]
+        encoder_strided: Option<usize>,
     },
 }
 
@@ -213,6 +216,10 @@ fn train(args: TrainArgs, given: &[String]) -> anyhow::Result<()> {
         Outcome::Interrupted { step } => {
             println!("stopped at step {step}; resume with --resume {}", out.display());
         }
+        Outcome::OutOfTime { step } => {
+            let eval = summary.final_eval.map_or(String::new(), |(m, s)| format!(", final eval return {m:.2} ± {s:.2}"));
+            println!("out of time (wall_limit) at step {step}{eval}");
+        }
     }
     Ok(())
 }
@@ -330,11 +337,12 @@ fn main() -> anyhow::Result<()> {
             print!("{}", learner::aggregate::aggregate(&out, &configs, &budgets, &thresholds, &envs)?);
             Ok(())
         }
-        Command::BenchUpdate { env, preset, iters, threads, env_config, batch_size } => {
+        Command::BenchUpdate { env, preset, iters, threads, env_config, batch_size, encoder_strided } => {
             let mut cfg = TrainConfig::preset(preset, &env);
             cfg.threads = threads;
             cfg.env_config = actor::env::EnvConfig::from_options(&env_config).map_err(anyhow::Error::msg)?;
             cfg.batch_size = batch_size.unwrap_or(cfg.batch_size);
+            cfg.encoder_strided = encoder_strided.unwrap_or(cfg.encoder_strided);
             let result = learner::bench::bench_update(&cfg, iters)?;
             println!("{}", serde_json::to_string(&result)?);
             Ok(())

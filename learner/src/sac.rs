@@ -661,7 +661,7 @@ mod tests {
     /// Pictures of 9×9×3 through a 2-layer encoder with 5 features.
     fn pixel_small() -> Sac {
         let mut sac = small(LogStdMode::TanhRescale);
-        let enc = proto::nets::EncoderSpec { channels: 3, height: 9, width: 9, filters: 4, layers: 2, features: 5 };
+        let enc = proto::nets::EncoderSpec { channels: 3, height: 9, width: 9, filters: 4, layers: 2, strided: 1, features: 5 };
         let spec = NetSpec { obs_dim: enc.input_len(), encoder: Some(enc), ..sac.spec.clone() };
         sac = Sac::new(spec, sac.hyper.clone(), &mut stream(3, 1)).unwrap();
         sac

@@ -71,6 +71,10 @@ pub enum Outcome {
     Interrupted {
         step: u64,
     },
+    /// The run's `wall_limit` passed at `step`, before `steps`; it was evaluated there.
+    OutOfTime {
+        step: u64,
+    },
 }
 
 pub struct Summary {
@@ -566,7 +570,21 @@ impl<D: Driver> Trainer<D> {
         let mut final_eval = None;
         let mut rate_mark = (Instant::now(), core.step);
         let mut steps_per_s = 0.0;
+        let limit = core.cfg.wall_limit as f64;
+        let mut outcome = Outcome::Finished;
+        let (started_at, mut evaluated_at) = (core.step, None);
         while core.step < core.cfg.steps {
+            if limit > 0.0 && wall(core.wall_offset) >= limit {
+                // The budget's last evaluation is at the step it ran out, once (a resumed run
+                // that is already out of time has it in eval.csv).
+                if evaluated_at != Some(core.step) && core.step != started_at {
+                    let eval = core.evaluate(driver, wall(core.wall_offset))?;
+                    driver.evaluated(eval.0);
+                    final_eval = Some(eval);
+                }
+                outcome = Outcome::OutOfTime { step: core.step };
+                break;
+            }
             if stop.load(Ordering::Relaxed) {
                 core.checkpoint(driver, wall(core.wall_offset))?;
                 progress.finish(&format!("interrupted at step {}; checkpoint written", core.step));
@@ -596,6 +614,7 @@ impl<D: Driver> Trainer<D> {
                     let eval = core.evaluate(driver, wall(core.wall_offset))?;
                     driver.evaluated(eval.0);
                     final_eval = Some(eval);
+                    evaluated_at = Some(core.step);
                 }
                 checkpoint_due |= core.cfg.checkpoint_every > 0 && core.step % core.cfg.checkpoint_every == 0 && !at_end;
             }
@@ -617,8 +636,12 @@ impl<D: Driver> Trainer<D> {
             "replay memory"
         );
         core.plot()?;
-        progress.finish(&format!("done: {} steps, final eval {:?}", core.step, final_eval.map(|e| e.0)));
-        Ok(Summary { outcome: Outcome::Finished, step: core.step, final_eval })
+        let how = match outcome {
+            Outcome::OutOfTime { .. } => format!("out of time ({} s)", core.cfg.wall_limit),
+            _ => "done".into(),
+        };
+        progress.finish(&format!("{how}: {} steps, final eval {:?}", core.step, final_eval.map(|e| e.0)));
+        Ok(Summary { outcome, step: core.step, final_eval })
     }
 }
 

@@ -585,6 +585,32 @@ cluster_every = 200
     assert_eq!(String::from_utf8_lossy(&again.stdout), md);
 }
 
+/// A budget in time: the run ends evaluated (once, with `eval_every = 0`) when its wall clock
+/// passes `wall_limit`, short of its steps, and the grid counts it done rather than rerun it.
+#[test]
+fn a_wall_limit_ends_a_run_evaluated_and_a_grid_counts_it_done() {
+    let d = tempdir("grid-wall");
+    let grid = format!(
+        "out = \"{}\"\nsteps = 100000000\nenvs = [\"pendulum-v1\"]\nseeds = [1]\n[configs.sac]\n\
+         wall_limit = 2\nhidden = [32, 32]\nbatch_size = 32\nlearning_starts = 300\neval_every = 0\neval_episodes = 2\n",
+        d.join("out").display()
+    );
+    let file = d.join("grid.toml");
+    std::fs::write(&file, grid).unwrap();
+    ok(Command::new(BIN).arg("grid").arg(&file).output().unwrap());
+    let run = d.join("out/sac/pendulum-v1/seed-1");
+    let eval = std::fs::read_to_string(run.join("eval.csv")).unwrap();
+    let rows: Vec<Vec<f64>> = eval.lines().skip(1).map(|l| l.split(',').map(|c| c.parse().unwrap()).collect()).collect();
+    assert_eq!(rows.len(), 1, "{eval}");
+    assert!(rows[0][0] > 300.0 && rows[0][0] < 1e8 && rows[0][1] >= 2.0, "{eval}");
+    assert!(String::from_utf8_lossy(&std::fs::read(run.join("log.txt")).unwrap()).contains("out of time"));
+    let again = ok(Command::new(BIN).arg("grid").arg(&file).output().unwrap());
+    assert!(String::from_utf8_lossy(&again.stderr).contains("1 runs, 0 to do"));
+    // Resumed by hand past its limit, it stops at once without a second evaluation.
+    ok(Command::new(BIN).args(["train", "--resume", "--out"]).arg(&run).output().unwrap());
+    assert_eq!(std::fs::read_to_string(run.join("eval.csv")).unwrap(), eval);
+}
+
 #[test]
 fn a_grid_refuses_a_bad_configuration_before_it_starts_any_run() {
     let d = tempdir("grid-bad");

@@ -14,7 +14,8 @@ use crate::nets::NetSpec;
 pub const MAGIC: [u8; 4] = *b"SSZ1";
 /// Bumped whenever a message changes shape; peers with another schema are refused.
 /// 4: `NetSpec` carries the image encoder. 5: `ClusterModel` carries expert proposals.
-pub const SCHEMA_VERSION: u16 = 7;
+/// 8: the encoder has `strided` convolutions.
+pub const SCHEMA_VERSION: u16 = 8;
 const HEADER: usize = 4 + 2 + 16;
 /// No frame may exceed this: a 512-512 policy is ~2.5 MB, a transition batch far less.
 pub const MAX_FRAME: usize = 64 << 20;

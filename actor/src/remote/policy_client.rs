@@ -287,7 +287,7 @@ mod tests {
     /// without it the actor acts without the model rather than misclassify.
     #[test]
     fn a_picture_model_is_used_only_with_the_encoder_it_was_built_on() {
-        let spec = EncoderSpec { channels: 3, height: 9, width: 9, filters: 2, layers: 2, features: 4 };
+        let spec = EncoderSpec { channels: 3, height: 9, width: 9, filters: 2, layers: 2, strided: 1, features: 4 };
         let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
         let shared: Arc<Mutex<Shared>> = Arc::default();
         {

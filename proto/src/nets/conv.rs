@@ -1,8 +1,8 @@
 //! The image encoder of pixel observations (SAC-AE / DrQ's architecture): 3×3 convolutions, the
-//! first with stride 2, ReLU after each, then a linear layer, layer norm and tanh. Layouts are
-//! PyTorch's (`[batch, channels, height, width]` inputs, `[out, in, k, k]` kernels), so weight
-//! files load there too. The strided first convolution runs as im2col + gemm, the others on the
-//! direct kernels of [`super::direct`].
+//! first with stride 2 (or the first few: a lighter encoder), ReLU after each, then a linear
+//! layer, layer norm and tanh. Layouts are PyTorch's (`[batch, channels, height, width]` inputs,
+//! `[out, in, k, k]` kernels), so weight files load there too. The strided convolutions run as
+//! im2col + gemm, the others on the direct kernels of [`super::direct`].
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -26,22 +26,36 @@ pub struct EncoderSpec {
     pub filters: usize,
     /// Convolutions (DrQ: 4).
     pub layers: usize,
+    /// The first this many convolutions have stride 2, the rest stride 1 (DrQ: 1; 2 is the
+    /// lighter encoder of issue 30, a quarter of DrQ's work at 64×64 and a ninth of its
+    /// linear layer). Files from before it have DrQ's.
+    #[serde(default = "one")]
+    pub strided: usize,
     /// Output features (DrQ: 50).
     pub features: usize,
 }
 
 const KERNEL: usize = 3;
+
+fn one() -> usize {
+    1
+}
 /// Tensor-name prefixes of the encoder and of its target copy.
 pub const ONLINE: &str = "encoder";
 pub const TARGET: &str = "encoder_target";
 const LN_EPS: f32 = 1e-5;
 
 impl EncoderSpec {
+    /// Convolution `layer`'s stride.
+    pub fn stride(&self, layer: usize) -> usize {
+        if layer < self.strided { 2 } else { 1 }
+    }
+
     /// `(height, width)` after convolution `layer` (0-based).
     fn spatial(&self, layer: usize) -> (usize, usize) {
         let (mut h, mut w) = (self.height, self.width);
         for l in 0..=layer {
-            let s = if l == 0 { 2 } else { 1 };
+            let s = self.stride(l);
             h = (h.saturating_sub(KERNEL)) / s + 1;
             w = (w.saturating_sub(KERNEL)) / s + 1;
         }
@@ -58,6 +72,12 @@ impl EncoderSpec {
         let sizes = [self.channels, self.height, self.width, self.filters, self.layers, self.features];
         if sizes.contains(&0) {
             return Err(NetError::Spec(format!("encoder sizes must all be at least 1, got {self:?}")));
+        }
+        if !(1..=self.layers).contains(&self.strided) {
+            return Err(NetError::Spec(format!(
+                "encoder strided convolutions must be 1 to its {} layers, got {}",
+                self.layers, self.strided
+            )));
         }
         // Bounds well above any real encoder, so that a spec from a file or the network cannot
         // overflow the shape arithmetic or ask for an absurd allocation before its tensors are
@@ -79,7 +99,7 @@ impl EncoderSpec {
             if h < KERNEL || w < KERNEL {
                 return Err(NetError::Spec(format!("a {}×{} image is too small for convolution {l}", self.height, self.width)));
             }
-            let s = if l == 0 { 2 } else { 1 };
+            let s = self.stride(l);
             (h, w) = ((h - KERNEL) / s + 1, (w - KERNEL) / s + 1);
         }
         Ok(())
@@ -180,9 +200,10 @@ impl Conv2d {
         }
     }
 
-    /// The strided first layer on a chunk of `images` (`[cin, h, w]` each) → `out`
-    /// (`[cout, oh, ow]` each, after ReLU): im2col and one matmul. It has 3 input channels and
-    /// a twentieth of the encoder's work, too few channels for the direct kernels to pay.
+    /// A strided layer on a chunk of `images` (`[cin, h, w]` each) → `out` (`[cout, oh, ow]`
+    /// each, after ReLU): im2col and one matmul. The first has 3 input channels and a twentieth
+    /// of DrQ's work, too few channels for the direct kernels to pay; a strided layer after it
+    /// reads a quarter of the positions the direct kernels are laid out for.
     fn forward_im2col(&self, x: &[f32], images: usize, h: usize, w: usize, cols: &mut Vec<f32>, out: &mut [f32]) {
         let (oh, ow) = self.out_hw(h, w);
         let (n, p) = (oh * ow, self.patch());
@@ -198,9 +219,10 @@ impl Conv2d {
     }
 
     /// The weight and bias gradients of [`Conv2d::forward_im2col`] on the same chunk, for the
-    /// output gradient `dy` (`[cout, oh, ow]` per image), added into `dw`, `db`.
+    /// output gradient `dy` (`[cout, oh, ow]` per image), added into `dw`, `db`; with `dx`, also
+    /// the input gradient (`[cin, h, w]` per image, overwritten).
     #[allow(clippy::too_many_arguments)]
-    fn weight_grad_im2col(
+    fn backward_im2col(
         &self,
         x: &[f32],
         images: usize,
@@ -210,6 +232,7 @@ impl Conv2d {
         cols: &mut Vec<f32>,
         dw: &mut [f32],
         db: &mut [f32],
+        dx: Option<&mut [f32]>,
     ) {
         let (oh, ow) = self.out_hw(h, w);
         let (n, p, width) = (oh * ow, self.patch(), images * oh * ow);
@@ -224,6 +247,27 @@ impl Conv2d {
             }
         }
         matmul(dw, View::rows(&d, self.cout, width), View::transposed(cols, p, width), true);
+        let Some(dx) = dx else { return };
+        // The columns' gradient, then each back to the pixel it was read from (col2im).
+        matmul(cols, View::transposed(&self.weight, self.cout, p), View::rows(&d, self.cout, width), false);
+        dx[..images * self.cin * h * w].fill(0.0);
+        for (i, img) in dx.chunks_exact_mut(self.cin * h * w).take(images).enumerate() {
+            for c in 0..self.cin {
+                let plane = &mut img[c * h * w..(c + 1) * h * w];
+                for ki in 0..KERNEL {
+                    for kj in 0..KERNEL {
+                        let row = ((c * KERNEL + ki) * KERNEL + kj) * width + i * n;
+                        let src = &cols[row..row + n];
+                        for oy in 0..oh {
+                            let dst = &mut plane[(oy * self.stride + ki) * w + kj..];
+                            for (ox, v) in src[oy * ow..(oy + 1) * ow].iter().enumerate() {
+                                dst[ox * self.stride] += v;
+                            }
+                        }
+                    }
+                }
+            }
+        }
     }
 }
 
@@ -298,8 +342,10 @@ struct Scratch {
     forms: Vec<GradForms>,
     /// Weight-gradient sums of the stride-1 layers.
     accs: Vec<GradAcc>,
-    /// The first layer's output gradient, for the chunk's images.
-    dy0: Vec<f32>,
+    /// The output gradient of the last strided layer, then of each one below it, for the
+    /// chunk's images.
+    dy: Vec<f32>,
+    dx: Vec<f32>,
     masked: Vec<f32>,
 }
 
@@ -378,7 +424,7 @@ impl Encoder {
         let mut convs = Vec::with_capacity(spec.layers);
         let mut cin = spec.channels;
         for l in 0..spec.layers {
-            let stride = if l == 0 { 2 } else { 1 };
+            let stride = spec.stride(l);
             convs.push(Conv2d { cin, cout: spec.filters, stride, weight: get(2 * l)?, bias: get(2 * l + 1)? });
             cin = spec.filters;
         }
@@ -490,8 +536,12 @@ impl Encoder {
                     };
                     let x = &images[first * geo[0].img_in..(first + n) * geo[0].img_in];
                     self.convs[0].forward_im2col(x, n, geo[0].h, geo[0].w, &mut s.cols, &mut outs[0][..]);
-                    for l in 1..geo.len() {
-                        let (g, conv, k) = (geo[l], &self.convs[l], packed[l].as_ref().expect("stride 1 past the first layer"));
+                    for l in 1..self.spec.strided {
+                        let (prev, rest) = outs.split_at_mut(l);
+                        self.convs[l].forward_im2col(&prev[l - 1][..], n, geo[l].h, geo[l].w, &mut s.cols, &mut rest[0][..]);
+                    }
+                    for l in self.spec.strided..geo.len() {
+                        let (g, conv, k) = (geo[l], &self.convs[l], packed[l].as_ref().expect("stride 1 past the strided layers"));
                         let (prev, rest) = outs.split_at_mut(l);
                         let (prev, out) = (&prev[l - 1], &mut rest[0]);
                         for i in 0..n {
@@ -573,8 +623,8 @@ impl Encoder {
 
     /// The convolutions' gradients from chunk `c` of the batch: image by image down the
     /// stride-1 layers (each layer's input gradient, through the ReLU before it, written
-    /// straight into the layouts the layer below reads), then the first layer's on the chunk.
-    /// `dfc`: the gradient at the linear layer's input, for the whole batch.
+    /// straight into the layouts the layer below reads), then the strided layers' on the chunk,
+    /// last first. `dfc`: the gradient at the linear layer's input, for the whole batch.
     fn chunk_backward(
         &self,
         pass: &EncoderPass,
@@ -585,7 +635,7 @@ impl Encoder {
         s: &mut Scratch,
     ) -> ChunkGrads {
         let (first, n) = (c * CHUNK, CHUNK.min(pass.batch - c * CHUNK));
-        let layers = geo.len();
+        let (layers, strided) = (geo.len(), self.spec.strided);
         let mut out: ChunkGrads = self.convs.iter().map(|c| (vec![0.0; c.weight.len()], vec![0.0; c.cout])).collect();
         let mut accs = std::mem::take(&mut s.accs);
         accs.resize_with(layers, GradAcc::default);
@@ -593,13 +643,14 @@ impl Encoder {
             acc.reset(conv.cout, if conv.stride == 1 { conv.cin } else { 0 });
         }
         let top = geo[layers - 1];
-        // Every value is written below before it is read.
-        s.dy0.resize(n * geo[0].img_out, 0.0);
+        // The last strided layer's output gradient; every value is written below before it is read.
+        let gs = geo[strided - 1];
+        s.dy.resize(n * gs.img_out, 0.0);
         let act = |l: usize, i: usize| &pass.acts[l][(first + i) * geo[l].img_out..][..geo[l].img_out];
         for i in 0..n {
             relu_grad(&mut s.masked, &dfc[(first + i) * top.img_out..][..top.img_out], act(layers - 1, i));
-            if layers == 1 {
-                s.dy0[i * top.img_out..][..top.img_out].copy_from_slice(&s.masked);
+            if layers == strided {
+                s.dy[i * top.img_out..][..top.img_out].copy_from_slice(&s.masked);
                 continue;
             }
             s.forms.resize_with(layers, GradForms::default);
@@ -612,19 +663,19 @@ impl Encoder {
                     out[layers - 1].1[ch] += sum(row);
                 }
             }
-            for l in (1..layers).rev() {
+            for l in (strided..layers).rev() {
                 let (lower, upper) = s.forms.split_at_mut(l);
                 let (cur, below) = (&upper[0], &mut lower[l - 1]);
                 let g = geo[l];
                 weight_grad(&cur.wide, cur.wplane, act(l - 1, i), Grid::compact(g.h, g.w), &mut accs[l]);
-                let k = flipped[l].as_ref().expect("stride 1 past the first layer");
+                let k = flipped[l].as_ref().expect("stride 1 past the strided layers");
                 let below_act = act(l - 1, i);
                 let gp = cur.padded_grid(g);
-                if l == 1 {
-                    let dy0 = &mut s.dy0[i * geo[0].img_out..][..geo[0].img_out];
+                if l == strided {
+                    let dy = &mut s.dy[i * gs.img_out..][..gs.img_out];
                     correlate(&cur.padded, gp, k, |ch, y, x, v| {
                         let at = (ch * g.h + y) * g.w + x;
-                        for ((d, v), a) in dy0[at..at + v.len()].iter_mut().zip(v).zip(&below_act[at..]) {
+                        for ((d, v), a) in dy[at..at + v.len()].iter_mut().zip(v).zip(&below_act[at..]) {
                             *d = if *a > 0.0 { *v } else { 0.0 };
                         }
                     });
@@ -641,14 +692,26 @@ impl Encoder {
                 }
             }
         }
-        for (l, acc) in accs.iter().enumerate().skip(1) {
+        for (l, acc) in accs.iter().enumerate().skip(strided) {
             acc.finish(&mut out[l].0);
         }
         s.accs = accs;
-        let g0 = geo[0];
-        let x = &pass.input[first * g0.img_in..(first + n) * g0.img_in];
-        let (dw, db) = &mut out[0];
-        self.convs[0].weight_grad_im2col(x, n, g0.h, g0.w, &s.dy0, &mut s.cols, dw, db);
+        for l in (0..strided).rev() {
+            let g = geo[l];
+            let x = match l {
+                0 => &pass.input[first * g.img_in..(first + n) * g.img_in],
+                _ => &pass.acts[l - 1][first * g.img_in..(first + n) * g.img_in],
+            };
+            let (dw, db) = &mut out[l];
+            if l == 0 {
+                self.convs[0].backward_im2col(x, n, g.h, g.w, &s.dy, &mut s.cols, dw, db, None);
+                break;
+            }
+            s.dx.resize(n * g.img_in, 0.0);
+            self.convs[l].backward_im2col(x, n, g.h, g.w, &s.dy, &mut s.cols, dw, db, Some(&mut s.dx));
+            // Through the ReLU of the layer below: its output is this layer's input.
+            relu_grad(&mut s.dy, &s.dx, x);
+        }
         out
     }
 

@@ -211,7 +211,17 @@ fn weights_survive_safetensors_and_bad_files_are_named() {
 #[test]
 fn encoder_forward_and_gradients_match_candle_autograd() {
     for (h, w, filters) in [(15, 13, 4), (40, 34, 6)] {
-        encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters, layers: 3, features: 6 });
+        encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters, layers: 3, strided: 1, features: 6 });
+    }
+}
+
+/// The lighter encoder: strided layers past the first (their input gradient runs through
+/// col2im), with stride-1 layers after them, and with none. Every strided layer's input is
+/// odd here: candle 0.11's conv2d backward mis-sizes the input gradient of one that is not.
+#[test]
+fn a_strided_encoder_matches_candle_autograd() {
+    for (h, w, layers, strided) in [(31, 27, 4, 2), (23, 31, 3, 3)] {
+        encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters: 5, layers, strided, features: 6 });
     }
 }
 
@@ -230,7 +240,7 @@ fn encoder_matches_candle(spec: EncoderSpec) {
     let p = |n: &str| cw[n].clone();
     let mut h = Tensor::from_slice(&x, (b, 3, ih, iw), &Device::Cpu).unwrap();
     for l in 0..spec.layers {
-        let stride = if l == 0 { 2 } else { 1 };
+        let stride = spec.stride(l);
         let bias = p(&format!("encoder.conv{l}.bias")).reshape((1, spec.filters, 1, 1)).unwrap();
         h = h
             .conv2d(&p(&format!("encoder.conv{l}.weight")), 0, stride, 1, 1)

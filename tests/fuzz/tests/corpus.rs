@@ -168,7 +168,7 @@ mod seeds {
 
     /// 9×9 pictures through a 2-layer encoder: small enough for a seed.
     fn picture_spec() -> proto::nets::NetSpec {
-        let encoder = proto::nets::EncoderSpec { channels: 3, height: 9, width: 9, filters: 2, layers: 2, features: 3 };
+        let encoder = proto::nets::EncoderSpec { channels: 3, height: 9, width: 9, filters: 2, layers: 2, strided: 1, features: 3 };
         proto::nets::NetSpec {
             obs_dim: encoder.input_len(),
             act_dim: 2,
