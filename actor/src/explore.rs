@@ -6,7 +6,7 @@
 use std::borrow::Cow;
 
 use proto::cluster::ClusterModel;
-use proto::nets::{Encoder, TanhGaussian, TwinQ};
+use proto::nets::{Encoder, TanhGaussian, Critics};
 use rand::SeedableRng;
 
 use crate::collect::uniform_action;
@@ -82,7 +82,7 @@ impl Explorer {
         obs: &[f32],
         policy: Option<&TanhGaussian>,
         model: Option<&ClusterModel>,
-        critic: Option<&TwinQ>,
+        critic: Option<&Critics>,
         embed: Option<&Encoder>,
     ) -> Result<(Vec<f32>, Vec<Decision>), NeedsCritic> {
         let n = envs.len();
@@ -123,7 +123,7 @@ impl Explorer {
                     // The critics read what the policy reads: a picture's features.
                     let base = policy.features(row.to_vec(), 1);
                     let rows: Vec<f32> = (0..n_cands).flat_map(|_| base.iter().copied()).collect();
-                    Some(critic.ok_or(NeedsCritic)?.q_min(&rows, &cands, n_cands))
+                    Some(critic.ok_or(NeedsCritic)?.value(&rows, &cands, n_cands))
                 }
                 _ => None,
             };
@@ -169,7 +169,7 @@ mod tests {
         let spec = NetSpec::for_env(env.spec(), vec![16, 16], Default::default());
         let mut init = stream(7, 0);
         let policy = TanhGaussian::init(&spec, &mut init).unwrap();
-        let critic = TwinQ::init(&spec, &mut init).unwrap();
+        let critic = Critics::init(&spec, &mut init).unwrap();
         let model = expert_model(spec.obs_dim);
         let cfg = SelectConfig { mode: Exploration::ArgmaxQ, candidates: 1, proposals: 1, ..SelectConfig::default() };
         let mut explorer = Explorer::new(cfg, 3, 0);
@@ -182,7 +182,7 @@ mod tests {
             let sample = policy.sample_repeated(&obs, 1, &mut twin.explore_rng);
             let (action, decisions) =
                 explorer.act(&[env.as_ref()], &obs, Some(&policy), Some(&model), Some(&critic), None).unwrap();
-            let q = critic.q_min(&[obs.clone(), obs.clone()].concat(), &[sample[0], 2.0], 2);
+            let q = critic.value(&[obs.clone(), obs.clone()].concat(), &[sample[0], 2.0], 2);
             let Decision::Chosen(choice) = &decisions[0] else { panic!("{decisions:?}") };
             assert_eq!(choice.proposed, q[1] > q[0], "q {q:?}, chose {action:?}");
             assert_eq!(action[0], if choice.proposed { 2.0 } else { sample[0] }, "a proposal is held to the box");

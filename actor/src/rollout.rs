@@ -4,7 +4,7 @@
 use anyhow::Context;
 use proto::Transition;
 use proto::cluster::ClusterModel;
-use proto::nets::{TanhGaussian, TwinQ};
+use proto::nets::{TanhGaussian, Critics};
 
 use crate::collect::{Collector, EpisodeEnd};
 use crate::env::Env;
@@ -79,7 +79,7 @@ impl Rollout {
         &mut self,
         policy: Option<&TanhGaussian>,
         model: Option<&ClusterModel>,
-        critic: Option<&TwinQ>,
+        critic: Option<&Critics>,
         embed: Option<&proto::nets::Encoder>,
     ) -> anyhow::Result<Stepped> {
         let obs = self.observations();

@@ -84,8 +84,9 @@ fn update_flops(spec: &NetSpec, batch: usize) -> f64 {
 }
 
 /// `(m, k, n)` of every matmul of one update pair as `proto::nets` runs it: critic step (policy and
-/// 2 target Qs forward, 2 Qs forward + backward: dW and dX), policy step (policy forward +
-/// backward, 2 Qs forward + input-gradient backward; the critics' weight gradients are skipped).
+/// 2 target Qs forward, N Qs forward + backward: dW and dX), policy step (policy forward +
+/// backward, N Qs forward + input-gradient backward; the critics' weight gradients are skipped).
+/// Layer norm's element-wise work is not counted.
 fn update_matmuls(spec: &NetSpec, batch: usize) -> Vec<(usize, usize, usize)> {
     let layers = |dims: &[usize]| dims.windows(2).map(|w| (batch, w[0], w[1])).collect::<Vec<_>>();
     let mut q = vec![spec.obs_dim + spec.act_dim];
@@ -100,9 +101,9 @@ fn update_matmuls(spec: &NetSpec, batch: usize) -> Vec<(usize, usize, usize)> {
     let dx = |l: &[(usize, usize, usize)]| l.iter().map(|&(m, i, o)| (m, o, i)).collect::<Vec<_>>();
     let mut out = fp.clone();
     for _ in 0..2 {
-        out.extend(&fq); // target Q
+        out.extend(&fq); // the target pair's Q
     }
-    for _ in 0..2 {
+    for _ in 0..spec.critic.count {
         out.extend(&fq);
         out.extend(dw(&fq));
         out.extend(dx(&fq));
@@ -110,7 +111,7 @@ fn update_matmuls(spec: &NetSpec, batch: usize) -> Vec<(usize, usize, usize)> {
     out.extend(&fp);
     out.extend(dw(&fp));
     out.extend(dx(&fp));
-    for _ in 0..2 {
+    for _ in 0..spec.critic.count {
         out.extend(&fq);
         out.extend(dx(&fq));
     }
@@ -140,8 +141,7 @@ fn matmul_peak(rng: &mut crate::rng::Rng64, time: &Timer<'_>) -> anyhow::Result<
 pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench> {
     proto::nets::kernel::init_threads(cfg.threads);
     let env = actor::env::make_with(&cfg.env, &cfg.env_config)?;
-    let mut spec = NetSpec::for_env(env.spec(), cfg.hidden.clone(), cfg.log_std);
-    spec.encoder = env.picture().map(|p| cfg.encoder_spec(p));
+    let spec = cfg.net_spec(env.spec(), env.picture());
     let pictures = spec.encoder.is_some();
     let hyper = cfg.sac_hyper();
     let mut rng = stream(0, 0);

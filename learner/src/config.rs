@@ -83,6 +83,19 @@ pub struct TrainConfig {
     /// Target networks move every this many critic updates.
     #[arg(long, default_value_t = 1)]
     pub target_every: u32,
+    /// Update-to-data multiplier: each update round runs this many times, each on its own
+    /// minibatch, the policy and target schedules counting its critic updates (so UTD is
+    /// `utd × critic_updates / update_every`).
+    #[arg(long, default_value_t = 1)]
+    pub utd: u32,
+    /// Q networks: 2 is SAC's twin; more is an ensemble (REDQ, RLPD) whose Bellman target takes
+    /// the minimum of 2 drawn at random for each update, and whose mean the policy maximises.
+    #[arg(long, default_value_t = 2)]
+    pub critics: usize,
+    /// Layer norm between every hidden layer of the critics and its ReLU (RLPD, SimbaV2;
+    /// true/false).
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub critic_norm: bool,
     /// Auto-tune α towards entropy −|A| (then `alpha` is its starting value; true/false).
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub autotune: bool,
@@ -219,6 +232,15 @@ pub fn elsewhere_when_distributed(key: &str) -> Option<&'static str> {
 }
 
 impl TrainConfig {
+    /// Every network's shape for `env` (an env whose observation is `picture` gets the image
+    /// encoder).
+    pub fn net_spec(&self, env: &proto::EnvSpec, picture: Option<actor::env::Picture>) -> proto::nets::NetSpec {
+        let mut spec = proto::nets::NetSpec::for_env(env, self.hidden.clone(), self.log_std);
+        spec.encoder = picture.map(|p| self.encoder_spec(p));
+        spec.critic = proto::nets::CriticSpec { count: self.critics, norm: self.critic_norm };
+        spec
+    }
+
     /// The image encoder for an env whose observation is `picture`.
     pub fn encoder_spec(&self, picture: actor::env::Picture) -> proto::nets::EncoderSpec {
         proto::nets::EncoderSpec {
@@ -339,6 +361,7 @@ impl TrainConfig {
             ("critic_updates", self.critic_updates as u64),
             ("policy_every", self.policy_every as u64),
             ("target_every", self.target_every as u64),
+            ("utd", self.utd as u64),
             ("eval_episodes", self.eval_episodes as u64),
             ("log_every", self.log_every),
             ("encoder_filters", self.encoder_filters as u64),
@@ -353,6 +376,9 @@ impl TrainConfig {
         }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             bail!("hidden must list at least one non-zero layer width, got {:?}", self.hidden);
+        }
+        if !(2..=64).contains(&self.critics) {
+            bail!("critics must be 2 (the twin) to 64, got {}", self.critics);
         }
         for (name, v, lo, hi) in [
             ("gamma", self.gamma, 0.0, 1.0),

@@ -7,7 +7,7 @@
 use std::borrow::Cow;
 
 use proto::nets::{
-    Encoder, EncoderPass, NetError, NetSpec, QRole, TanhGaussian, TwinQ, Weights, kernel, pixels_to_input, standard_normal,
+    Critics, Encoder, EncoderPass, NetError, NetSpec, QRole, TanhGaussian, Weights, kernel, pixels_to_input, standard_normal,
 };
 use serde::{Deserialize, Serialize};
 
@@ -131,13 +131,26 @@ fn batch_key(batch: &Batch, obs_dim: usize) -> Vec<u32> {
     [&batch.action[..], &batch.reward, &batch.done, first].into_iter().flatten().map(|v| v.to_bits()).collect()
 }
 
+/// The two target critics a Bellman target takes the minimum of: the twin, or a pair drawn
+/// afresh for each update from an ensemble (REDQ's in-target minimisation; no draw for the
+/// twin, so its runs replay as before).
+fn target_pair(count: usize, rng: &mut Rng64) -> [usize; 2] {
+    use rand::Rng as _;
+    if count <= 2 {
+        return [0, 1];
+    }
+    let i = rng.random_range(0..count);
+    let j = (i + 1 + rng.random_range(0..count - 1)) % count;
+    [i, j]
+}
+
 pub struct Sac {
     spec: NetSpec,
     hyper: SacHyper,
     policy: TanhGaussian,
     pixels: Option<Pixels>,
-    q: TwinQ,
-    q_target: TwinQ,
+    q: Critics,
+    q_target: Critics,
     /// Tensor names in the order of `tensors()`, for errors and the optimiser state.
     policy_names: Vec<String>,
     q_names: Vec<String>,
@@ -148,7 +161,7 @@ pub struct Sac {
     target_entropy: f64,
 }
 
-fn names(spec: &NetSpec, prefixes: &[&str]) -> Vec<String> {
+fn names(spec: &NetSpec, prefixes: &[String]) -> Vec<String> {
     prefixes.iter().flat_map(|p| spec.parameters(p)).map(|(n, _, _)| n).collect()
 }
 
@@ -159,7 +172,7 @@ fn sizes<'a>(tensors: impl Iterator<Item = &'a Vec<f32>>) -> Vec<usize> {
 impl Sac {
     pub fn new(spec: NetSpec, hyper: SacHyper, rng: &mut Rng64) -> Result<Self, UpdateError> {
         let policy = TanhGaussian::init(&spec, rng)?;
-        let q = TwinQ::init(&spec, rng)?;
+        let q = Critics::init(&spec, rng)?;
         let pixels = match (policy.encoder(), &spec.encoder) {
             (Some(e), Some(es)) => Some(Pixels {
                 target: e.clone(),
@@ -176,8 +189,8 @@ impl Sac {
             alpha_opt: Adam::new(AdamConfig::with_lr(hyper.q_lr), &[1]),
             log_alpha: hyper.alpha.unwrap_or(hyper.alpha_init).ln(),
             target_entropy: -(spec.act_dim as f64),
-            policy_names: names(&spec, &["policy"]),
-            q_names: names(&spec, &QRole::Online.prefixes()),
+            policy_names: names(&spec, &["policy".into()]),
+            q_names: names(&spec, &QRole::Online.prefixes(spec.critic.count)),
             q_target: q.clone(),
             policy,
             q,
@@ -200,7 +213,7 @@ impl Sac {
     }
 
     /// The online critics.
-    pub fn critics(&self) -> &TwinQ {
+    pub fn critics(&self) -> &Critics {
         &self.q
     }
 
@@ -253,8 +266,8 @@ impl Sac {
     /// must be there, with its shape, and finite.
     pub fn restore(&mut self, weights: &Weights, optimizer: &Weights, scalars: SacScalars) -> Result<(), NetError> {
         let policy = TanhGaussian::from_weights(&self.spec, weights, true)?;
-        let q = TwinQ::from_weights(&self.spec, weights, QRole::Online, true)?;
-        let q_target = TwinQ::from_weights(&self.spec, weights, QRole::Target, true)?;
+        let q = Critics::from_weights(&self.spec, weights, QRole::Online, true)?;
+        let q_target = Critics::from_weights(&self.spec, weights, QRole::Target, true)?;
         let encoder_target = match &self.spec.encoder {
             Some(e) => Some(Encoder::from_weights_named(e, weights, proto::nets::conv::TARGET, true)?),
             None => None,
@@ -329,13 +342,15 @@ impl Sac {
             _ => (Cow::Borrowed(&batch.obs[..]), Cow::Borrowed(&batch.next_obs[..]), Cow::Borrowed(&batch.next_obs[..]), None),
         };
         let next = self.policy.forward_features(next_policy.into_owned(), b, eps);
-        let (q1t, q2t) = self.q_target.forward(&next_target, &next.action, b);
-        let proposed = bootstrap.map(|p| self.q_target.q_min(&next_target, p, b));
+        let pair = target_pair(self.q.count(), rng);
+        let min_of = |passes: &[proto::nets::QPass], i: usize| passes[0].output()[i].min(passes[1].output()[i]);
+        let qt = self.q_target.forward_some(&pair, &next_target, &next.action, b);
+        let proposed = bootstrap.map(|p| self.q_target.forward_some(&pair, &next_target, p, b));
         let (alpha, gamma) = (self.alpha() as f32, self.hyper.gamma as f32);
         let target: Vec<f32> = (0..b)
             .map(|i| {
-                let q_next = q1t.output()[i].min(q2t.output()[i]);
-                let q_next = proposed.as_ref().map_or(q_next, |p| q_next.max(p[i]));
+                let q_next = min_of(&qt, i);
+                let q_next = proposed.as_ref().map_or(q_next, |p| q_next.max(min_of(p, i)));
                 let soft_v = q_next - alpha * next.log_prob[i];
                 batch.reward[i] + (1.0 - batch.done[i]) * gamma * soft_v
             })
@@ -354,14 +369,16 @@ impl Sac {
                 .collect();
             (d, (loss, q_sum))
         };
-        let (((l1, q_sum), (l2, _)), d_obs) = match pass {
+        let (fits, d_obs) = match pass {
             None => (self.q.forward_backward(&obs, &batch.action, b, regress, &mut grads), None),
             Some(_) => {
                 let (losses, d_obs) = self.q.forward_backward_obs(&obs, &batch.action, b, regress, &mut grads);
                 (losses, Some(d_obs))
             }
         };
-        let q_loss = ((l1 + l2) / b as f64) as f32;
+        // The networks' losses summed (CleanRL's qf1_loss + qf2_loss); the mean Q is q1's.
+        let q_loss = (fits.iter().map(|f| f.0).sum::<f64>() / b as f64) as f32;
+        let q_sum = fits.first().map_or(0.0, |f| f.1);
         if !q_loss.is_finite() {
             return Err(UpdateError::Rejected { what: "critic", reason: format!("loss is {q_loss}") });
         }
@@ -408,24 +425,30 @@ impl Sac {
             (None, _) => Cow::Borrowed(&batch.obs[..]),
         };
         let pi = self.policy.forward_features(obs.to_vec(), b, eps);
-        let (p1, p2) = self.q.forward(&obs, &pi.action, b);
+        let passes = self.q.forward(&obs, &pi.action, b);
+        let value = proto::nets::critic_value(&passes, b);
         let alpha = self.alpha() as f32;
         let (mut loss, mut log_pi_sum) = (0.0f64, 0.0f64);
-        let mut d1 = vec![0.0; b];
-        let mut d2 = vec![0.0; b];
+        let n = passes.len();
+        let mut d = vec![vec![0.0; b]; n];
         for i in 0..b {
-            let (v1, v2) = (p1.output()[i], p2.output()[i]);
-            loss += (alpha * pi.log_prob[i] - v1.min(v2)) as f64;
+            loss += (alpha * pi.log_prob[i] - value[i]) as f64;
             log_pi_sum += pi.log_prob[i] as f64;
-            // d/dq of -mean(min(q1, q2)): the smaller one takes the gradient (ties: q1).
-            if v1 <= v2 { d1[i] = -1.0 / b as f32 } else { d2[i] = -1.0 / b as f32 }
+            if n == 2 {
+                // d/dq of -mean(min(q1, q2)): the smaller one takes the gradient (ties: q1).
+                let k = usize::from(passes[0].output()[i] > passes[1].output()[i]);
+                d[k][i] = -1.0 / b as f32;
+            } else {
+                // Of -mean over the ensemble.
+                d.iter_mut().for_each(|d| d[i] = -1.0 / (n * b) as f32);
+            }
         }
         let policy_loss = (loss / b as f64) as f32;
         if !policy_loss.is_finite() {
             return Err(UpdateError::Rejected { what: "policy", reason: format!("loss is {policy_loss}") });
         }
         // Only the action gradient is wanted from the critics; their weight gradients are skipped.
-        let d_action = self.q.action_grad((&p1, &p2), (d1, d2));
+        let d_action = self.q.action_grad(&passes, &d);
         let mut grads = self.policy.zeros_like();
         self.policy.backward(&pi, &d_action, alpha / b as f32, &mut grads);
         apply("policy", &self.policy_names, self.policy.tensors_mut(), grads.tensors(), &mut self.policy_opt)?;
@@ -474,8 +497,9 @@ impl Sac {
         self.policy.sample(obs, n, rng)
     }
 
-    /// min(Q1, Q2) of `n` observation/action rows, from the online critics or the targets.
-    pub fn q_min(&self, obs: &[f32], action: &[f32], n: usize, target: bool) -> Vec<f32> {
+    /// The critics' value ([`Critics::value`]: min(Q1, Q2), or an ensemble's mean) of `n`
+    /// observation/action rows, from the online critics or the targets.
+    pub fn value(&self, obs: &[f32], action: &[f32], n: usize, target: bool) -> Vec<f32> {
         let encoder = match (target, &self.pixels) {
             (true, Some(px)) => Some(&px.target),
             _ => self.policy.encoder(),
@@ -484,7 +508,7 @@ impl Sac {
             Some(e) => Cow::Owned(e.encode(obs, n)),
             None => Cow::Borrowed(obs),
         };
-        if target { self.q_target.q_min(&features, action, n) } else { self.q.q_min(&features, action, n) }
+        if target { self.q_target.value(&features, action, n) } else { self.q.value(&features, action, n) }
     }
 
     /// A stochastic action for one observation (exploration).
@@ -509,6 +533,7 @@ mod tests {
             action_low: vec![-1.0, -2.0],
             action_high: vec![1.0, 2.0],
             encoder: None,
+            critic: Default::default(),
         };
         let hyper = SacHyper {
             gamma: 0.99,

@@ -137,12 +137,12 @@ fn critic_values(sac: &Sac, members: &clusterer::build::Members, (o, a): (usize,
         obs.extend_from_slice(&row[..o]);
         act.extend_from_slice(&row[o..]);
     }
-    let mut q = sac.q_min(&obs, &act, n, eta == Eta::TargetQ);
+    let mut q = sac.value(&obs, &act, n, eta == Eta::TargetQ);
     if eta == Eta::Advantage {
         let k = ADVANTAGE_SAMPLES;
         let rows: Vec<f32> = obs.chunks_exact(o).flat_map(|r| (0..k).flat_map(move |_| r.iter().copied())).collect();
         let sampled = sac.sample_actions(rows.clone(), n * k, rng);
-        let baseline = sac.q_min(&rows, &sampled, n * k, false);
+        let baseline = sac.value(&rows, &sampled, n * k, false);
         for (qi, b) in q.iter_mut().zip(baseline.chunks_exact(k)) {
             *qi -= (b.iter().map(|&v| v as f64).sum::<f64>() / k as f64) as f32;
         }
@@ -185,8 +185,7 @@ impl Opened {
         let lock = crate::lock::RunLock::acquire(out)?;
         proto::nets::kernel::init_threads(cfg.threads);
         let first_env = env::make_with(&cfg.env, &cfg.env_config)?;
-        let mut spec = NetSpec::for_env(first_env.spec(), cfg.hidden.clone(), cfg.log_std);
-        spec.encoder = first_env.picture().map(|p| cfg.encoder_spec(p));
+        let spec = cfg.net_spec(first_env.spec(), first_env.picture());
         anyhow::ensure!(
             !(cfg.bootstrap_proposals && spec.encoder.is_some()),
             "bootstrap_proposals needs vector observations: {}'s are pictures, whose proposals live in the encoder's embedding",
@@ -454,7 +453,7 @@ impl Core {
 
     /// One round of updates, following the schedule in the config.
     fn update_round(&mut self) -> anyhow::Result<()> {
-        for _ in 0..self.cfg.critic_updates {
+        for _ in 0..self.cfg.critic_updates * self.cfg.utd {
             let batch = match &self.expert_replay {
                 None => self.replay.sample(self.cfg.batch_size, &mut self.sample_rng),
                 Some(expert) => {

@@ -338,6 +338,36 @@ fn selective_runs_resume_exactly_too() {
     assert_eq!(a, b);
 }
 
+/// The critic options (issue 32): an ensemble of 3 with layer norm at UTD 2 trains, names its
+/// tensors in the checkpoint, and a stop and resume replays the uninterrupted run exactly (the
+/// target pair's draws and layer norm's parameters and moments included).
+#[test]
+fn an_ensemble_with_layer_norm_at_utd_2_resumes_exactly() {
+    let (whole, parts) = (tempdir("ens-whole"), tempdir("ens-parts"));
+    let args = ["--steps", "1000", "--critics", "3", "--critic-norm", "true", "--utd", "2", "--seed", "4"];
+    ok(train(&whole, &args));
+    let mut first = args;
+    first[1] = "700";
+    ok(train(&parts, &first));
+    ok(Command::new(BIN).args(["train", "--resume", "--steps", "1000", "--out"]).arg(&parts).output().unwrap());
+    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("700,")).collect();
+    assert_eq!(resumed, returns(&whole));
+    // Twice UTD 1's critic updates: 2 for each of the 700 steps after learning starts at 300.
+    let state = std::fs::read_to_string(whole.join("checkpoint/state.json")).unwrap();
+    assert!(state.contains("\"critic_updates\": 1400,"), "{state}");
+    let config = std::fs::read_to_string(whole.join("config.toml")).unwrap();
+    assert!(config.contains("critics = 3") && config.contains("critic_norm = true") && config.contains("utd = 2"), "{config}");
+    let text = String::from_utf8_lossy(&std::fs::read(whole.join("checkpoint/weights.safetensors")).unwrap()).into_owned();
+    for name in ["q3.fc0.weight", "q3.ln1.bias", "q3_target.ln0.weight"] {
+        assert!(text.contains(name), "{name} missing from the weights");
+    }
+    for bad in [&["--critics", "1"][..], &["--utd", "0"][..]] {
+        let out = train(&whole.join("bad"), bad);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(!out.status.success() && (err.contains("critics") || err.contains("utd")), "{bad:?}: {err}");
+    }
+}
+
 /// Three envs in lockstep: every transition is an env step, their episodes all reach the log, a
 /// stop and resume puts every env's episode in progress back, and a resume with another count is
 /// refused by name.

@@ -253,6 +253,7 @@ mod tests {
             action_low: vec![-bound],
             action_high: vec![bound],
             encoder: None,
+            critic: Default::default(),
         }
     }
 

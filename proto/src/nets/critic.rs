@@ -1,4 +1,5 @@
-//! The twin Q networks on `concat(obs, action)`, online or target.
+//! The Q networks on `concat(obs, action)`, online or target: SAC's twin, or an ensemble
+//! ([`super::CriticSpec`]).
 
 use rand::Rng;
 
@@ -7,7 +8,7 @@ use super::kernel::join;
 use super::layers::{Mlp, Tape};
 use super::{NetSpec, Result};
 
-/// Which pair of Q networks: the trained ones or their Polyak-averaged targets.
+/// Which set of Q networks: the trained ones or their Polyak-averaged targets.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum QRole {
     Online,
@@ -15,19 +16,19 @@ pub enum QRole {
 }
 
 impl QRole {
-    /// The tensor-name prefixes of the two networks.
-    pub fn prefixes(self) -> [&'static str; 2] {
-        match self {
-            QRole::Online => ["q1", "q2"],
-            QRole::Target => ["q1_target", "q2_target"],
-        }
+    /// The tensor-name prefixes of `count` networks: `q1` … or `q1_target` ….
+    pub fn prefixes(self, count: usize) -> Vec<String> {
+        let suffix = match self {
+            QRole::Online => "",
+            QRole::Target => "_target",
+        };
+        (1..=count).map(|k| format!("q{k}{suffix}")).collect()
     }
 }
 
 #[derive(Clone, Debug, PartialEq)]
-pub struct TwinQ {
-    pub(crate) q1: Mlp,
-    pub(crate) q2: Mlp,
+pub struct Critics {
+    pub(crate) nets: Vec<Mlp>,
     obs_dim: usize,
 }
 
@@ -41,41 +42,92 @@ fn concat_rows(a: &[f32], a_cols: usize, b: &[f32], b_cols: usize, batch: usize)
     out
 }
 
-impl TwinQ {
-    /// torch.nn.Linear's initialisation, `q1` then `q2`, in [`NetSpec::parameters`] order.
+/// `f` on each of networks `ks`, split across the pool by halves ([`join`]): on layers this
+/// small that beats splitting every matmul across threads.
+fn each<T: Send>(ks: &[usize], f: &(impl Fn(usize) -> T + Sync)) -> Vec<T> {
+    match ks {
+        [] => Vec::new(),
+        [k] => vec![f(*k)],
+        _ => {
+            let (a, b) = ks.split_at(ks.len() / 2);
+            let (mut x, y) = join(|| each(a, f), || each(b, f));
+            x.extend(y);
+            x
+        }
+    }
+}
+
+/// As [`each`] over every network, with its gradient to add into: `f(k, net, grad)`.
+fn each_mut<T: Send>(nets: &[Mlp], grads: &mut [Mlp], first: usize, f: &(impl Fn(usize, &Mlp, &mut Mlp) -> T + Sync)) -> Vec<T> {
+    match (nets, grads) {
+        ([one], [g]) => vec![f(first, one, g)],
+        (nets, grads) if nets.len() == grads.len() && nets.len() > 1 => {
+            let half = nets.len() / 2;
+            let ((a, b), (ga, gb)) = (nets.split_at(half), grads.split_at_mut(half));
+            let (mut x, y) = join(|| each_mut(a, ga, first, f), || each_mut(b, gb, first + half, f));
+            x.extend(y);
+            x
+        }
+        _ => Vec::new(),
+    }
+}
+
+impl Critics {
+    /// torch.nn.Linear's initialisation, `q1` then `q2` …, in [`NetSpec::parameters`] order.
     pub fn init(spec: &NetSpec, rng: &mut impl Rng) -> Result<Self> {
-        let mut w = super::init_weights(spec, "q1", rng);
-        w.extend(super::init_weights(spec, "q2", rng));
+        let mut w = Weights::new();
+        for prefix in QRole::Online.prefixes(spec.critic.count) {
+            w.extend(super::init_weights(spec, &prefix, rng));
+        }
         Self::from_weights(spec, &w, QRole::Online, false)
     }
 
-    /// The pair named `role`'s prefixes in `weights`. `check_finite` as for the policy.
+    /// The networks named `role`'s prefixes in `weights`. `check_finite` as for the policy.
     pub fn from_weights(spec: &NetSpec, weights: &Weights, role: QRole, check_finite: bool) -> Result<Self> {
         spec.validate()?;
-        let [p1, p2] = role.prefixes();
-        let mlp = |prefix| -> Result<Mlp> {
-            Ok(Mlp { layers: super::linears(spec, prefix, weights, check_finite)?, relu_last: false })
-        };
-        Ok(Self { q1: mlp(p1)?, q2: mlp(p2)?, obs_dim: spec.features() })
+        let nets = role
+            .prefixes(spec.critic.count)
+            .iter()
+            .map(|prefix| {
+                Ok(Mlp {
+                    layers: super::linears(spec, prefix, weights, check_finite)?,
+                    relu_last: false,
+                    norms: super::norms(spec, prefix, weights, check_finite)?,
+                })
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self { nets, obs_dim: spec.features() })
+    }
+
+    /// How many Q networks.
+    pub fn count(&self) -> usize {
+        self.nets.len()
     }
 
     /// Every tensor by name, with `role`'s prefixes.
     pub fn weights(&self, spec: &NetSpec, role: QRole) -> Weights {
-        let [p1, p2] = role.prefixes();
-        let mut w = super::named(spec, p1, self.q1.tensors());
-        w.extend(super::named(spec, p2, self.q2.tensors()));
+        let mut w = Weights::new();
+        for (net, prefix) in self.nets.iter().zip(role.prefixes(self.nets.len())) {
+            w.extend(super::named(spec, &prefix, net.tensors()));
+        }
         w
     }
 
     pub fn zeros_like(&self) -> Self {
-        Self { q1: self.q1.zeros_like(), q2: self.q2.zeros_like(), obs_dim: self.obs_dim }
+        Self { nets: self.nets.iter().map(Mlp::zeros_like).collect(), obs_dim: self.obs_dim }
     }
 
-    /// Both networks on `batch` rows, each on its own core ([`join`]): on layers this small that
-    /// beats splitting every matmul across threads.
-    pub fn forward(&self, obs: &[f32], action: &[f32], batch: usize) -> (QPass, QPass) {
-        let (a, b) = join(|| self.forward_one(&self.q1, obs, action, batch), || self.forward_one(&self.q2, obs, action, batch));
-        (a, b)
+    /// Every network on `batch` rows.
+    pub fn forward(&self, obs: &[f32], action: &[f32], batch: usize) -> Vec<QPass> {
+        let all: Vec<usize> = (0..self.nets.len()).collect();
+        self.forward_some(&all, obs, action, batch)
+    }
+
+    /// Networks `which` only (the target's random pair of an ensemble); an index past the
+    /// last network is skipped.
+    pub fn forward_some(&self, which: &[usize], obs: &[f32], action: &[f32], batch: usize) -> Vec<QPass> {
+        let which: Vec<usize> = which.iter().copied().filter(|&k| k < self.nets.len()).collect();
+        each(&which, &|k| self.forward_one(&self.nets[k], obs, action, batch))
     }
 
     fn forward_one(&self, net: &Mlp, obs: &[f32], action: &[f32], batch: usize) -> QPass {
@@ -86,43 +138,44 @@ impl TwinQ {
         QPass { tape, batch }
     }
 
-    /// `min(Q1, Q2)` of `n` rows, the two networks one after the other.
-    pub fn q_min(&self, obs: &[f32], action: &[f32], n: usize) -> Vec<f32> {
-        let q1 = self.forward_one(&self.q1, obs, action, n);
-        let q2 = self.forward_one(&self.q2, obs, action, n);
-        q1.output().iter().zip(q2.output()).map(|(a, b)| a.min(*b)).collect()
+    /// The value the policy maximises, per row: `min(Q1, Q2)` for the twin, the ensemble's mean
+    /// for more (REDQ's and RLPD's policy objective). What the actors' critic-scored choices
+    /// and the clustering buffer's q-valuations read. The networks one after the other.
+    pub fn value(&self, obs: &[f32], action: &[f32], n: usize) -> Vec<f32> {
+        let passes: Vec<QPass> = self.nets.iter().map(|net| self.forward_one(net, obs, action, n)).collect();
+        value_of(&passes, n)
     }
 
-    /// Each network's pass and backward pass on its own core: `loss_grad` turns one network's
-    /// outputs into the gradient of its loss (and whatever else it reports), and the weight
-    /// gradients are added into `grads`. For losses where the networks do not interact (a
-    /// regression onto fixed targets), one fork instead of two.
+    /// Each network's pass and backward pass: `loss_grad` turns one network's outputs into the
+    /// gradient of its loss (and whatever else it reports), and the weight gradients are added
+    /// into `grads`. For losses where the networks do not interact (a regression onto fixed
+    /// targets), one fork instead of two.
     pub fn forward_backward<T: Send>(
         &self,
         obs: &[f32],
         action: &[f32],
         batch: usize,
         loss_grad: impl Fn(&[f32]) -> (Vec<f32>, T) + Sync,
-        grads: &mut TwinQ,
-    ) -> (T, T) {
+        grads: &mut Critics,
+    ) -> Vec<T> {
         self.fit(obs, action, batch, loss_grad, grads, false).0
     }
 
-    /// As [`TwinQ::forward_backward`], and also the gradient of both losses with respect to
-    /// `obs` (`batch × obs_dim`, the two networks' summed): what trains an encoder in front.
+    /// As [`Critics::forward_backward`], and also the gradient of every loss with respect to
+    /// `obs` (`batch × obs_dim`, the networks' summed): what trains an encoder in front.
     pub fn forward_backward_obs<T: Send>(
         &self,
         obs: &[f32],
         action: &[f32],
         batch: usize,
         loss_grad: impl Fn(&[f32]) -> (Vec<f32>, T) + Sync,
-        grads: &mut TwinQ,
-    ) -> ((T, T), Vec<f32>) {
+        grads: &mut Critics,
+    ) -> (Vec<T>, Vec<f32>) {
         let (out, d_obs) = self.fit(obs, action, batch, loss_grad, grads, true);
         (out, d_obs.unwrap_or_default())
     }
 
-    /// Both networks forward and backward; the obs gradient only when `want_obs` (it costs
+    /// Every network forward and backward; the obs gradient only when `want_obs` (it costs
     /// the first layer's input-gradient matmul).
     fn fit<T: Send>(
         &self,
@@ -130,64 +183,58 @@ impl TwinQ {
         action: &[f32],
         batch: usize,
         loss_grad: impl Fn(&[f32]) -> (Vec<f32>, T) + Sync,
-        grads: &mut TwinQ,
+        grads: &mut Critics,
         want_obs: bool,
-    ) -> ((T, T), Option<Vec<f32>>) {
-        let one = |net: &Mlp, g: &mut Mlp| {
+    ) -> (Vec<T>, Option<Vec<f32>>) {
+        let one = |_: usize, net: &Mlp, g: &mut Mlp| {
             let pass = self.forward_one(net, obs, action, batch);
             let (d, out) = loss_grad(pass.output());
             let dx = net.backward(&pass.tape, d, batch, Some(g), want_obs);
             (out, dx)
         };
-        let (g1, g2) = (&mut grads.q1, &mut grads.q2);
-        let ((o1, dx1), (o2, dx2)) = join(|| one(&self.q1, g1), || one(&self.q2, g2));
-        let d_obs = match (dx1, dx2) {
-            (Some(dx1), Some(dx2)) if want_obs => {
-                let (width, o) = (self.q1.input_dim(), self.obs_dim);
-                let mut d = Vec::with_capacity(batch * o);
+        let results = each_mut(&self.nets, &mut grads.nets, 0, &one);
+        let (width, o) = (self.nets[0].input_dim(), self.obs_dim);
+        let mut d_obs = want_obs.then(|| vec![0.0; batch * o]);
+        let mut outs = Vec::with_capacity(results.len());
+        for (out, dx) in results {
+            if let (Some(d), Some(dx)) = (d_obs.as_mut(), dx) {
                 for r in 0..batch {
-                    d.extend((0..o).map(|j| dx1[r * width + j] + dx2[r * width + j]));
+                    d[r * o..(r + 1) * o].iter_mut().zip(&dx[r * width..r * width + o]).for_each(|(d, v)| *d += v);
                 }
-                Some(d)
             }
-            _ => None,
-        };
-        ((o1, o2), d_obs)
+            outs.push(out);
+        }
+        (outs, d_obs)
     }
 
-    /// Adds into `grads` the weight gradients of `Σ d1·Q1 + Σ d2·Q2` (`d`: one per row), the
-    /// two networks side by side.
-    pub fn backward_params(&self, passes: (&QPass, &QPass), d: (Vec<f32>, Vec<f32>), grads: &mut TwinQ) {
-        let (g1, g2) = (&mut grads.q1, &mut grads.q2);
-        let b = passes.0.batch;
-        join(
-            || self.q1.backward(&passes.0.tape, d.0, b, Some(g1), false),
-            || self.q2.backward(&passes.1.tape, d.1, b, Some(g2), false),
-        );
+    /// Adds into `grads` the weight gradients of `Σ_k Σ d_k·Q_k` (`d_k`: one per row), the
+    /// networks side by side.
+    pub fn backward_params(&self, passes: &[QPass], d: &[Vec<f32>], grads: &mut Critics) {
+        let b = passes[0].batch;
+        each_mut(&self.nets, &mut grads.nets, 0, &|k, net, g| {
+            net.backward(&passes[k].tape, d[k].clone(), b, Some(g), false);
+        });
     }
 
-    /// The gradient of `Σ d1·Q1 + Σ d2·Q2` with respect to the action (`batch × act_dim`); the
+    /// The gradient of `Σ_k Σ d_k·Q_k` with respect to the action (`batch × act_dim`); the
     /// networks' own weight gradients are not computed.
-    pub fn action_grad(&self, passes: (&QPass, &QPass), d: (Vec<f32>, Vec<f32>)) -> Vec<f32> {
-        let b = passes.0.batch;
-        let (dx1, dx2) = join(
-            || self.q1.backward(&passes.0.tape, d.0, b, None, true).unwrap_or_default(),
-            || self.q2.backward(&passes.1.tape, d.1, b, None, true).unwrap_or_default(),
-        );
-        let (width, o) = (self.q1.input_dim(), self.obs_dim);
+    pub fn action_grad(&self, passes: &[QPass], d: &[Vec<f32>]) -> Vec<f32> {
+        let b = passes[0].batch;
+        let all: Vec<usize> = (0..self.nets.len()).collect();
+        let dxs = each(&all, &|k| self.nets[k].backward(&passes[k].tape, d[k].clone(), b, None, true).unwrap_or_default());
+        let (width, o) = (self.nets[0].input_dim(), self.obs_dim);
         let a = width - o;
-        let mut out = Vec::with_capacity(b * a);
-        for r in 0..b {
-            for j in 0..a {
-                let col = r * width + o + j;
-                out.push(dx1[col] + dx2[col]);
+        let mut out = vec![0.0; b * a];
+        for dx in &dxs {
+            for r in 0..b {
+                out[r * a..(r + 1) * a].iter_mut().zip(&dx[r * width + o..(r + 1) * width]).for_each(|(d, v)| *d += v);
             }
         }
         out
     }
 
     /// `self ← (1 - tau)·self + tau·online`.
-    pub fn polyak(&mut self, online: &TwinQ, tau: f32) {
+    pub fn polyak(&mut self, online: &Critics, tau: f32) {
         for (t, o) in self.tensors_mut().zip(online.tensors()) {
             for (t, o) in t.iter_mut().zip(o) {
                 *t = (1.0 - tau) * *t + tau * o;
@@ -195,13 +242,21 @@ impl TwinQ {
         }
     }
 
-    /// `q1`'s tensors, then `q2`'s.
+    /// `q1`'s tensors, then `q2`'s, ….
     pub fn tensors(&self) -> impl Iterator<Item = &Vec<f32>> {
-        self.q1.tensors().chain(self.q2.tensors())
+        self.nets.iter().flat_map(Mlp::tensors)
     }
 
     pub fn tensors_mut(&mut self) -> impl Iterator<Item = &mut Vec<f32>> {
-        self.q1.tensors_mut().chain(self.q2.tensors_mut())
+        self.nets.iter_mut().flat_map(Mlp::tensors_mut)
+    }
+}
+
+/// [`Critics::value`] from the networks' passes over the same `n` rows.
+pub fn value_of(passes: &[QPass], n: usize) -> Vec<f32> {
+    match passes {
+        [a, b] => a.output().iter().zip(b.output()).map(|(a, b)| a.min(*b)).collect(),
+        _ => (0..n).map(|i| passes.iter().map(|p| p.output()[i]).sum::<f32>() / passes.len() as f32).collect(),
     }
 }
 

@@ -57,10 +57,86 @@ impl Linear {
     }
 }
 
+/// Layer norm over each row's `dim` values, with a learned scale and shift (torch's
+/// `nn.LayerNorm`, ε 1e-5): what RLPD and SimbaV2 put after a critic's hidden layers.
+#[derive(Clone, Debug, PartialEq)]
+pub struct LayerNorm {
+    pub(crate) weight: Vec<f32>,
+    pub(crate) bias: Vec<f32>,
+}
+
+const LN_EPS: f32 = 1e-5;
+
+impl LayerNorm {
+    pub(crate) fn new(weight: Vec<f32>, bias: Vec<f32>) -> Option<Self> {
+        (weight.len() == bias.len()).then_some(Self { weight, bias })
+    }
+
+    fn zeros_like(&self) -> Self {
+        Self { weight: vec![0.0; self.weight.len()], bias: vec![0.0; self.bias.len()] }
+    }
+
+    /// Normalises `y` in place; returns the normalised values before the affine part and 1/σ
+    /// per row, for the backward pass.
+    fn forward(&self, y: &mut [f32]) -> (Vec<f32>, Vec<f32>) {
+        let f = self.weight.len();
+        let mut xhat = Vec::with_capacity(y.len());
+        let mut rstd = Vec::with_capacity(y.len() / f);
+        for row in y.chunks_exact_mut(f) {
+            let mean = row.iter().sum::<f32>() / f as f32;
+            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / f as f32;
+            let r = 1.0 / (var + LN_EPS).sqrt();
+            rstd.push(r);
+            for (j, v) in row.iter_mut().enumerate() {
+                let xh = (*v - mean) * r;
+                xhat.push(xh);
+                *v = xh * self.weight[j] + self.bias[j];
+            }
+        }
+        (xhat, rstd)
+    }
+
+    /// The gradient at the input from `d` at the output (in place), adding the scale's and
+    /// shift's into `grad`.
+    fn backward(&self, xhat: &[f32], rstd: &[f32], d: &mut [f32], grad: Option<&mut LayerNorm>) {
+        let f = self.weight.len();
+        if let Some(g) = grad {
+            for (drow, xrow) in d.chunks_exact(f).zip(xhat.chunks_exact(f)) {
+                for j in 0..f {
+                    g.weight[j] += drow[j] * xrow[j];
+                    g.bias[j] += drow[j];
+                }
+            }
+        }
+        for ((drow, xrow), r) in d.chunks_exact_mut(f).zip(xhat.chunks_exact(f)).zip(rstd) {
+            let (mut mean_d, mut mean_dx) = (0.0f32, 0.0f32);
+            for j in 0..f {
+                let dxh = drow[j] * self.weight[j];
+                mean_d += dxh;
+                mean_dx += dxh * xrow[j];
+            }
+            (mean_d, mean_dx) = (mean_d / f as f32, mean_dx / f as f32);
+            for j in 0..f {
+                drow[j] = r * (drow[j] * self.weight[j] - mean_d - xrow[j] * mean_dx);
+            }
+        }
+    }
+
+    pub(crate) fn tensors(&self) -> [&Vec<f32>; 2] {
+        [&self.weight, &self.bias]
+    }
+
+    pub(crate) fn tensors_mut(&mut self) -> [&mut Vec<f32>; 2] {
+        [&mut self.weight, &mut self.bias]
+    }
+}
+
 /// Layer inputs and outputs kept for the backward pass; `acts[0]` is the network input.
 #[derive(Default)]
 pub struct Tape {
     pub(crate) acts: Vec<Vec<f32>>,
+    /// Per normed layer: layer norm's normalised values and 1/σ per row.
+    norms: Vec<(Vec<f32>, Vec<f32>)>,
 }
 
 impl Tape {
@@ -70,11 +146,13 @@ impl Tape {
 }
 
 /// Linear layers with ReLU between them; `relu_last`: after the last one too (a trunk), or a
-/// linear output (a Q head).
+/// linear output (a Q head). With `norms` (one per hidden layer, or none), layer norm sits
+/// between each hidden layer and its ReLU.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {
     pub(crate) layers: Vec<Linear>,
     pub(crate) relu_last: bool,
+    pub(crate) norms: Vec<LayerNorm>,
 }
 
 impl Mlp {
@@ -91,15 +169,23 @@ impl Mlp {
     }
 
     pub(crate) fn zeros_like(&self) -> Self {
-        Self { layers: self.layers.iter().map(Linear::zeros_like).collect(), relu_last: self.relu_last }
+        Self {
+            layers: self.layers.iter().map(Linear::zeros_like).collect(),
+            relu_last: self.relu_last,
+            norms: self.norms.iter().map(LayerNorm::zeros_like).collect(),
+        }
     }
 
     /// Runs `x` (`batch × input_dim`) through the network, recording activations in `tape`.
     pub(crate) fn forward(&self, x: Vec<f32>, batch: usize, tape: &mut Tape) {
         tape.acts.clear();
+        tape.norms.clear();
         tape.acts.push(x);
         for (l, layer) in self.layers.iter().enumerate() {
             let mut y = layer.forward(&tape.acts[l], batch);
+            if let Some(norm) = self.norms.get(l) {
+                tape.norms.push(norm.forward(&mut y));
+            }
             if self.relu_at(l) {
                 y.iter_mut().for_each(|v| *v = v.max(0.0));
             }
@@ -123,6 +209,9 @@ impl Mlp {
                     *g = if a > 0.0 { *g } else { 0.0 };
                 }
             }
+            if let (Some(norm), Some((xhat, rstd))) = (self.norms.get(l), tape.norms.get(l)) {
+                norm.backward(xhat, rstd, &mut d, grads.as_deref_mut().map(|g| &mut g.norms[l]));
+            }
             if let Some(g) = grads.as_deref_mut() {
                 layer.add_param_grads(&tape.acts[l], &d, batch, &mut g.layers[l], true);
             }
@@ -136,13 +225,20 @@ impl Mlp {
         Some(d)
     }
 
-    /// `[w0, b0, w1, b1, …]`, the order of [`super::NetSpec::parameters`].
+    /// `[w0, b0, (ln0 w, ln0 b,) w1, b1, …]`, the order of [`super::NetSpec::parameters`].
     pub(crate) fn tensors(&self) -> impl Iterator<Item = &Vec<f32>> {
-        self.layers.iter().flat_map(Linear::tensors)
+        let norms = &self.norms;
+        self.layers.iter().enumerate().flat_map(move |(l, layer)| {
+            layer.tensors().into_iter().chain(norms.get(l).into_iter().flat_map(LayerNorm::tensors))
+        })
     }
 
     pub(crate) fn tensors_mut(&mut self) -> impl Iterator<Item = &mut Vec<f32>> {
-        self.layers.iter_mut().flat_map(Linear::tensors_mut)
+        let mut norms = self.norms.iter_mut();
+        self.layers.iter_mut().flat_map(move |layer| {
+            let norm = norms.next();
+            layer.tensors_mut().into_iter().chain(norm.into_iter().flat_map(LayerNorm::tensors_mut))
+        })
     }
 }
 
@@ -164,7 +260,7 @@ mod tests {
         let w1: Vec<f32> = (0..10).map(|_| r()).collect();
         let b1: Vec<f32> = (0..2).map(|_| r()).collect();
         let mut mlp =
-            Mlp { layers: vec![Linear::new(3, 5, w0, b0).unwrap(), Linear::new(5, 2, w1, b1).unwrap()], relu_last: false };
+            Mlp { layers: vec![Linear::new(3, 5, w0, b0).unwrap(), Linear::new(5, 2, w1, b1).unwrap()], relu_last: false, norms: vec![] };
         let x: Vec<f32> = (0..12).map(|_| r()).collect();
         // loss = sum(out * c) for fixed c
         let c: Vec<f32> = (0..8).map(|_| r()).collect();

@@ -6,8 +6,9 @@
 //! `torch.nn.Linear`):
 //! - `policy.fc{i}.weight|bias` — hidden layers, ReLU after each
 //! - `policy.mean.weight|bias`, `policy.log_std.weight|bias` — the Gaussian heads
-//! - `q{1,2}.fc{i}.weight|bias` — twin critics on `concat(obs, action)`, last layer has 1 output
-//! - targets use the prefixes `q1_target.` / `q2_target.`
+//! - `q{1..N}.fc{i}.weight|bias` — the critics (twin by default, an ensemble of N) on
+//!   `concat(obs, action)`, last layer has 1 output; `q{k}.ln{i}.weight|bias` with layer norm
+//! - targets use the prefixes `q1_target.` … `qN_target.`
 //! - with picture observations, `encoder.conv{i}.weight|bias`, `encoder.fc.*`, `encoder.ln.*`
 //!   (the critics' encoder, which the policy reads too) and `encoder_target.*`
 //!
@@ -33,7 +34,7 @@ pub mod oracle;
 mod policy;
 
 pub use conv::{Encoder, EncoderPass, EncoderSpec, is_pixel, pixels_to_input};
-pub use critic::{QPass, QRole, TwinQ};
+pub use critic::{Critics, QPass, QRole, value_of as critic_value};
 pub use io::{Array, Weights};
 use layers::Linear;
 pub use layers::Tape;
@@ -82,6 +83,25 @@ pub struct NetSpec {
     /// read its features. The critics train it; the policy reads its output detached.
     #[serde(default)]
     pub encoder: Option<EncoderSpec>,
+    /// The critics' shape: how many, and whether layer norm follows their hidden layers.
+    #[serde(default)]
+    pub critic: CriticSpec,
+}
+
+/// The critics beyond their widths (issue 32).
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+pub struct CriticSpec {
+    /// Q networks: 2 is SAC's twin; more is an ensemble whose target takes the minimum over a
+    /// random 2 of them and whose value for the policy is their mean (REDQ, RLPD).
+    pub count: usize,
+    /// Layer norm between every hidden layer and its ReLU (RLPD, SimbaV2).
+    pub norm: bool,
+}
+
+impl Default for CriticSpec {
+    fn default() -> Self {
+        Self { count: 2, norm: false }
+    }
 }
 
 impl NetSpec {
@@ -95,6 +115,7 @@ impl NetSpec {
             action_low: env.action.low().to_vec(),
             action_high: env.action.high().to_vec(),
             encoder: None,
+            critic: CriticSpec::default(),
         }
     }
 
@@ -111,6 +132,11 @@ impl NetSpec {
         }
         if self.hidden.is_empty() || self.hidden.contains(&0) {
             return bad(format!("hidden must list at least one non-zero layer width, got {:?}", self.hidden));
+        }
+        // Far above any real ensemble, so that a spec from the network cannot ask for an
+        // absurd allocation.
+        if !(2..=64).contains(&self.critic.count) {
+            return bad(format!("critics must number 2 to 64, got {}", self.critic.count));
         }
         if self.action_low.len() != self.act_dim || self.action_high.len() != self.act_dim {
             return bad(format!(
@@ -140,14 +166,19 @@ impl NetSpec {
     }
 
     /// Every parameter as `(name, shape, fan_in)` in a fixed order, for `prefix` in
-    /// `policy`, `q1`, `q2`, `q1_target`, `q2_target`.
+    /// `policy`, `q1` … `qN`, `q1_target` … `qN_target`. Layer norm's have fan-in 0.
     pub fn parameters(&self, prefix: &str) -> Vec<(String, Vec<usize>, usize)> {
         let mut out = Vec::new();
-        let input = if prefix == "policy" { self.features() } else { self.features() + self.act_dim };
+        let policy = prefix == "policy";
+        let input = if policy { self.features() } else { self.features() + self.act_dim };
         let mut fan_in = input;
         for (i, &h) in self.hidden.iter().enumerate() {
             out.push((format!("{prefix}.fc{i}.weight"), vec![h, fan_in], fan_in));
             out.push((format!("{prefix}.fc{i}.bias"), vec![h], fan_in));
+            if !policy && self.critic.norm {
+                out.push((format!("{prefix}.ln{i}.weight"), vec![h], 0));
+                out.push((format!("{prefix}.ln{i}.bias"), vec![h], 0));
+            }
             fan_in = h;
         }
         if prefix == "policy" {
@@ -165,21 +196,49 @@ impl NetSpec {
 }
 
 /// Weights for `prefix` drawn as torch.nn.Linear draws them: `U(-1/√fan_in, 1/√fan_in)` for
-/// weight and bias, tensor after tensor in [`NetSpec::parameters`] order.
+/// weight and bias, tensor after tensor in [`NetSpec::parameters`] order; layer norm's as
+/// torch's (scale 1, shift 0, no draw).
 pub(crate) fn init_weights(spec: &NetSpec, prefix: &str, rng: &mut impl Rng) -> Weights {
     let mut w = Weights::new();
     for (name, shape, fan_in) in spec.parameters(prefix) {
-        let bound = 1.0 / (fan_in as f64).sqrt();
         let n: usize = shape.iter().product();
-        let data = (0..n).map(|_| rng.random_range(-bound..bound) as f32).collect();
+        let data = match fan_in {
+            0 => vec![if name.ends_with(".weight") { 1.0 } else { 0.0 }; n],
+            _ => {
+                let bound = 1.0 / (fan_in as f64).sqrt();
+                (0..n).map(|_| rng.random_range(-bound..bound) as f32).collect()
+            }
+        };
         w.insert(name, Array { shape, data });
     }
     w
 }
 
+/// Whether a parameter of [`NetSpec::parameters`] is layer norm's.
+fn is_norm(name: &str) -> bool {
+    name.rsplit('.').nth(1).is_some_and(|layer| layer.starts_with("ln"))
+}
+
+/// The layer norms of `prefix`, in order, from `weights` (none without them).
+fn norms(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) -> Result<Vec<layers::LayerNorm>> {
+    let params: Vec<_> = spec.parameters(prefix).into_iter().filter(|p| is_norm(&p.0)).collect();
+    params
+        .chunks_exact(2)
+        .map(|pair| {
+            let (w, b) = (
+                io::take(weights, &pair[0].0, &pair[0].1, check_finite)?,
+                io::take(weights, &pair[1].0, &pair[1].1, check_finite)?,
+            );
+            layers::LayerNorm::new(w.data.clone(), b.data.clone())
+                .ok_or_else(|| NetError::Spec(format!("{} does not fit its shape", pair[0].0)))
+        })
+        .collect()
+}
+
 /// The linear layers of `prefix`, in order, from `weights`.
 fn linears(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) -> Result<Vec<Linear>> {
-    spec.parameters(prefix)
+    let params: Vec<_> = spec.parameters(prefix).into_iter().filter(|p| !is_norm(&p.0)).collect();
+    params
         .chunks_exact(2)
         .map(|pair| {
             let (w, b) = (

@@ -37,22 +37,39 @@ impl Linear {
     }
 }
 
-/// A ReLU MLP; `relu_last` says whether the last layer is followed by ReLU too.
+/// A ReLU MLP; `relu_last` says whether the last layer is followed by ReLU too; `norms`,
+/// layer norm's scale and shift after each hidden layer (before its ReLU), when it has them.
 #[derive(Clone, Debug)]
 struct Mlp {
     layers: Vec<Linear>,
     relu_last: bool,
+    norms: Vec<(Tensor, Tensor)>,
+}
+
+/// torch's `nn.LayerNorm` over the last dimension, in candle's ops.
+fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
+    let mean = x.mean_keepdim(D::Minus1)?;
+    let centred = x.broadcast_sub(&mean)?;
+    let var = centred.sqr()?.mean_keepdim(D::Minus1)?;
+    centred.broadcast_div(&(var + 1e-5)?.sqrt()?)?.broadcast_mul(weight)?.broadcast_add(bias)
 }
 
 impl Mlp {
     fn load(spec: &NetSpec, prefix: &str, weights: &Weights, relu_last: bool) -> Result<Self> {
         let params = spec.parameters(prefix);
+        let is_norm = |name: &str| name.rsplit('.').nth(1).is_some_and(|l| l.starts_with("ln"));
+        let (norms, linears): (Vec<_>, Vec<_>) = params.into_iter().partition(|p| is_norm(&p.0));
         let n = if prefix == "policy" { spec.hidden.len() } else { spec.hidden.len() + 1 };
+        let pair = |p: &[(String, Vec<usize>, usize)]| -> Result<(Tensor, Tensor)> {
+            Ok((take(weights, &p[0].0, &p[0].1)?, take(weights, &p[1].0, &p[1].1)?))
+        };
         let mut layers = Vec::with_capacity(n);
-        for pair in params.chunks_exact(2).take(n) {
-            layers.push(Linear { weight: take(weights, &pair[0].0, &pair[0].1)?, bias: take(weights, &pair[1].0, &pair[1].1)? });
+        for p in linears.chunks_exact(2).take(n) {
+            let (weight, bias) = pair(p)?;
+            layers.push(Linear { weight, bias });
         }
-        Ok(Self { layers, relu_last })
+        let norms = norms.chunks_exact(2).map(pair).collect::<Result<_>>()?;
+        Ok(Self { layers, relu_last, norms })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
@@ -60,6 +77,9 @@ impl Mlp {
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
             h = layer.forward(&h)?;
+            if let Some((w, b)) = self.norms.get(i) {
+                h = layer_norm(&h, w, b)?;
+            }
             if i < last || self.relu_last {
                 h = h.relu()?;
             }
@@ -168,7 +188,7 @@ pub struct QNet {
 }
 
 impl QNet {
-    /// `prefix` is `q1`, `q2`, `q1_target` or `q2_target`.
+    /// `prefix` is `q1` … `qN` or `q1_target` … `qN_target`.
     pub fn load(spec: &NetSpec, prefix: &str, weights: &Weights) -> Result<Self> {
         Ok(Self { mlp: Mlp::load(spec, prefix, weights, false)? })
     }

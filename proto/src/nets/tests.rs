@@ -13,6 +13,7 @@ fn spec(mode: LogStdMode) -> NetSpec {
         action_low: vec![-2.0, 0.0],
         action_high: vec![2.0, 1.0],
         encoder: None,
+        critic: Default::default(),
     }
 }
 
@@ -77,9 +78,9 @@ fn rejects_missing_misshapen_and_nan_weights() {
     let mut w = weights(&spec, "q1");
     w.extend(weights(&spec, "q2"));
     w.insert("q2.fc2.bias".into(), Array { shape: vec![1], data: vec![f32::NAN] });
-    assert!(matches!(TwinQ::from_weights(&spec, &w, QRole::Online, true), Err(NetError::NotFinite(n)) if n == "q2.fc2.bias"));
-    let q = TwinQ::from_weights(&spec, &w, QRole::Online, false).unwrap();
-    assert_eq!(q.q_min(&[0.0; 12], &[0.0; 8], 4).len(), 4);
+    assert!(matches!(Critics::from_weights(&spec, &w, QRole::Online, true), Err(NetError::NotFinite(n)) if n == "q2.fc2.bias"));
+    let q = Critics::from_weights(&spec, &w, QRole::Online, false).unwrap();
+    assert_eq!(q.value(&[0.0; 12], &[0.0; 8], 4).len(), 4);
 }
 
 /// A spec from a file or the network with no hidden layer, a zero width or mismatched bounds is
@@ -99,7 +100,7 @@ fn malformed_specs_are_refused() {
     ] {
         let err = TanhGaussian::from_weights(&bad, &w, true).err().unwrap_or_else(|| panic!("{what}: accepted"));
         assert!(matches!(err, NetError::Spec(_)), "{what}: {err}");
-        assert!(TwinQ::from_weights(&bad, &q, QRole::Online, true).is_err(), "{what}");
+        assert!(Critics::from_weights(&bad, &q, QRole::Online, true).is_err(), "{what}");
     }
 }
 
@@ -160,30 +161,54 @@ fn policy_gradients_match_candle_autograd() {
     }
 }
 
+/// The twin, and an ensemble of 3 with layer norm: outputs, value, weight and action gradients.
 #[test]
 fn critic_gradients_match_candle_autograd() {
-    let spec = spec(LogStdMode::TanhRescale);
-    let mut w = weights(&spec, "q1");
-    w.extend(weights(&spec, "q2"));
-    let engine = TwinQ::from_weights(&spec, &w, QRole::Online, true).unwrap();
+    for critic in [CriticSpec::default(), CriticSpec { count: 3, norm: true }] {
+        critics_match_candle(NetSpec { critic, ..spec(LogStdMode::TanhRescale) });
+    }
+}
+
+fn critics_match_candle(spec: NetSpec) {
+    let prefixes = QRole::Online.prefixes(spec.critic.count);
+    let mut w = Weights::new();
+    for p in &prefixes {
+        w.extend(weights(&spec, p));
+    }
+    // Layer norm starts at scale 1 and shift 0; other values test its affine part.
+    let mut r = rng(7);
+    for (name, a) in w.iter_mut().filter(|(n, _)| n.contains(".ln")) {
+        let shift = if name.ends_with("weight") { 1.0 } else { 0.0 };
+        a.data = standard_normal(&mut r, a.data.len()).into_iter().map(|v| shift + 0.3 * v).collect();
+    }
+    let engine = Critics::from_weights(&spec, &w, QRole::Online, true).unwrap();
     let mut r = rng(12);
     let b = 16;
     let (obs, act) = (standard_normal(&mut r, b * 3), standard_normal(&mut r, b * 2));
-    let (d1, d2) = (standard_normal(&mut r, b), standard_normal(&mut r, b));
+    let d: Vec<Vec<f32>> = prefixes.iter().map(|_| standard_normal(&mut r, b)).collect();
     let passes = engine.forward(&obs, &act, b);
     let mut grads = engine.zeros_like();
-    engine.backward_params((&passes.0, &passes.1), (d1.clone(), d2.clone()), &mut grads);
-    let da = engine.action_grad((&passes.0, &passes.1), (d1.clone(), d2.clone()));
+    engine.backward_params(&passes, &d, &mut grads);
+    let da = engine.action_grad(&passes, &d);
     let (vs, cw) = vars(&w);
     let a = Var::from_tensor(&t(&act, b)).unwrap();
-    let q1 = oracle::QNet::load(&spec, "q1", &cw).unwrap().forward(&t(&obs, b), a.as_tensor()).unwrap();
-    let q2 = oracle::QNet::load(&spec, "q2", &cw).unwrap().forward(&t(&obs, b), a.as_tensor()).unwrap();
-    close(passes.0.output(), &flat(&q1), 1e-5, "q1");
-    let qmin = engine.q_min(&obs, &act, b);
-    close(&qmin, &flat(&q1.minimum(&q2).unwrap()), 1e-5, "q_min");
-    let loss = ((q1 * t(&d1, b)).unwrap().sum_all().unwrap() + (q2 * t(&d2, b)).unwrap().sum_all().unwrap()).unwrap();
+    let qs: Vec<Tensor> =
+        prefixes.iter().map(|p| oracle::QNet::load(&spec, p, &cw).unwrap().forward(&t(&obs, b), a.as_tensor()).unwrap()).collect();
+    for (k, q) in qs.iter().enumerate() {
+        close(passes[k].output(), &flat(q), 1e-5, &prefixes[k]);
+    }
+    let want = match qs.as_slice() {
+        [q1, q2] => q1.minimum(q2).unwrap(),
+        _ => (Tensor::stack(&qs, 0).unwrap().sum(0).unwrap() / qs.len() as f64).unwrap(),
+    };
+    close(&engine.value(&obs, &act, b), &flat(&want), 1e-5, "value");
+    let mut loss = Tensor::zeros((), candle_core::DType::F32, &Device::Cpu).unwrap();
+    for (q, d) in qs.iter().zip(&d) {
+        loss = (loss + (q * t(d, b)).unwrap().sum_all().unwrap()).unwrap();
+    }
     let g = loss.backward().unwrap();
     let ours = grads.weights(&spec, QRole::Online);
+    assert_eq!(ours.len(), w.len());
     for ((name, _), v) in w.iter().zip(&vs) {
         close(&ours[name].data, &flat(g.get(v.as_tensor()).unwrap()), 1e-4, name);
     }

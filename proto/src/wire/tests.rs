@@ -34,6 +34,7 @@ fn samples() -> Vec<Body> {
                 action_low: vec![-2.0],
                 action_high: vec![2.0],
                 encoder: None,
+                critic: Default::default(),
             },
             sent_unix_ns: 1_700_000_000_000_000_000,
             safetensors: (0..=255).collect(),
@@ -70,6 +71,7 @@ fn samples() -> Vec<Body> {
                 action_low: vec![-1.0; 3],
                 action_high: vec![1.0; 3],
                 encoder: None,
+                critic: Default::default(),
             },
         }),
     ]

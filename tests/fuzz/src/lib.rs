@@ -9,7 +9,7 @@
 use std::path::PathBuf;
 
 use proto::cluster::ClusterModel;
-use proto::nets::{NetSpec, QRole, TanhGaussian, TwinQ, io};
+use proto::nets::{NetSpec, QRole, TanhGaussian, Critics, io};
 use proto::wire::{self, Body};
 
 /// Every target by name, as `cargo fuzz` and the corpus replay know them.
@@ -83,9 +83,9 @@ fn use_weights(spec: &NetSpec, t: &io::Weights) -> bool {
         assert_eq!(a.len(), spec.act_dim);
         let _ = p.sample(obs, 1, &mut proto_rng());
     }
-    let critics = TwinQ::from_weights(spec, t, QRole::Online, true);
+    let critics = Critics::from_weights(spec, t, QRole::Online, true);
     if let Ok(q) = &critics {
-        assert_eq!(q.q_min(&vec![0.0; spec.obs_dim], &vec![0.0; spec.act_dim], 1).len(), 1);
+        assert_eq!(q.value(&vec![0.0; spec.obs_dim], &vec![0.0; spec.act_dim], 1).len(), 1);
     }
     policy.is_ok()
 }
@@ -97,7 +97,7 @@ fn proto_rng() -> actor::explore::Rng64 {
 /// A safetensors file of policy and critic weights for a small hopper-sized network.
 pub fn weights(data: &[u8]) -> bool {
     io::from_bytes(data)
-        .is_ok_and(|t| use_weights(&small_spec(), &t) && TwinQ::from_weights(&small_spec(), &t, QRole::Online, true).is_ok())
+        .is_ok_and(|t| use_weights(&small_spec(), &t) && Critics::from_weights(&small_spec(), &t, QRole::Online, true).is_ok())
 }
 
 /// The spec the weight and checkpoint targets load against (their seeds are of this shape).
@@ -110,6 +110,7 @@ pub fn small_spec() -> NetSpec {
         action_low: vec![-1.0; 3],
         action_high: vec![1.0; 3],
         encoder: None,
+        critic: Default::default(),
     }
 }
 

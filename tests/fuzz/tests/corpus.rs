@@ -134,7 +134,7 @@ mod seeds {
 
     use proto::Transition;
     use proto::cluster::{ClusterModel, Neighbours, Scaler, Score};
-    use proto::nets::{QRole, TanhGaussian, TwinQ, io};
+    use proto::nets::{QRole, TanhGaussian, Critics, io};
     use proto::wire::{self, Ack, Body, EpisodeReport, Heartbeat, Hello, PolicyWeights, Role, RunId, TransitionBatch};
 
     fn put(target: &str, name: &str, bytes: &[u8]) {
@@ -183,7 +183,7 @@ mod seeds {
         let spec = fuzz::small_spec();
         let mut rng = actor::explore::stream(3, 1);
         let mut w = TanhGaussian::init(&spec, &mut rng).unwrap().weights(&spec);
-        w.extend(TwinQ::init(&spec, &mut rng).unwrap().weights(&spec, QRole::Online));
+        w.extend(Critics::init(&spec, &mut rng).unwrap().weights(&spec, QRole::Online));
         w
     }
 
