@@ -18,6 +18,9 @@ pub struct UpdateBench {
     pub hidden: Vec<usize>,
     pub batch_size: usize,
     pub threads: String,
+    /// Q networks, and whether layer norm is in them.
+    pub critics: usize,
+    pub critic_norm: bool,
     pub critic_ms: f64,
     pub actor_ms: f64,
     pub target_ms: f64,
@@ -191,6 +194,8 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         hidden: cfg.hidden.clone(),
         batch_size: cfg.batch_size,
         threads: rayon::current_num_threads().to_string(),
+        critics: cfg.critics,
+        critic_norm: cfg.critic_norm,
         critic_ms,
         actor_ms,
         target_ms,

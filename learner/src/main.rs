@@ -89,6 +89,12 @@ enum Command {
         /// Pictures: the encoder's strided convolutions (default: the preset's, DrQ's 1).
         #[arg(long)]
         encoder_strided: Option<usize>,
+        /// Q networks (default: the preset's twin).
+        #[arg(long)]
+        critics: Option<usize>,
+        /// Layer norm in the critics (true/false; default: the preset's, none).
+        #[arg(long, action = clap::ArgAction::Set)]
+        critic_norm: Option<bool>,
     },
 }
 
@@ -337,12 +343,14 @@ fn main() -> anyhow::Result<()> {
             print!("{}", learner::aggregate::aggregate(&out, &configs, &budgets, &thresholds, &envs)?);
             Ok(())
         }
-        Command::BenchUpdate { env, preset, iters, threads, env_config, batch_size, encoder_strided } => {
+        Command::BenchUpdate { env, preset, iters, threads, env_config, batch_size, encoder_strided, critics, critic_norm } => {
             let mut cfg = TrainConfig::preset(preset, &env);
             cfg.threads = threads;
             cfg.env_config = actor::env::EnvConfig::from_options(&env_config).map_err(anyhow::Error::msg)?;
             cfg.batch_size = batch_size.unwrap_or(cfg.batch_size);
             cfg.encoder_strided = encoder_strided.unwrap_or(cfg.encoder_strided);
+            cfg.critics = critics.unwrap_or(cfg.critics);
+            cfg.critic_norm = critic_norm.unwrap_or(cfg.critic_norm);
             let result = learner::bench::bench_update(&cfg, iters)?;
             println!("{}", serde_json::to_string(&result)?);
             Ok(())

@@ -77,20 +77,22 @@ impl LayerNorm {
     }
 
     /// Normalises `y` in place; returns the normalised values before the affine part and 1/σ
-    /// per row, for the backward pass.
+    /// per row, for the backward pass. Written as whole-row passes that vectorise (a push per
+    /// value and a serial sum made it cost a tenth of a 256-wide layer's matmul).
     fn forward(&self, y: &mut [f32]) -> (Vec<f32>, Vec<f32>) {
         let f = self.weight.len();
-        let mut xhat = Vec::with_capacity(y.len());
-        let mut rstd = Vec::with_capacity(y.len() / f);
-        for row in y.chunks_exact_mut(f) {
-            let mean = row.iter().sum::<f32>() / f as f32;
-            let var = row.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / f as f32;
-            let r = 1.0 / (var + LN_EPS).sqrt();
-            rstd.push(r);
-            for (j, v) in row.iter_mut().enumerate() {
-                let xh = (*v - mean) * r;
-                xhat.push(xh);
-                *v = xh * self.weight[j] + self.bias[j];
+        let mut xhat = vec![0.0; y.len()];
+        let mut rstd = vec![0.0; y.len() / f];
+        let mut sq = vec![0.0; f];
+        for ((row, xrow), r) in y.chunks_exact_mut(f).zip(xhat.chunks_exact_mut(f)).zip(&mut rstd) {
+            let mean = super::direct::sum(row) / f as f32;
+            xrow.iter_mut().zip(row.iter()).for_each(|(x, v)| *x = v - mean);
+            sq.iter_mut().zip(xrow.iter()).for_each(|(s, c)| *s = c * c);
+            *r = 1.0 / (super::direct::sum(&sq) / f as f32 + LN_EPS).sqrt();
+            let rr = *r;
+            for (((v, x), w), b) in row.iter_mut().zip(xrow.iter_mut()).zip(&self.weight).zip(&self.bias) {
+                *x *= rr;
+                *v = *x * w + b;
             }
         }
         (xhat, rstd)
@@ -102,22 +104,19 @@ impl LayerNorm {
         let f = self.weight.len();
         if let Some(g) = grad {
             for (drow, xrow) in d.chunks_exact(f).zip(xhat.chunks_exact(f)) {
-                for j in 0..f {
-                    g.weight[j] += drow[j] * xrow[j];
-                    g.bias[j] += drow[j];
-                }
+                g.weight.iter_mut().zip(drow).zip(xrow).for_each(|((g, d), x)| *g += d * x);
+                g.bias.iter_mut().zip(drow).for_each(|(g, d)| *g += d);
             }
         }
+        let mut dxh = vec![0.0; f];
+        let mut prod = vec![0.0; f];
         for ((drow, xrow), r) in d.chunks_exact_mut(f).zip(xhat.chunks_exact(f)).zip(rstd) {
-            let (mut mean_d, mut mean_dx) = (0.0f32, 0.0f32);
-            for j in 0..f {
-                let dxh = drow[j] * self.weight[j];
-                mean_d += dxh;
-                mean_dx += dxh * xrow[j];
-            }
-            (mean_d, mean_dx) = (mean_d / f as f32, mean_dx / f as f32);
-            for j in 0..f {
-                drow[j] = r * (drow[j] * self.weight[j] - mean_d - xrow[j] * mean_dx);
+            dxh.iter_mut().zip(drow.iter()).zip(&self.weight).for_each(|((o, d), w)| *o = d * w);
+            prod.iter_mut().zip(&dxh).zip(xrow).for_each(|((p, d), x)| *p = d * x);
+            let mean_d = super::direct::sum(&dxh) / f as f32;
+            let mean_dx = super::direct::sum(&prod) / f as f32;
+            for ((o, d), x) in drow.iter_mut().zip(&dxh).zip(xrow) {
+                *o = r * (d - mean_d - x * mean_dx);
             }
         }
     }
