@@ -6,7 +6,7 @@
 use std::borrow::Cow;
 
 use proto::cluster::ClusterModel;
-use proto::nets::{Encoder, TanhGaussian, Critics};
+use proto::nets::{Critics, Encoder, TanhGaussian};
 use rand::SeedableRng;
 
 use crate::collect::uniform_action;

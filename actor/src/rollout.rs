@@ -4,7 +4,7 @@
 use anyhow::Context;
 use proto::Transition;
 use proto::cluster::ClusterModel;
-use proto::nets::{TanhGaussian, Critics};
+use proto::nets::{Critics, TanhGaussian};
 
 use crate::collect::{Collector, EpisodeEnd};
 use crate::env::Env;

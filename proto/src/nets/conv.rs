@@ -182,17 +182,32 @@ impl Conv2d {
         let (n, width) = (oh * ow, images * oh * ow);
         cols.clear();
         cols.resize(self.patch() * width, 0.0);
+        // Stride 2 reads every other column: each plane's rows are split once into their even
+        // and odd columns, so that every tap's row is one contiguous copy (a gather per tap
+        // was a fifth of a lighter encoder's update).
+        let (half, mut split) = (w.div_ceil(2), Vec::new());
         for (i, img) in x.chunks_exact(self.cin * h * w).take(images).enumerate() {
             for c in 0..self.cin {
                 let plane = &img[c * h * w..(c + 1) * h * w];
+                if self.stride == 2 {
+                    split.clear();
+                    for row in plane.chunks_exact(w) {
+                        split.extend(row.iter().step_by(2));
+                        split.extend(row.iter().skip(1).step_by(2));
+                    }
+                }
                 for ki in 0..KERNEL {
                     for kj in 0..KERNEL {
-                        let row = ((c * KERNEL + ki) * KERNEL + kj) * width + i * n;
-                        let dst = &mut cols[row..row + n];
-                        for oy in 0..oh {
-                            let src = &plane[(oy * self.stride + ki) * w + kj..];
-                            let out = &mut dst[oy * ow..(oy + 1) * ow];
-                            out.iter_mut().enumerate().for_each(|(ox, v)| *v = src[ox * self.stride]);
+                        let at = ((c * KERNEL + ki) * KERNEL + kj) * width + i * n;
+                        for (oy, out) in cols[at..at + n].chunks_exact_mut(ow).enumerate() {
+                            let y = oy * self.stride + ki;
+                            let src = match self.stride {
+                                1 => &plane[y * w + kj..][..ow],
+                                // Column 2·ox + kj: even ox, odd ox, even ox + 1.
+                                2 => &split[y * w + [0, half, 0][kj] + kj / 2..][..ow],
+                                s => unreachable!("stride {s}"),
+                            };
+                            out.copy_from_slice(src);
                         }
                     }
                 }
@@ -258,11 +273,10 @@ impl Conv2d {
                     for kj in 0..KERNEL {
                         let row = ((c * KERNEL + ki) * KERNEL + kj) * width + i * n;
                         let src = &cols[row..row + n];
-                        for oy in 0..oh {
-                            let dst = &mut plane[(oy * self.stride + ki) * w + kj..];
-                            for (ox, v) in src[oy * ow..(oy + 1) * ow].iter().enumerate() {
-                                dst[ox * self.stride] += v;
-                            }
+                        let span = (ow - 1) * self.stride + 1;
+                        for (oy, part) in src.chunks_exact(ow).enumerate() {
+                            let dst = &mut plane[(oy * self.stride + ki) * w + kj..][..span];
+                            dst.iter_mut().step_by(self.stride).zip(part).for_each(|(d, v)| *d += v);
                         }
                     }
                 }
@@ -541,7 +555,8 @@ impl Encoder {
                         self.convs[l].forward_im2col(&prev[l - 1][..], n, geo[l].h, geo[l].w, &mut s.cols, &mut rest[0][..]);
                     }
                     for l in self.spec.strided..geo.len() {
-                        let (g, conv, k) = (geo[l], &self.convs[l], packed[l].as_ref().expect("stride 1 past the strided layers"));
+                        let (g, conv, k) =
+                            (geo[l], &self.convs[l], packed[l].as_ref().expect("stride 1 past the strided layers"));
                         let (prev, rest) = outs.split_at_mut(l);
                         let (prev, out) = (&prev[l - 1], &mut rest[0]);
                         for i in 0..n {

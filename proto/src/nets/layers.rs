@@ -227,9 +227,10 @@ impl Mlp {
     /// `[w0, b0, (ln0 w, ln0 b,) w1, b1, …]`, the order of [`super::NetSpec::parameters`].
     pub(crate) fn tensors(&self) -> impl Iterator<Item = &Vec<f32>> {
         let norms = &self.norms;
-        self.layers.iter().enumerate().flat_map(move |(l, layer)| {
-            layer.tensors().into_iter().chain(norms.get(l).into_iter().flat_map(LayerNorm::tensors))
-        })
+        self.layers
+            .iter()
+            .enumerate()
+            .flat_map(move |(l, layer)| layer.tensors().into_iter().chain(norms.get(l).into_iter().flat_map(LayerNorm::tensors)))
     }
 
     pub(crate) fn tensors_mut(&mut self) -> impl Iterator<Item = &mut Vec<f32>> {
@@ -258,8 +259,11 @@ mod tests {
         let b0: Vec<f32> = (0..5).map(|_| r() + 1.0).collect();
         let w1: Vec<f32> = (0..10).map(|_| r()).collect();
         let b1: Vec<f32> = (0..2).map(|_| r()).collect();
-        let mut mlp =
-            Mlp { layers: vec![Linear::new(3, 5, w0, b0).unwrap(), Linear::new(5, 2, w1, b1).unwrap()], relu_last: false, norms: vec![] };
+        let mut mlp = Mlp {
+            layers: vec![Linear::new(3, 5, w0, b0).unwrap(), Linear::new(5, 2, w1, b1).unwrap()],
+            relu_last: false,
+            norms: vec![],
+        };
         let x: Vec<f32> = (0..12).map(|_| r()).collect();
         // loss = sum(out * c) for fixed c
         let c: Vec<f32> = (0..8).map(|_| r()).collect();

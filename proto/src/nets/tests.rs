@@ -192,8 +192,10 @@ fn critics_match_candle(spec: NetSpec) {
     let da = engine.action_grad(&passes, &d);
     let (vs, cw) = vars(&w);
     let a = Var::from_tensor(&t(&act, b)).unwrap();
-    let qs: Vec<Tensor> =
-        prefixes.iter().map(|p| oracle::QNet::load(&spec, p, &cw).unwrap().forward(&t(&obs, b), a.as_tensor()).unwrap()).collect();
+    let qs: Vec<Tensor> = prefixes
+        .iter()
+        .map(|p| oracle::QNet::load(&spec, p, &cw).unwrap().forward(&t(&obs, b), a.as_tensor()).unwrap())
+        .collect();
     for (k, q) in qs.iter().enumerate() {
         close(passes[k].output(), &flat(q), 1e-5, &prefixes[k]);
     }
