@@ -9,7 +9,7 @@
 use std::path::PathBuf;
 
 use proto::cluster::ClusterModel;
-use proto::nets::{NetSpec, QRole, TanhGaussian, Critics, io};
+use proto::nets::{Critics, NetSpec, QRole, TanhGaussian, io};
 use proto::wire::{self, Body};
 
 /// Every target by name, as `cargo fuzz` and the corpus replay know them.

@@ -134,7 +134,7 @@ mod seeds {
 
     use proto::Transition;
     use proto::cluster::{ClusterModel, Neighbours, Scaler, Score};
-    use proto::nets::{QRole, TanhGaussian, Critics, io};
+    use proto::nets::{Critics, QRole, TanhGaussian, io};
     use proto::wire::{self, Ack, Body, EpisodeReport, Heartbeat, Hello, PolicyWeights, Role, RunId, TransitionBatch};
 
     fn put(target: &str, name: &str, bytes: &[u8]) {
@@ -168,7 +168,8 @@ mod seeds {
 
     /// 9×9 pictures through a 2-layer encoder: small enough for a seed.
     fn picture_spec() -> proto::nets::NetSpec {
-        let encoder = proto::nets::EncoderSpec { channels: 3, height: 9, width: 9, filters: 2, layers: 2, strided: 1, features: 3 };
+        let encoder =
+            proto::nets::EncoderSpec { channels: 3, height: 9, width: 9, filters: 2, layers: 2, strided: 1, features: 3 };
         proto::nets::NetSpec {
             obs_dim: encoder.input_len(),
             act_dim: 2,
