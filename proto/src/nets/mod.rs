@@ -219,9 +219,18 @@ fn is_norm(name: &str) -> bool {
     name.rsplit('.').nth(1).is_some_and(|layer| layer.starts_with("ln"))
 }
 
-/// The layer norms of `prefix`, in order, from `weights` (none without them).
-fn norms(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) -> Result<Vec<layers::LayerNorm>> {
-    let params: Vec<_> = spec.parameters(prefix).into_iter().filter(|p| is_norm(&p.0)).collect();
+/// The `(weight, bias)` pairs of `prefix`'s layers — layer norm's when `norm`, else the linear
+/// layers' — from `weights`, each made into a layer by `build` (from the weight's shape and
+/// the two tensors), in order.
+fn pairs<T>(
+    spec: &NetSpec,
+    prefix: &str,
+    weights: &Weights,
+    check_finite: bool,
+    norm: bool,
+    build: impl Fn(&[usize], Vec<f32>, Vec<f32>) -> Option<T>,
+) -> Result<Vec<T>> {
+    let params: Vec<_> = spec.parameters(prefix).into_iter().filter(|p| is_norm(&p.0) == norm).collect();
     params
         .chunks_exact(2)
         .map(|pair| {
@@ -229,27 +238,20 @@ fn norms(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) ->
                 io::take(weights, &pair[0].0, &pair[0].1, check_finite)?,
                 io::take(weights, &pair[1].0, &pair[1].1, check_finite)?,
             );
-            layers::LayerNorm::new(w.data.clone(), b.data.clone())
+            build(&pair[0].1, w.data.clone(), b.data.clone())
                 .ok_or_else(|| NetError::Spec(format!("{} does not fit its shape", pair[0].0)))
         })
         .collect()
 }
 
+/// The layer norms of `prefix`, in order, from `weights` (none without them).
+fn norms(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) -> Result<Vec<layers::LayerNorm>> {
+    pairs(spec, prefix, weights, check_finite, true, |_, w, b| layers::LayerNorm::new(w, b))
+}
+
 /// The linear layers of `prefix`, in order, from `weights`.
 fn linears(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) -> Result<Vec<Linear>> {
-    let params: Vec<_> = spec.parameters(prefix).into_iter().filter(|p| !is_norm(&p.0)).collect();
-    params
-        .chunks_exact(2)
-        .map(|pair| {
-            let (w, b) = (
-                io::take(weights, &pair[0].0, &pair[0].1, check_finite)?,
-                io::take(weights, &pair[1].0, &pair[1].1, check_finite)?,
-            );
-            let (out, inp) = (pair[0].1[0], pair[0].1[1]);
-            Linear::new(inp, out, w.data.clone(), b.data.clone())
-                .ok_or_else(|| NetError::Spec(format!("{} does not fit its shape", pair[0].0)))
-        })
-        .collect()
+    pairs(spec, prefix, weights, check_finite, false, |shape, w, b| Linear::new(shape[1], shape[0], w, b))
 }
 
 /// `tensors` (in [`NetSpec::parameters`] order) named for `prefix`.
