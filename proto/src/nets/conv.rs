@@ -201,11 +201,11 @@ impl Conv2d {
                         let at = ((c * KERNEL + ki) * KERNEL + kj) * width + i * n;
                         for (oy, out) in cols[at..at + n].chunks_exact_mut(ow).enumerate() {
                             let y = oy * self.stride + ki;
+                            // Strides are 1 or 2 ([`EncoderSpec::stride`]); with 2, column
+                            // 2·ox + kj is at even ox, odd ox, even ox + 1 of the split row.
                             let src = match self.stride {
                                 1 => &plane[y * w + kj..][..ow],
-                                // Column 2·ox + kj: even ox, odd ox, even ox + 1.
-                                2 => &split[y * w + [0, half, 0][kj] + kj / 2..][..ow],
-                                s => unreachable!("stride {s}"),
+                                _ => &split[y * w + [0, half, 0][kj] + kj / 2..][..ow],
                             };
                             out.copy_from_slice(src);
                         }
@@ -517,8 +517,9 @@ impl Encoder {
     /// input and 1/σ per row, and the features.
     fn run(&self, images: &[f32], batch: usize, keep: bool) -> (Vec<Vec<f32>>, Vec<f32>, Vec<f32>, Vec<f32>) {
         let geo = self.geometry();
-        let packed: Vec<Option<Packed>> =
-            self.convs.iter().map(|c| (c.stride == 1).then(|| Packed::forward(&c.weight, c.cout, c.cin))).collect();
+        // The stride-1 layers' kernels, `packed[l - strided]` for layer `l`.
+        let strided = self.spec.strided;
+        let packed: Vec<Packed> = self.convs[strided..].iter().map(|c| Packed::forward(&c.weight, c.cout, c.cin)).collect();
         let f = self.spec.features;
         let chunks = batch.div_ceil(CHUNK);
         // The last layer's output is always held for the whole batch: the linear layer after it
@@ -555,8 +556,7 @@ impl Encoder {
                         self.convs[l].forward_im2col(&prev[l - 1][..], n, geo[l].h, geo[l].w, &mut s.cols, &mut rest[0][..]);
                     }
                     for l in self.spec.strided..geo.len() {
-                        let (g, conv, k) =
-                            (geo[l], &self.convs[l], packed[l].as_ref().expect("stride 1 past the strided layers"));
+                        let (g, conv, k) = (geo[l], &self.convs[l], &packed[l - strided]);
                         let (prev, rest) = outs.split_at_mut(l);
                         let (prev, out) = (&prev[l - 1], &mut rest[0]);
                         for i in 0..n {
@@ -619,8 +619,9 @@ impl Encoder {
         let last = pass.acts.last().map_or(&[][..], |v| v.as_slice());
         self.fc.add_param_grads(last, &dz, b, &mut grads.fc, true);
         let geo = self.geometry();
-        let flipped: Vec<Option<Packed>> =
-            self.convs.iter().map(|c| (c.stride == 1).then(|| Packed::flipped(&c.weight, c.cout, c.cin))).collect();
+        // As in the forward pass: `flipped[l - strided]` for stride-1 layer `l`.
+        let flipped: Vec<Packed> =
+            self.convs[self.spec.strided..].iter().map(|c| Packed::flipped(&c.weight, c.cout, c.cin)).collect();
         let mut dfc = vec![0.0; b * self.fc.inp];
         self.fc.input_grad(&dz, b, &mut dfc, false);
         let partials: Vec<ChunkGrads> = (0..b.div_ceil(CHUNK))
@@ -645,7 +646,7 @@ impl Encoder {
         pass: &EncoderPass,
         dfc: &[f32],
         geo: &[Geo],
-        flipped: &[Option<Packed>],
+        flipped: &[Packed],
         c: usize,
         s: &mut Scratch,
     ) -> ChunkGrads {
@@ -683,7 +684,7 @@ impl Encoder {
                 let (cur, below) = (&upper[0], &mut lower[l - 1]);
                 let g = geo[l];
                 weight_grad(&cur.wide, cur.wplane, act(l - 1, i), Grid::compact(g.h, g.w), &mut accs[l]);
-                let k = flipped[l].as_ref().expect("stride 1 past the strided layers");
+                let k = &flipped[l - strided];
                 let below_act = act(l - 1, i);
                 let gp = cur.padded_grid(g);
                 if l == strided {
