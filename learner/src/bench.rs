@@ -18,9 +18,11 @@ pub struct UpdateBench {
     pub hidden: Vec<usize>,
     pub batch_size: usize,
     pub threads: String,
-    /// Q networks, and whether layer norm is in them.
+    /// Q networks, whether layer norm is in them, whether they are CrossQ's, and their widths.
     pub critics: usize,
     pub critic_norm: bool,
+    pub crossq: bool,
+    pub critic_hidden: Vec<usize>,
     pub critic_ms: f64,
     pub actor_ms: f64,
     pub target_ms: f64,
@@ -87,29 +89,34 @@ fn update_flops(spec: &NetSpec, batch: usize) -> f64 {
 }
 
 /// `(m, k, n)` of every matmul of one update pair as `proto::nets` runs it: critic step (policy and
-/// 2 target Qs forward, N Qs forward + backward: dW and dX), policy step (policy forward +
-/// backward, N Qs forward + input-gradient backward; the critics' weight gradients are skipped).
-/// Layer norm's element-wise work is not counted.
+/// 2 target Qs forward, N Qs forward + backward: dW and dX; CrossQ: no targets, the N Qs on
+/// twice the rows), policy step (policy forward + backward, N Qs forward + input-gradient
+/// backward; the critics' weight gradients are skipped). The normalisations' element-wise
+/// work is not counted.
 fn update_matmuls(spec: &NetSpec, batch: usize) -> Vec<(usize, usize, usize)> {
-    let layers = |dims: &[usize]| dims.windows(2).map(|w| (batch, w[0], w[1])).collect::<Vec<_>>();
+    let layers = |dims: &[usize], rows: usize| dims.windows(2).map(|w| (rows, w[0], w[1])).collect::<Vec<_>>();
     let mut q = vec![spec.obs_dim + spec.act_dim];
-    q.extend(&spec.hidden);
+    q.extend(spec.critic_hidden());
     q.push(1);
     let mut p = vec![spec.obs_dim];
     p.extend(&spec.hidden);
     let h = *spec.hidden.last().unwrap_or(&spec.obs_dim);
-    let (fq, mut fp) = (layers(&q), layers(&p));
+    let (fq, mut fp) = (layers(&q, batch), layers(&p, batch));
     fp.extend([(batch, h, spec.act_dim); 2]);
     let dw = |l: &[(usize, usize, usize)]| l.iter().map(|&(m, i, o)| (o, m, i)).collect::<Vec<_>>();
     let dx = |l: &[(usize, usize, usize)]| l.iter().map(|&(m, i, o)| (m, o, i)).collect::<Vec<_>>();
     let mut out = fp.clone();
-    for _ in 0..2 {
-        out.extend(&fq); // the target pair's Q
+    let crossq = spec.critic.renorm;
+    if !crossq {
+        for _ in 0..2 {
+            out.extend(&fq); // the target pair's Q
+        }
     }
+    let fit = if crossq { layers(&q, 2 * batch) } else { fq.clone() };
     for _ in 0..spec.critic.count {
-        out.extend(&fq);
-        out.extend(dw(&fq));
-        out.extend(dx(&fq));
+        out.extend(&fit);
+        out.extend(dw(&fit));
+        out.extend(dx(&fit));
     }
     out.extend(&fp);
     out.extend(dw(&fp));
@@ -196,6 +203,8 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         threads: rayon::current_num_threads().to_string(),
         critics: cfg.critics,
         critic_norm: cfg.critic_norm,
+        crossq: cfg.crossq,
+        critic_hidden: spec.critic_hidden().to_vec(),
         critic_ms,
         actor_ms,
         target_ms,

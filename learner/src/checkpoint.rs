@@ -32,6 +32,9 @@ pub struct LoopState {
     /// The image encoder's optimiser (picture observations).
     #[serde(default)]
     pub encoder_adam_steps: u64,
+    /// CrossQ's critic training passes (the renormalisation warm-up's clock).
+    #[serde(default)]
+    pub renorm_steps: u64,
     /// The local training env's exploration stream and state; absent in a distributed
     /// learner's checkpoint (its actors hold theirs).
     #[serde(default)]
@@ -147,8 +150,12 @@ pub fn load(run: &Path, sac: &mut Sac, replay: &mut ReplayBuffer) -> anyhow::Res
     let w = io::load(&wpath)?;
     let opath = d.join("optimizer.safetensors");
     let o = io::load(&opath)?;
-    let scalars =
-        SacScalars { log_alpha: state.log_alpha, adam_steps: state.adam_steps, encoder_adam_steps: state.encoder_adam_steps };
+    let scalars = SacScalars {
+        log_alpha: state.log_alpha,
+        adam_steps: state.adam_steps,
+        encoder_adam_steps: state.encoder_adam_steps,
+        renorm_steps: state.renorm_steps,
+    };
     sac.restore(&w, &o, scalars).with_context(|| format!("{} / {}", wpath.display(), opath.display()))?;
     let rpath = d.join("replay.safetensors");
     let (r, r_bytes) = io::load_mixed(&rpath)?;

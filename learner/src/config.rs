@@ -17,6 +17,9 @@ pub enum Preset {
     Cleanrl,
     /// The Selective Sampling authors' code: 512-512, fixed α 0.2, 2 updates every 4 steps.
     Paper,
+    /// CrossQ (Bhatt et al. 2024, as in sbx and sb3-contrib): batch-renormalised 2048-2048
+    /// critics without targets, learning rates 1e-3, Adam β1 0.5, a policy step every 3.
+    Crossq,
 }
 
 /// Every hyperparameter of a SAC run, in one home each: a field is a `learner` flag (its name
@@ -96,6 +99,22 @@ pub struct TrainConfig {
     /// true/false).
     #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
     pub critic_norm: bool,
+    /// CrossQ's critic (true/false): batch renormalisation in front of every critic layer, no
+    /// target networks, and one pass of (s, a) and (s′, π(s′)) together whose batch
+    /// statistics both halves share; the policy step reads the critics by their running
+    /// statistics.
+    #[arg(long, default_value_t = false, action = clap::ArgAction::Set)]
+    pub crossq: bool,
+    /// The critics' hidden widths when they differ from the policy's (`hidden`); empty: the same.
+    #[arg(long, value_delimiter = ',', num_args = 0..)]
+    pub critic_hidden: Vec<usize>,
+    /// CrossQ: critic updates of plain batch normalisation before renormalisation's r and d
+    /// correct the batch statistics towards the running ones (CrossQ's 100 000).
+    #[arg(long, default_value_t = 100_000)]
+    pub renorm_warmup: u64,
+    /// Adam's β1 of every optimiser (PyTorch's 0.9; CrossQ's 0.5).
+    #[arg(long, default_value_t = 0.9)]
+    pub adam_beta1: f64,
     /// Auto-tune α towards entropy −|A| (then `alpha` is its starting value; true/false).
     #[arg(long, default_value_t = true, action = clap::ArgAction::Set)]
     pub autotune: bool,
@@ -237,7 +256,12 @@ impl TrainConfig {
     pub fn net_spec(&self, env: &proto::EnvSpec, picture: Option<actor::env::Picture>) -> proto::nets::NetSpec {
         let mut spec = proto::nets::NetSpec::for_env(env, self.hidden.clone(), self.log_std);
         spec.encoder = picture.map(|p| self.encoder_spec(p));
-        spec.critic = proto::nets::CriticSpec { count: self.critics, norm: self.critic_norm };
+        spec.critic = proto::nets::CriticSpec {
+            count: self.critics,
+            norm: self.critic_norm,
+            renorm: self.crossq,
+            hidden: self.critic_hidden.clone(),
+        };
         spec
     }
 
@@ -264,6 +288,8 @@ impl TrainConfig {
             alpha_init: self.alpha,
             encoder_tau: self.encoder_tau,
             shift: self.shift,
+            crossq: self.crossq.then_some(crate::sac::CrossqHyper { renorm_warmup: self.renorm_warmup }),
+            adam_beta1: self.adam_beta1,
         }
     }
 
@@ -291,6 +317,17 @@ impl TrainConfig {
                 policy_updates: 1,
                 autotune: false,
                 alpha: 0.2,
+                ..cleanrl
+            },
+            // sbx's CrossQ defaults; `policy_every` counts critic updates, one policy step each.
+            Preset::Crossq => TrainConfig {
+                crossq: true,
+                critic_hidden: vec![2048, 2048],
+                policy_lr: 1e-3,
+                q_lr: 1e-3,
+                adam_beta1: 0.5,
+                policy_every: 3,
+                policy_updates: 1,
                 ..cleanrl
             },
         }
@@ -379,6 +416,15 @@ impl TrainConfig {
         }
         if !(2..=64).contains(&self.critics) {
             bail!("critics must be 2 (the twin) to 64, got {}", self.critics);
+        }
+        if self.critic_hidden.contains(&0) {
+            bail!("critic_hidden widths must be non-zero, got {:?}", self.critic_hidden);
+        }
+        if self.crossq && self.critic_norm {
+            bail!("crossq's critics are batch-renormalised: critic_norm (layer norm) cannot be set with it");
+        }
+        if !(0.0..1.0).contains(&self.adam_beta1) {
+            bail!("adam_beta1 must be in [0, 1), got {}", self.adam_beta1);
         }
         for (name, v, lo, hi) in [
             ("gamma", self.gamma, 0.0, 1.0),

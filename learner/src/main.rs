@@ -95,6 +95,9 @@ enum Command {
         /// Layer norm in the critics (true/false; default: the preset's, none).
         #[arg(long, action = clap::ArgAction::Set)]
         critic_norm: Option<bool>,
+        /// The critics' hidden widths (default: the preset's).
+        #[arg(long, value_delimiter = ',')]
+        critic_hidden: Option<Vec<usize>>,
     },
 }
 
@@ -343,7 +346,18 @@ fn main() -> anyhow::Result<()> {
             print!("{}", learner::aggregate::aggregate(&out, &configs, &budgets, &thresholds, &envs)?);
             Ok(())
         }
-        Command::BenchUpdate { env, preset, iters, threads, env_config, batch_size, encoder_strided, critics, critic_norm } => {
+        Command::BenchUpdate {
+            env,
+            preset,
+            iters,
+            threads,
+            env_config,
+            batch_size,
+            encoder_strided,
+            critics,
+            critic_norm,
+            critic_hidden,
+        } => {
             let mut cfg = TrainConfig::preset(preset, &env);
             cfg.threads = threads;
             cfg.env_config = actor::env::EnvConfig::from_options(&env_config).map_err(anyhow::Error::msg)?;
@@ -351,6 +365,7 @@ fn main() -> anyhow::Result<()> {
             cfg.encoder_strided = encoder_strided.unwrap_or(cfg.encoder_strided);
             cfg.critics = critics.unwrap_or(cfg.critics);
             cfg.critic_norm = critic_norm.unwrap_or(cfg.critic_norm);
+            cfg.critic_hidden = critic_hidden.unwrap_or(cfg.critic_hidden);
             let result = learner::bench::bench_update(&cfg, iters)?;
             println!("{}", serde_json::to_string(&result)?);
             Ok(())

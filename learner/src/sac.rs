@@ -31,11 +31,33 @@ pub struct SacHyper {
     pub encoder_tau: f64,
     #[serde(default)]
     pub shift: usize,
+    /// CrossQ's critic step instead of SAC's (the critics must be batch-renormalised).
+    #[serde(default)]
+    pub crossq: Option<CrossqHyper>,
+    /// Adam's β1 of every optimiser.
+    #[serde(default = "default_beta1")]
+    pub adam_beta1: f64,
+}
+
+#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
+pub struct CrossqHyper {
+    /// Critic updates of plain batch normalisation before r and d correct it.
+    pub renorm_warmup: u64,
 }
 
 fn default_encoder_tau() -> f64 {
     0.05
 }
+
+fn default_beta1() -> f64 {
+    0.9
+}
+
+/// Batch renormalisation's bounds on r and d once warmed up, and the running statistics'
+/// momentum: CrossQ's (sbx, sb3-contrib).
+const RENORM_R_MAX: f32 = 3.0;
+const RENORM_D_MAX: f32 = 5.0;
+const RENORM_MOMENTUM: f32 = 0.01;
 
 #[derive(Debug, thiserror::Error)]
 pub enum UpdateError {
@@ -101,6 +123,9 @@ pub struct SacScalars {
     /// And by the encoder's (picture observations).
     #[serde(default)]
     pub encoder_adam_steps: u64,
+    /// CrossQ: training passes of the batch-renormalised critics so far (the warm-up's clock).
+    #[serde(default)]
+    pub renorm_steps: u64,
 }
 
 /// A critic step's inputs: the observations' features, the next observations' for the policy
@@ -150,7 +175,10 @@ pub struct Sac {
     policy: TanhGaussian,
     pixels: Option<Pixels>,
     q: Critics,
-    q_target: Critics,
+    /// The Polyak-averaged targets; CrossQ has none.
+    q_target: Option<Critics>,
+    /// CrossQ: training passes so far ([`SacScalars::renorm_steps`]).
+    renorm_steps: u64,
     /// Tensor names in the order of `tensors()`, for errors and the optimiser state.
     policy_names: Vec<String>,
     q_names: Vec<String>,
@@ -171,12 +199,19 @@ fn sizes<'a>(tensors: impl Iterator<Item = &'a Vec<f32>>) -> Vec<usize> {
 
 impl Sac {
     pub fn new(spec: NetSpec, hyper: SacHyper, rng: &mut Rng64) -> Result<Self, UpdateError> {
+        if hyper.crossq.is_some() != spec.critic.renorm || (spec.critic.renorm && spec.encoder.is_some()) {
+            return Err(UpdateError::Rejected {
+                what: "setup",
+                reason: "CrossQ's step needs batch-renormalised critics and vector observations (not built for pictures)".into(),
+            });
+        }
         let policy = TanhGaussian::init(&spec, rng)?;
         let q = Critics::init(&spec, rng)?;
+        let adam = |lr: f64| AdamConfig { beta1: hyper.adam_beta1, ..AdamConfig::with_lr(lr) };
         let pixels = match (policy.encoder(), &spec.encoder) {
             (Some(e), Some(es)) => Some(Pixels {
                 target: e.clone(),
-                opt: Adam::new(AdamConfig::with_lr(hyper.q_lr), &sizes(e.tensors())),
+                opt: Adam::new(adam(hyper.q_lr), &sizes(e.tensors())),
                 names: es.parameters().into_iter().map(|(n, _, _)| n).collect(),
                 last: None,
             }),
@@ -184,14 +219,15 @@ impl Sac {
         };
         Ok(Self {
             pixels,
-            policy_opt: Adam::new(AdamConfig::with_lr(hyper.policy_lr), &sizes(policy.tensors())),
-            q_opt: Adam::new(AdamConfig::with_lr(hyper.q_lr), &sizes(q.tensors())),
-            alpha_opt: Adam::new(AdamConfig::with_lr(hyper.q_lr), &[1]),
+            policy_opt: Adam::new(adam(hyper.policy_lr), &sizes(policy.tensors())),
+            q_opt: Adam::new(adam(hyper.q_lr), &sizes(q.tensors())),
+            alpha_opt: Adam::new(adam(hyper.q_lr), &[1]),
             log_alpha: hyper.alpha.unwrap_or(hyper.alpha_init).ln(),
             target_entropy: -(spec.act_dim as f64),
             policy_names: names(&spec, &["policy".into()]),
             q_names: names(&spec, &QRole::Online.prefixes(spec.critic.count)),
-            q_target: q.clone(),
+            q_target: hyper.crossq.is_none().then(|| q.clone()),
+            renorm_steps: 0,
             policy,
             q,
             spec,
@@ -221,7 +257,9 @@ impl Sac {
     pub fn weights(&self) -> Weights {
         let mut w = self.policy.weights(&self.spec);
         w.extend(self.q.weights(&self.spec, QRole::Online));
-        w.extend(self.q_target.weights(&self.spec, QRole::Target));
+        if let Some(t) = &self.q_target {
+            w.extend(t.weights(&self.spec, QRole::Target));
+        }
         if let Some(px) = &self.pixels {
             w.extend(px.target.weights_named(proto::nets::conv::TARGET));
         }
@@ -259,6 +297,7 @@ impl Sac {
             log_alpha: self.log_alpha,
             adam_steps: [self.policy_opt.step, self.q_opt.step, self.alpha_opt.step],
             encoder_adam_steps: self.pixels.as_ref().map_or(0, |p| p.opt.step),
+            renorm_steps: self.renorm_steps,
         }
     }
 
@@ -267,7 +306,10 @@ impl Sac {
     pub fn restore(&mut self, weights: &Weights, optimizer: &Weights, scalars: SacScalars) -> Result<(), NetError> {
         let policy = TanhGaussian::from_weights(&self.spec, weights, true)?;
         let q = Critics::from_weights(&self.spec, weights, QRole::Online, true)?;
-        let q_target = Critics::from_weights(&self.spec, weights, QRole::Target, true)?;
+        let q_target = match self.q_target {
+            Some(_) => Some(Critics::from_weights(&self.spec, weights, QRole::Target, true)?),
+            None => None,
+        };
         let encoder_target = match &self.spec.encoder {
             Some(e) => Some(Encoder::from_weights_named(e, weights, proto::nets::conv::TARGET, true)?),
             None => None,
@@ -292,6 +334,7 @@ impl Sac {
         self.alpha_opt.v[0] = proto::nets::io::take(optimizer, "alpha_opt.v.log_alpha", &[1], true)?.data.clone();
         [self.policy_opt.step, self.q_opt.step, self.alpha_opt.step] = scalars.adam_steps;
         self.log_alpha = scalars.log_alpha;
+        self.renorm_steps = scalars.renorm_steps;
         (self.policy, self.q, self.q_target) = (policy, q, q_target);
         Ok(())
     }
@@ -326,6 +369,7 @@ impl Sac {
     }
 
     fn critic_step(&mut self, batch: &Batch, bootstrap: Option<&[f32]>, rng: &mut Rng64) -> Result<CriticStats, UpdateError> {
+        let Some(q_target) = &self.q_target else { return self.crossq_step(batch, bootstrap, rng) };
         let b = batch.len;
         let eps = standard_normal(rng, b * self.spec.act_dim);
         // Pictures: the augmented batch through the encoder (kept for its backward pass), the
@@ -344,8 +388,8 @@ impl Sac {
         let next = self.policy.forward_features(next_policy.into_owned(), b, eps);
         let pair = target_pair(self.q.count(), rng);
         let min_of = |passes: &[proto::nets::QPass], i: usize| passes[0].output()[i].min(passes[1].output()[i]);
-        let qt = self.q_target.forward_some(&pair, &next_target, &next.action, b);
-        let proposed = bootstrap.map(|p| self.q_target.forward_some(&pair, &next_target, p, b));
+        let qt = q_target.forward_some(&pair, &next_target, &next.action, b);
+        let proposed = bootstrap.map(|p| q_target.forward_some(&pair, &next_target, p, b));
         let (alpha, gamma) = (self.alpha() as f32, self.hyper.gamma as f32);
         let target: Vec<f32> = (0..b)
             .map(|i| {
@@ -404,6 +448,68 @@ impl Sac {
             apply("encoder", &px.names, enc.tensors_mut(), g.tensors(), &mut px.opt)?;
             px.last = pass.map(|p| LastFeatures { key: batch_key(batch, self.spec.obs_dim), features: p.features });
         }
+        Ok(CriticStats { q_loss, q_mean: (q_sum / b as f64) as f32 })
+    }
+
+    /// CrossQ's critic step (Bhatt et al. 2024): no targets; the observations with the batch's
+    /// actions and the next observations with the policy's (and IBRL's proposals, when given)
+    /// go through the online critics in one pass, so the batch statistics are taken over both
+    /// distributions; the Bellman target reads the next rows' values, detached, and only the
+    /// first rows are regressed. The running statistics move after the step.
+    fn crossq_step(&mut self, batch: &Batch, bootstrap: Option<&[f32]>, rng: &mut Rng64) -> Result<CriticStats, UpdateError> {
+        let (b, a) = (batch.len, self.spec.act_dim);
+        let eps = standard_normal(rng, b * a);
+        let next = self.policy.forward_features(batch.next_obs.clone(), b, eps);
+        let blocks = 2 + usize::from(bootstrap.is_some());
+        let mut obs = Vec::with_capacity(blocks * batch.obs.len());
+        let mut act = Vec::with_capacity(blocks * b * a);
+        obs.extend_from_slice(&batch.obs);
+        obs.extend_from_slice(&batch.next_obs);
+        act.extend_from_slice(&batch.action);
+        act.extend_from_slice(&next.action);
+        if let Some(p) = bootstrap {
+            obs.extend_from_slice(&batch.next_obs);
+            act.extend_from_slice(p);
+        }
+        let warmed_up = self.hyper.crossq.is_some_and(|c| self.renorm_steps >= c.renorm_warmup);
+        let passes = self.q.forward_train(&obs, &act, blocks * b, warmed_up.then_some((RENORM_R_MAX, RENORM_D_MAX)));
+        let pair = target_pair(self.q.count(), rng);
+        let min_at = |row: usize| passes[pair[0]].output()[row].min(passes[pair[1]].output()[row]);
+        let (alpha, gamma) = (self.alpha() as f32, self.hyper.gamma as f32);
+        let target: Vec<f32> = (0..b)
+            .map(|i| {
+                let q_next = min_at(b + i);
+                let q_next = if bootstrap.is_some() { q_next.max(min_at(2 * b + i)) } else { q_next };
+                batch.reward[i] + (1.0 - batch.done[i]) * gamma * (q_next - alpha * next.log_prob[i])
+            })
+            .collect();
+        let (mut loss, mut q_sum) = (0.0f64, 0.0f64);
+        let d: Vec<Vec<f32>> = passes
+            .iter()
+            .enumerate()
+            .map(|(k, pass)| {
+                let q = pass.output();
+                let mut d = vec![0.0; blocks * b];
+                for i in 0..b {
+                    let e = q[i] - target[i];
+                    loss += (e as f64).powi(2);
+                    if k == 0 {
+                        q_sum += q[i] as f64;
+                    }
+                    d[i] = 2.0 * e / b as f32;
+                }
+                d
+            })
+            .collect();
+        let q_loss = (loss / b as f64) as f32;
+        if !q_loss.is_finite() {
+            return Err(UpdateError::Rejected { what: "critic", reason: format!("loss is {q_loss}") });
+        }
+        let mut grads = self.q.zeros_like();
+        self.q.backward_params(&passes, &d, &mut grads);
+        apply("critic", &self.q_names, self.q.tensors_mut(), grads.tensors(), &mut self.q_opt)?;
+        self.q.track(&passes, RENORM_MOMENTUM);
+        self.renorm_steps += 1;
         Ok(CriticStats { q_loss, q_mean: (q_sum / b as f64) as f32 })
     }
 
@@ -470,7 +576,9 @@ impl Sac {
 
     /// `target ← (1 - tau) target + tau online` for both critics.
     pub fn update_targets(&mut self) {
-        self.q_target.polyak(&self.q, self.hyper.tau as f32);
+        if let Some(t) = self.q_target.as_mut() {
+            t.polyak(&self.q, self.hyper.tau as f32);
+        }
         if let (Some(px), Some(enc)) = (self.pixels.as_mut(), self.policy.encoder()) {
             px.target.polyak(enc, self.hyper.encoder_tau as f32);
         }
@@ -498,7 +606,8 @@ impl Sac {
     }
 
     /// The critics' value ([`Critics::value`]: min(Q1, Q2), or an ensemble's mean) of `n`
-    /// observation/action rows, from the online critics or the targets.
+    /// observation/action rows, from the online critics or the targets (CrossQ, which has
+    /// none: the online ones).
     pub fn value(&self, obs: &[f32], action: &[f32], n: usize, target: bool) -> Vec<f32> {
         let encoder = match (target, &self.pixels) {
             (true, Some(px)) => Some(&px.target),
@@ -508,7 +617,10 @@ impl Sac {
             Some(e) => Cow::Owned(e.encode(obs, n)),
             None => Cow::Borrowed(obs),
         };
-        if target { self.q_target.value(&features, action, n) } else { self.q.value(&features, action, n) }
+        match (&self.q_target, target) {
+            (Some(t), true) => t.value(&features, action, n),
+            _ => self.q.value(&features, action, n),
+        }
     }
 
     /// A stochastic action for one observation (exploration).
@@ -544,6 +656,8 @@ mod tests {
             alpha_init: 0.5,
             encoder_tau: 0.05,
             shift: 0,
+            crossq: None,
+            adam_beta1: 0.9,
         };
         Sac::new(spec, hyper, &mut stream(3, 0)).unwrap()
     }
@@ -657,6 +771,106 @@ mod tests {
             close(&sac.q_opt.m, &want_q, "critic");
             close(&sac.policy_opt.m, &want_p, "policy");
             assert_ne!(sac.policy, before_p);
+        }
+    }
+
+    fn small_crossq(renorm_warmup: u64) -> Sac {
+        let mut sac = small(LogStdMode::TanhRescale);
+        let mut spec = sac.spec.clone();
+        spec.critic = proto::nets::CriticSpec { renorm: true, hidden: vec![24, 20], ..Default::default() };
+        let hyper = SacHyper { crossq: Some(CrossqHyper { renorm_warmup }), adam_beta1: 0.5, ..sac.hyper.clone() };
+        sac = Sac::new(spec, hyper, &mut stream(3, 0)).unwrap();
+        sac
+    }
+
+    /// CrossQ's critic loss (one joint pass of (s, a), (s′, π(s′)) and IBRL's (s′, a_bc), the
+    /// target from its later rows, detached) and its policy loss (the critics by their running
+    /// statistics), against candle's autograd on the oracle networks: in the warm-up (batch
+    /// norm) and after it (renormalised, r and d clipped), with and without proposals.
+    #[test]
+    fn crossq_gradients_match_candle_autograd() {
+        for (warmup, with_proposals) in [(10, false), (0, false), (0, true)] {
+            let mut sac = small_crossq(warmup);
+            assert!(sac.q_target.is_none() && !sac.weights().keys().any(|k| k.contains("_target")), "no targets");
+            let mut rng = stream(9, 9);
+            let bt = batch(&mut rng, 32);
+            let proposals: Vec<f32> = standard_normal(&mut rng, 64).iter().map(|v| v.tanh()).collect();
+            let bootstrap = with_proposals.then_some(&proposals[..]);
+            let mut r1 = stream(5, 5);
+            let (e1, e2) = {
+                let mut r = r1.clone();
+                (standard_normal(&mut r, 64), standard_normal(&mut r, 64))
+            };
+            let dev = Device::Cpu;
+            let all = sac.weights();
+            let vars: Vec<(String, Var)> = sac
+                .q_names
+                .iter()
+                .chain(&sac.policy_names)
+                .map(|n| {
+                    (
+                        n.clone(),
+                        Var::from_tensor(&Tensor::from_slice(&all[n].data, all[n].shape.as_slice(), &dev).unwrap()).unwrap(),
+                    )
+                })
+                .collect();
+            let mut cw = oracle::from_engine(&all).unwrap();
+            cw.extend(vars.iter().map(|(n, v)| (n.clone(), v.as_tensor().clone())));
+            let policy = oracle::Policy::load(&sac.spec, &cw).unwrap();
+            let qs: Vec<_> = ["q1", "q2"].iter().map(|p| oracle::QNet::load(&sac.spec, p, &cw).unwrap()).collect();
+            let t = |v: &[f32], r: usize| Tensor::from_slice(v, (r, v.len() / r), &dev).unwrap();
+            let b = bt.len;
+            let next = policy.sample(&t(&bt.next_obs, b), &t(&e1, b)).unwrap();
+            let mut obs = vec![t(&bt.obs, b), t(&bt.next_obs, b)];
+            let mut act = vec![t(&bt.action, b), next.action.detach()];
+            if let Some(p) = bootstrap {
+                obs.push(t(&bt.next_obs, b));
+                act.push(t(p, b));
+            }
+            let (obs, act) = (Tensor::cat(&obs, 0).unwrap(), Tensor::cat(&act, 0).unwrap());
+            let clip = (warmup == 0).then_some((RENORM_R_MAX, RENORM_D_MAX));
+            let out: Vec<Tensor> = qs.iter().map(|q| q.forward_with(&obs, &act, Some(clip)).unwrap()).collect();
+            let rows = |q: &Tensor, block: usize| q.narrow(0, block * b, b).unwrap();
+            let min_at = |block: usize| rows(&out[0], block).minimum(&rows(&out[1], block)).unwrap();
+            let mut q_next = min_at(1);
+            if bootstrap.is_some() {
+                q_next = q_next.maximum(&min_at(2)).unwrap();
+            }
+            let soft = (q_next - (next.log_prob.detach() * sac.alpha()).unwrap()).unwrap();
+            let nd = (1.0 - t(&bt.done, b)).unwrap();
+            let target = (t(&bt.reward, b) + (nd * soft).unwrap().affine(sac.hyper.gamma, 0.0).unwrap()).unwrap().detach();
+            let mut loss = Tensor::zeros((), candle_core::DType::F32, &dev).unwrap();
+            for q in &out {
+                loss = (loss + rows(q, 0).sub(&target).unwrap().sqr().unwrap().mean_all().unwrap()).unwrap();
+            }
+            let g = loss.backward().unwrap();
+            let grad = |g: &candle_core::backprop::GradStore, v: &Var| {
+                g.get(v.as_tensor()).unwrap().flatten_all().unwrap().to_vec1::<f32>().unwrap()
+            };
+            let nq = sac.q_names.len();
+            let want_q: Vec<Vec<f32>> = vars[..nq].iter().map(|(_, v)| grad(&g, v)).collect();
+            let pi = policy.sample(&t(&bt.obs, b), &t(&e2, b)).unwrap();
+            let running: Vec<Tensor> = qs.iter().map(|q| q.forward_with(&t(&bt.obs, b), &pi.action, None).unwrap()).collect();
+            let minq = running[0].minimum(&running[1]).unwrap();
+            let ploss = ((pi.log_prob * sac.alpha()).unwrap() - minq).unwrap().mean_all().unwrap();
+            let g = ploss.backward().unwrap();
+            let want_p: Vec<Vec<f32>> = vars[nq..].iter().map(|(_, v)| grad(&g, v)).collect();
+
+            let before_q = sac.q.clone();
+            let recording = AdamConfig { lr: 1e-6, beta1: 0.0, beta2: 0.0, eps: 1e-30 };
+            sac.q_opt = Adam::new(recording.clone(), &sizes(sac.q.tensors()));
+            sac.policy_opt = Adam::new(recording, &sizes(sac.policy.tensors()));
+            match bootstrap {
+                Some(p) => sac.update_critic_bootstrapped(&bt, p, &mut r1).unwrap(),
+                None => sac.update_critic(&bt, &mut r1).unwrap(),
+            };
+            assert_eq!(sac.scalars().renorm_steps, 1);
+            let moved = sac.q.weights(&sac.spec, QRole::Online);
+            assert_ne!(moved["q1.bn0.running_mean"], all["q1.bn0.running_mean"], "the running statistics move");
+            sac.q = before_q;
+            sac.update_actor(&bt, &mut r1).unwrap();
+            close(&sac.q_opt.m, &want_q, &format!("crossq critic, warm-up {warmup}, proposals {with_proposals}"));
+            close(&sac.policy_opt.m, &want_p, "crossq policy");
         }
     }
 

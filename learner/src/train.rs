@@ -360,6 +360,7 @@ impl Core {
             log_alpha: self.sac.scalars().log_alpha,
             adam_steps: self.sac.scalars().adam_steps,
             encoder_adam_steps: self.sac.scalars().encoder_adam_steps,
+            renorm_steps: self.sac.scalars().renorm_steps,
             explore_rng: None,
             sample_rng: self.sample_rng.clone(),
             update_rng: self.update_rng.clone(),

@@ -368,6 +368,37 @@ fn an_ensemble_with_layer_norm_at_utd_2_resumes_exactly() {
     }
 }
 
+/// CrossQ's preset (narrowed critics, the warm-up ending after the resume): a stop and resume
+/// replays the uninterrupted run exactly, so the running statistics and the warm-up's clock
+/// are in the checkpoint; there are no target networks; layer norm with it is refused.
+#[test]
+fn crossq_resumes_exactly_without_targets() {
+    let (whole, parts) = (tempdir("crossq-whole"), tempdir("crossq-parts"));
+    let args = ["--steps", "1000", "--preset", "crossq", "--critic-hidden", "32,32", "--renorm-warmup", "500", "--seed", "4"];
+    ok(train(&whole, &args));
+    let mut first = args;
+    first[1] = "700";
+    ok(train(&parts, &first));
+    ok(Command::new(BIN).args(["train", "--resume", "--steps", "1000", "--out"]).arg(&parts).output().unwrap());
+    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("700,")).collect();
+    assert_eq!(resumed, returns(&whole));
+    let state = std::fs::read_to_string(whole.join("checkpoint/state.json")).unwrap();
+    assert!(state.contains("\"renorm_steps\": 700,"), "{state}");
+    let config = std::fs::read_to_string(whole.join("config.toml")).unwrap();
+    assert!(
+        config.contains("crossq = true") && config.contains("adam_beta1 = 0.5") && config.contains("policy_every = 3"),
+        "{config}"
+    );
+    let text = String::from_utf8_lossy(&std::fs::read(whole.join("checkpoint/weights.safetensors")).unwrap()).into_owned();
+    for name in ["q2.bn0.running_mean", "q2.bn2.running_var", "q1.bn1.weight", "q1.fc2.bias"] {
+        assert!(text.contains(name), "{name} missing from the weights");
+    }
+    assert!(!text.contains("_target"), "CrossQ has no target networks");
+    let out = train(&whole.join("bad"), &["--crossq", "true", "--critic-norm", "true"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("crossq") && err.contains("critic_norm"), "{err}");
+}
+
 /// Three envs in lockstep: every transition is an env step, their episodes all reach the log, a
 /// stop and resume puts every env's episode in progress back, and a resume with another count is
 /// refused by name.

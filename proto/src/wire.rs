@@ -14,8 +14,9 @@ use crate::nets::NetSpec;
 pub const MAGIC: [u8; 4] = *b"SSZ1";
 /// Bumped whenever a message changes shape; peers with another schema are refused.
 /// 4: `NetSpec` carries the image encoder. 5: `ClusterModel` carries expert proposals.
-/// 8: the encoder has `strided` convolutions.
-pub const SCHEMA_VERSION: u16 = 8;
+/// 8: the encoder has `strided` convolutions. 9: `CriticSpec` carries batch
+/// renormalisation (CrossQ) and the critics' own widths.
+pub const SCHEMA_VERSION: u16 = 9;
 const HEADER: usize = 4 + 2 + 16;
 /// No frame may exceed this: a 512-512 policy is ~2.5 MB, a transition batch far less.
 pub const MAX_FRAME: usize = 64 << 20;

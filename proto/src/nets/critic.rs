@@ -5,7 +5,7 @@ use rand::Rng;
 
 use super::io::Weights;
 use super::kernel::join;
-use super::layers::{Mlp, Tape};
+use super::layers::{Mlp, Statistics, Tape};
 use super::{NetSpec, Result};
 
 /// Which set of Q networks: the trained ones or their Polyak-averaged targets.
@@ -33,7 +33,7 @@ pub struct Critics {
 }
 
 /// Rows `[a_row | b_row]` for `batch` rows: the critic input `concat(obs, action)`.
-fn concat_rows(a: &[f32], a_cols: usize, b: &[f32], b_cols: usize, batch: usize) -> Vec<f32> {
+pub(crate) fn concat_rows(a: &[f32], a_cols: usize, b: &[f32], b_cols: usize, batch: usize) -> Vec<f32> {
     let mut out = Vec::with_capacity(batch * (a_cols + b_cols));
     for r in 0..batch {
         out.extend_from_slice(&a[r * a_cols..(r + 1) * a_cols]);
@@ -78,6 +78,7 @@ impl Critics {
         let mut w = Weights::new();
         for prefix in QRole::Online.prefixes(spec.critic.count) {
             w.extend(super::init_weights(spec, &prefix, rng));
+            w.extend(super::init_statistics(spec, &prefix));
         }
         Self::from_weights(spec, &w, QRole::Online, false)
     }
@@ -93,6 +94,7 @@ impl Critics {
                     layers: super::linears(spec, prefix, weights, check_finite)?,
                     relu_last: false,
                     norms: super::norms(spec, prefix, weights, check_finite)?,
+                    renorms: super::renorms(spec, prefix, weights, check_finite)?,
                 })
             })
             .collect::<Result<_>>()?;
@@ -104,13 +106,35 @@ impl Critics {
         self.nets.len()
     }
 
-    /// Every tensor by name, with `role`'s prefixes.
+    /// Every tensor by name, with `role`'s prefixes (running statistics included).
     pub fn weights(&self, spec: &NetSpec, role: QRole) -> Weights {
         let mut w = Weights::new();
         for (net, prefix) in self.nets.iter().zip(role.prefixes(self.nets.len())) {
             w.extend(super::named(spec, &prefix, net.tensors()));
+            w.extend(super::named_statistics(spec, &prefix, net.statistics()));
         }
         w
+    }
+
+    /// Whether batch renormalisation is in front of the layers (CrossQ).
+    pub fn renormalised(&self) -> bool {
+        self.nets.first().is_some_and(|n| !n.renorms.is_empty())
+    }
+
+    /// Every network on `batch` rows, batch renormalisation by the batch's own statistics
+    /// (corrected by `clip`, see [`Statistics::Batch`]): CrossQ's training pass. The running
+    /// statistics move only by [`Critics::track`].
+    pub fn forward_train(&self, obs: &[f32], action: &[f32], batch: usize, clip: Option<(f32, f32)>) -> Vec<QPass> {
+        let all: Vec<usize> = (0..self.nets.len()).collect();
+        let stats = Statistics::Batch { clip };
+        each(&all, &|k| self.forward_one_with(&self.nets[k], obs, action, batch, stats))
+    }
+
+    /// Moves the running statistics towards those of the training passes `passes`.
+    pub fn track(&mut self, passes: &[QPass], momentum: f32) {
+        for (net, pass) in self.nets.iter_mut().zip(passes) {
+            net.track(&pass.tape, momentum);
+        }
     }
 
     pub fn zeros_like(&self) -> Self {
@@ -131,10 +155,14 @@ impl Critics {
     }
 
     fn forward_one(&self, net: &Mlp, obs: &[f32], action: &[f32], batch: usize) -> QPass {
+        self.forward_one_with(net, obs, action, batch, Statistics::Running)
+    }
+
+    fn forward_one_with(&self, net: &Mlp, obs: &[f32], action: &[f32], batch: usize, stats: Statistics) -> QPass {
         let o = self.obs_dim;
         let input = concat_rows(obs, o, action, net.input_dim() - o, batch);
         let mut tape = Tape::default();
-        net.forward(input, batch, &mut tape);
+        net.forward_with(input, batch, &mut tape, stats);
         QPass { tape, batch }
     }
 

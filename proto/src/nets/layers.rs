@@ -130,12 +130,190 @@ impl LayerNorm {
     }
 }
 
+/// Batch renormalisation (Ioffe 2017) of a layer's input, with a learned scale and shift:
+/// CrossQ's critic layer (Bhatt et al. 2024). `mean` and `var` are the running statistics:
+/// not trained, but part of the network, since the policy step and the actors' critic-scored
+/// choices read the critic through them.
+#[derive(Clone, Debug, PartialEq)]
+pub struct BatchRenorm {
+    pub(crate) weight: Vec<f32>,
+    pub(crate) bias: Vec<f32>,
+    pub(crate) mean: Vec<f32>,
+    pub(crate) var: Vec<f32>,
+}
+
+/// CrossQ's (and sb3-contrib's) ε: larger than batch norm's usual 1e-5, which matters for
+/// features that are nearly constant over a batch (a critic's action inputs early on).
+pub const RENORM_EPS: f32 = 1e-3;
+
+/// Which statistics batch renormalisation normalises by.
+#[derive(Clone, Copy, Debug, Default, PartialEq)]
+pub enum Statistics {
+    /// The running ones (evaluation; CrossQ's policy step).
+    #[default]
+    Running,
+    /// The batch's own, differentiated through, corrected towards the running ones by
+    /// `r ∈ [1/r_max, r_max]` and `d ∈ [−d_max, d_max]` when `clip` is given (after the
+    /// warm-up; before it, plain batch norm).
+    Batch { clip: Option<(f32, f32)> },
+}
+
+/// One renormalisation's record for the backward pass: the normalised values before the
+/// affine part, the 1/σ that scaled them, and in batch mode what batch norm's gradient needs.
+pub(crate) struct RenormRecord {
+    normed: Vec<f32>,
+    rstd: Vec<f32>,
+    batch: Option<BatchRecord>,
+}
+
+struct BatchRecord {
+    /// `(x − μ_B)/σ_B`, and per feature r and the batch's mean and (biased) variance.
+    xhat: Vec<f32>,
+    r: Vec<f32>,
+    mean: Vec<f32>,
+    var: Vec<f32>,
+}
+
+impl BatchRenorm {
+    pub(crate) fn new(weight: Vec<f32>, bias: Vec<f32>, mean: Vec<f32>, var: Vec<f32>) -> Option<Self> {
+        let f = weight.len();
+        (bias.len() == f && mean.len() == f && var.len() == f).then_some(Self { weight, bias, mean, var })
+    }
+
+    fn zeros_like(&self) -> Self {
+        let z = vec![0.0; self.weight.len()];
+        Self { weight: z.clone(), bias: z.clone(), mean: z.clone(), var: z }
+    }
+
+    /// `x` (`rows × features`) normalised and scaled, and its record.
+    fn forward(&self, x: &[f32], stats: Statistics) -> (Vec<f32>, RenormRecord) {
+        let f = self.weight.len();
+        let rows = (x.len() / f.max(1)).max(1);
+        let running_rstd: Vec<f32> = self.var.iter().map(|v| 1.0 / (v + RENORM_EPS).sqrt()).collect();
+        let (normed, rstd, batch) = match stats {
+            Statistics::Running => {
+                let mut normed = x.to_vec();
+                for row in normed.chunks_exact_mut(f) {
+                    for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&running_rstd) {
+                        *v = (*v - m) * s;
+                    }
+                }
+                (normed, running_rstd, None)
+            }
+            Statistics::Batch { clip } => {
+                let mut mean = vec![0.0f32; f];
+                for row in x.chunks_exact(f) {
+                    mean.iter_mut().zip(row).for_each(|(m, v)| *m += v);
+                }
+                mean.iter_mut().for_each(|m| *m /= rows as f32);
+                let mut xhat = x.to_vec();
+                let mut var = vec![0.0f32; f];
+                for row in xhat.chunks_exact_mut(f) {
+                    row.iter_mut().zip(&mean).for_each(|(v, m)| *v -= m);
+                    var.iter_mut().zip(row.iter()).for_each(|(s, c)| *s += c * c);
+                }
+                var.iter_mut().for_each(|v| *v /= rows as f32);
+                let rstd: Vec<f32> = var.iter().map(|v| 1.0 / (v + RENORM_EPS).sqrt()).collect();
+                let (mut r, mut d) = (vec![1.0f32; f], vec![0.0f32; f]);
+                if let Some((r_max, d_max)) = clip {
+                    for k in 0..f {
+                        // σ_B / σ_run and (μ_B − μ_run) / σ_run, held constant in the gradient.
+                        r[k] = (running_rstd[k] / rstd[k]).clamp(1.0 / r_max, r_max);
+                        d[k] = ((mean[k] - self.mean[k]) * running_rstd[k]).clamp(-d_max, d_max);
+                    }
+                }
+                for row in xhat.chunks_exact_mut(f) {
+                    row.iter_mut().zip(&rstd).for_each(|(v, s)| *v *= s);
+                }
+                let mut normed = xhat.clone();
+                for row in normed.chunks_exact_mut(f) {
+                    for ((v, r), d) in row.iter_mut().zip(&r).zip(&d) {
+                        *v = *v * r + d;
+                    }
+                }
+                (normed, rstd, Some(BatchRecord { xhat, r, mean, var }))
+            }
+        };
+        let mut y = normed.clone();
+        for row in y.chunks_exact_mut(f) {
+            for ((v, w), b) in row.iter_mut().zip(&self.weight).zip(&self.bias) {
+                *v = *v * w + b;
+            }
+        }
+        (y, RenormRecord { normed, rstd, batch })
+    }
+
+    /// The gradient at the input from `d` at the output, adding the scale's and shift's into
+    /// `grad`. In batch mode the gradient runs through the batch's statistics (batch norm's),
+    /// with r and d constants; in running mode it is a per-feature scale.
+    fn backward(&self, rec: &RenormRecord, d: &[f32], grad: Option<&mut BatchRenorm>) -> Vec<f32> {
+        let f = self.weight.len();
+        let rows = d.len() / f.max(1);
+        if let Some(g) = grad {
+            for (drow, nrow) in d.chunks_exact(f).zip(rec.normed.chunks_exact(f)) {
+                g.weight.iter_mut().zip(drow).zip(nrow).for_each(|((g, d), x)| *g += d * x);
+                g.bias.iter_mut().zip(drow).for_each(|(g, d)| *g += d);
+            }
+        }
+        let mut dx = d.to_vec();
+        match &rec.batch {
+            None => {
+                for row in dx.chunks_exact_mut(f) {
+                    for ((v, w), s) in row.iter_mut().zip(&self.weight).zip(&rec.rstd) {
+                        *v *= w * s;
+                    }
+                }
+            }
+            Some(b) => {
+                let scale: Vec<f32> = self.weight.iter().zip(&b.r).map(|(w, r)| w * r).collect();
+                let (mut mg, mut mgx) = (vec![0.0f32; f], vec![0.0f32; f]);
+                for (row, xrow) in dx.chunks_exact_mut(f).zip(b.xhat.chunks_exact(f)) {
+                    for ((((v, s), m), mx), x) in row.iter_mut().zip(&scale).zip(&mut mg).zip(&mut mgx).zip(xrow) {
+                        *v *= s;
+                        *m += *v;
+                        *mx += *v * x;
+                    }
+                }
+                let n = rows as f32;
+                for (row, xrow) in dx.chunks_exact_mut(f).zip(b.xhat.chunks_exact(f)) {
+                    for ((((v, m), mx), x), s) in row.iter_mut().zip(&mg).zip(&mgx).zip(xrow).zip(&rec.rstd) {
+                        *v = s * (*v - m / n - x * mx / n);
+                    }
+                }
+            }
+        }
+        dx
+    }
+
+    /// `running ← (1 − momentum)·running + momentum·batch`, from a batch-mode record.
+    fn track(&mut self, rec: &RenormRecord, momentum: f32) {
+        if let Some(b) = &rec.batch {
+            self.mean.iter_mut().zip(&b.mean).for_each(|(m, v)| *m += momentum * (v - *m));
+            self.var.iter_mut().zip(&b.var).for_each(|(m, v)| *m += momentum * (v - *m));
+        }
+    }
+
+    pub(crate) fn tensors(&self) -> [&Vec<f32>; 2] {
+        [&self.weight, &self.bias]
+    }
+
+    pub(crate) fn tensors_mut(&mut self) -> [&mut Vec<f32>; 2] {
+        [&mut self.weight, &mut self.bias]
+    }
+
+    pub(crate) fn statistics(&self) -> [&Vec<f32>; 2] {
+        [&self.mean, &self.var]
+    }
+}
+
 /// Layer inputs and outputs kept for the backward pass; `acts[0]` is the network input.
 #[derive(Default)]
 pub struct Tape {
     pub(crate) acts: Vec<Vec<f32>>,
     /// Per normed layer: layer norm's normalised values and 1/σ per row.
     norms: Vec<(Vec<f32>, Vec<f32>)>,
+    /// Per renormalised layer: what its linear layer read, and the renormalisation's record.
+    renorms: Vec<(Vec<f32>, RenormRecord)>,
 }
 
 impl Tape {
@@ -146,12 +324,14 @@ impl Tape {
 
 /// Linear layers with ReLU between them; `relu_last`: after the last one too (a trunk), or a
 /// linear output (a Q head). With `norms` (one per hidden layer, or none), layer norm sits
-/// between each hidden layer and its ReLU.
+/// between each hidden layer and its ReLU; with `renorms` (one per layer, or none), batch
+/// renormalisation sits in front of every linear layer (CrossQ's critic).
 #[derive(Clone, Debug, PartialEq)]
 pub struct Mlp {
     pub(crate) layers: Vec<Linear>,
     pub(crate) relu_last: bool,
     pub(crate) norms: Vec<LayerNorm>,
+    pub(crate) renorms: Vec<BatchRenorm>,
 }
 
 impl Mlp {
@@ -172,16 +352,32 @@ impl Mlp {
             layers: self.layers.iter().map(Linear::zeros_like).collect(),
             relu_last: self.relu_last,
             norms: self.norms.iter().map(LayerNorm::zeros_like).collect(),
+            renorms: self.renorms.iter().map(BatchRenorm::zeros_like).collect(),
         }
     }
 
-    /// Runs `x` (`batch × input_dim`) through the network, recording activations in `tape`.
+    /// Runs `x` (`batch × input_dim`) through the network, recording activations in `tape`;
+    /// batch renormalisation, if any, by its running statistics.
     pub(crate) fn forward(&self, x: Vec<f32>, batch: usize, tape: &mut Tape) {
+        self.forward_with(x, batch, tape, Statistics::Running);
+    }
+
+    /// As [`Mlp::forward`], batch renormalisation by `stats`.
+    pub(crate) fn forward_with(&self, x: Vec<f32>, batch: usize, tape: &mut Tape, stats: Statistics) {
         tape.acts.clear();
         tape.norms.clear();
+        tape.renorms.clear();
         tape.acts.push(x);
         for (l, layer) in self.layers.iter().enumerate() {
-            let mut y = layer.forward(&tape.acts[l], batch);
+            let mut y = match self.renorms.get(l) {
+                Some(bn) => {
+                    let (input, rec) = bn.forward(&tape.acts[l], stats);
+                    let y = layer.forward(&input, batch);
+                    tape.renorms.push((input, rec));
+                    y
+                }
+                None => layer.forward(&tape.acts[l], batch),
+            };
             if let Some(norm) = self.norms.get(l) {
                 tape.norms.push(norm.forward(&mut y));
             }
@@ -211,33 +407,57 @@ impl Mlp {
             if let (Some(norm), Some((xhat, rstd))) = (self.norms.get(l), tape.norms.get(l)) {
                 norm.backward(xhat, rstd, &mut d, grads.as_deref_mut().map(|g| &mut g.norms[l]));
             }
+            let renorm = self.renorms.get(l).zip(tape.renorms.get(l));
             if let Some(g) = grads.as_deref_mut() {
-                layer.add_param_grads(&tape.acts[l], &d, batch, &mut g.layers[l], true);
+                let input = renorm.map_or(&tape.acts[l], |(_, (input, _))| input);
+                layer.add_param_grads(input, &d, batch, &mut g.layers[l], true);
             }
-            if l == 0 && !want_input {
+            if l == 0 && !want_input && renorm.is_none() {
                 return None;
             }
             let mut dx = vec![0.0; batch * layer.inp];
             layer.input_grad(&d, batch, &mut dx, false);
+            if let Some((bn, (_, rec))) = renorm {
+                dx = bn.backward(rec, &dx, grads.as_deref_mut().map(|g| &mut g.renorms[l]));
+            }
             d = dx;
+            if l == 0 && !want_input {
+                return None;
+            }
         }
         Some(d)
     }
 
-    /// `[w0, b0, (ln0 w, ln0 b,) w1, b1, …]`, the order of [`super::NetSpec::parameters`].
+    /// Moves every batch renormalisation's running statistics towards the batch statistics
+    /// `tape` recorded (a pass by [`Statistics::Batch`]).
+    pub(crate) fn track(&mut self, tape: &Tape, momentum: f32) {
+        for (bn, (_, rec)) in self.renorms.iter_mut().zip(&tape.renorms) {
+            bn.track(rec, momentum);
+        }
+    }
+
+    /// The running statistics, `[mean0, var0, mean1, var1, …]` (not trained).
+    pub(crate) fn statistics(&self) -> impl Iterator<Item = &Vec<f32>> {
+        self.renorms.iter().flat_map(BatchRenorm::statistics)
+    }
+
+    /// `[(bn0 w, bn0 b,) w0, b0, (ln0 w, ln0 b,) (bn1 …) w1, b1, …]`, the order of
+    /// [`super::NetSpec::parameters`]: the trained tensors only.
     pub(crate) fn tensors(&self) -> impl Iterator<Item = &Vec<f32>> {
-        let norms = &self.norms;
-        self.layers
-            .iter()
-            .enumerate()
-            .flat_map(move |(l, layer)| layer.tensors().into_iter().chain(norms.get(l).into_iter().flat_map(LayerNorm::tensors)))
+        let (norms, renorms) = (&self.norms, &self.renorms);
+        self.layers.iter().enumerate().flat_map(move |(l, layer)| {
+            let bn = renorms.get(l).into_iter().flat_map(BatchRenorm::tensors);
+            bn.chain(layer.tensors()).chain(norms.get(l).into_iter().flat_map(LayerNorm::tensors))
+        })
     }
 
     pub(crate) fn tensors_mut(&mut self) -> impl Iterator<Item = &mut Vec<f32>> {
         let mut norms = self.norms.iter_mut();
+        let mut renorms = self.renorms.iter_mut();
         self.layers.iter_mut().flat_map(move |layer| {
-            let norm = norms.next();
-            layer.tensors_mut().into_iter().chain(norm.into_iter().flat_map(LayerNorm::tensors_mut))
+            let (norm, bn) = (norms.next(), renorms.next());
+            let bn = bn.into_iter().flat_map(BatchRenorm::tensors_mut);
+            bn.chain(layer.tensors_mut()).chain(norm.into_iter().flat_map(LayerNorm::tensors_mut))
         })
     }
 }
@@ -263,6 +483,7 @@ mod tests {
             layers: vec![Linear::new(3, 5, w0, b0).unwrap(), Linear::new(5, 2, w1, b1).unwrap()],
             relu_last: false,
             norms: vec![],
+            renorms: vec![],
         };
         let x: Vec<f32> = (0..12).map(|_| r()).collect();
         // loss = sum(out * c) for fixed c

@@ -7,7 +7,9 @@
 //! - `policy.fc{i}.weight|bias` — hidden layers, ReLU after each
 //! - `policy.mean.weight|bias`, `policy.log_std.weight|bias` — the Gaussian heads
 //! - `q{1..N}.fc{i}.weight|bias` — the critics (twin by default, an ensemble of N) on
-//!   `concat(obs, action)`, last layer has 1 output; `q{k}.ln{i}.weight|bias` with layer norm
+//!   `concat(obs, action)`, last layer has 1 output; `q{k}.ln{i}.weight|bias` with layer norm;
+//!   with batch renormalisation (CrossQ) `q{k}.bn{i}.weight|bias|running_mean|running_var` in
+//!   front of `fc{i}` (the running statistics are not trained)
 //! - targets use the prefixes `q1_target.` … `qN_target.`
 //! - with picture observations, `encoder.conv{i}.weight|bias`, `encoder.fc.*`, `encoder.ln.*`
 //!   (the critics' encoder, which the policy reads too) and `encoder_target.*`
@@ -88,19 +90,26 @@ pub struct NetSpec {
     pub critic: CriticSpec,
 }
 
-/// The critics beyond their widths (issue 32).
-#[derive(Clone, Copy, Debug, PartialEq, Eq, Serialize, Deserialize)]
+/// The critics' own shape (issue 32).
+#[derive(Clone, Debug, PartialEq, Eq, Serialize, Deserialize)]
 pub struct CriticSpec {
     /// Q networks: 2 is SAC's twin; more is an ensemble whose target takes the minimum over a
     /// random 2 of them and whose value for the policy is their mean (REDQ, RLPD).
     pub count: usize,
     /// Layer norm between every hidden layer and its ReLU (RLPD, SimbaV2).
     pub norm: bool,
+    /// Batch renormalisation in front of every linear layer (CrossQ).
+    #[serde(default)]
+    pub renorm: bool,
+    /// The critics' hidden widths when they differ from the policy's (CrossQ's are wider);
+    /// empty: [`NetSpec::hidden`].
+    #[serde(default)]
+    pub hidden: Vec<usize>,
 }
 
 impl Default for CriticSpec {
     fn default() -> Self {
-        Self { count: 2, norm: false }
+        Self { count: 2, norm: false, renorm: false, hidden: Vec::new() }
     }
 }
 
@@ -117,6 +126,11 @@ impl NetSpec {
             encoder: None,
             critic: CriticSpec::default(),
         }
+    }
+
+    /// The critics' hidden widths.
+    pub fn critic_hidden(&self) -> &[usize] {
+        if self.critic.hidden.is_empty() { &self.hidden } else { &self.critic.hidden }
     }
 
     /// What the policy and critic layers read: the encoder's features, or the observation.
@@ -137,6 +151,12 @@ impl NetSpec {
         // absurd allocation.
         if !(2..=64).contains(&self.critic.count) {
             return bad(format!("critics must number 2 to 64, got {}", self.critic.count));
+        }
+        if self.critic.hidden.contains(&0) {
+            return bad(format!("critic hidden widths must be non-zero, got {:?}", self.critic.hidden));
+        }
+        if self.critic.norm && self.critic.renorm {
+            return bad("the critics take layer norm or batch renormalisation, not both".into());
         }
         if self.action_low.len() != self.act_dim || self.action_high.len() != self.act_dim {
             return bad(format!(
@@ -165,14 +185,20 @@ impl NetSpec {
         Ok(())
     }
 
-    /// Every parameter as `(name, shape, fan_in)` in a fixed order, for `prefix` in
-    /// `policy`, `q1` … `qN`, `q1_target` … `qN_target`. Layer norm's have fan-in 0.
+    /// Every trained parameter as `(name, shape, fan_in)` in a fixed order, for `prefix` in
+    /// `policy`, `q1` … `qN`, `q1_target` … `qN_target`. Normalisations' have fan-in 0.
     pub fn parameters(&self, prefix: &str) -> Vec<(String, Vec<usize>, usize)> {
         let mut out = Vec::new();
         let policy = prefix == "policy";
         let input = if policy { self.features() } else { self.features() + self.act_dim };
+        let hidden = if policy { &self.hidden[..] } else { self.critic_hidden() };
+        let renorm = !policy && self.critic.renorm;
         let mut fan_in = input;
-        for (i, &h) in self.hidden.iter().enumerate() {
+        for (i, &h) in hidden.iter().enumerate() {
+            if renorm {
+                out.push((format!("{prefix}.bn{i}.weight"), vec![fan_in], 0));
+                out.push((format!("{prefix}.bn{i}.bias"), vec![fan_in], 0));
+            }
             out.push((format!("{prefix}.fc{i}.weight"), vec![h, fan_in], fan_in));
             out.push((format!("{prefix}.fc{i}.bias"), vec![h], fan_in));
             if !policy && self.critic.norm {
@@ -187,11 +213,31 @@ impl NetSpec {
                 out.push((format!("{prefix}.{head}.bias"), vec![self.act_dim], fan_in));
             }
         } else {
-            let i = self.hidden.len();
+            let i = hidden.len();
+            if renorm {
+                out.push((format!("{prefix}.bn{i}.weight"), vec![fan_in], 0));
+                out.push((format!("{prefix}.bn{i}.bias"), vec![fan_in], 0));
+            }
             out.push((format!("{prefix}.fc{i}.weight"), vec![1, fan_in], fan_in));
             out.push((format!("{prefix}.fc{i}.bias"), vec![1], fan_in));
         }
         out
+    }
+
+    /// The running statistics of `prefix`'s batch renormalisations (none without them), as
+    /// `(name, shape)`: `bn{i}.running_mean`, then `bn{i}.running_var`, layer by layer.
+    pub fn statistics(&self, prefix: &str) -> Vec<(String, Vec<usize>)> {
+        if prefix == "policy" || !self.critic.renorm {
+            return Vec::new();
+        }
+        self.parameters(prefix)
+            .into_iter()
+            .filter(|(name, _, _)| name.contains(".bn") && name.ends_with(".weight"))
+            .flat_map(|(name, shape, _)| {
+                let layer = name.trim_end_matches(".weight").to_string();
+                [(format!("{layer}.running_mean"), shape.clone()), (format!("{layer}.running_var"), shape)]
+            })
+            .collect()
     }
 }
 
@@ -214,23 +260,26 @@ pub(crate) fn init_weights(spec: &NetSpec, prefix: &str, rng: &mut impl Rng) -> 
     w
 }
 
-/// Whether a parameter of [`NetSpec::parameters`] is layer norm's.
-fn is_norm(name: &str) -> bool {
-    name.rsplit('.').nth(1).is_some_and(|layer| layer.starts_with("ln"))
+/// Which kind of layer a parameter of [`NetSpec::parameters`] belongs to, by its layer's name.
+fn kind(name: &str) -> &str {
+    let layer = name.rsplit('.').nth(1).unwrap_or("");
+    &layer[..layer.len().min(2)]
 }
 
-/// The `(weight, bias)` pairs of `prefix`'s layers — layer norm's when `norm`, else the linear
-/// layers' — from `weights`, each made into a layer by `build` (from the weight's shape and
-/// the two tensors), in order.
+/// The `(weight, bias)` pairs of `prefix`'s layers of `kind` (`fc`, `ln` or `bn`; the policy's
+/// heads count as `fc`) from `weights`, each made into a layer by `build` (from the weight's
+/// shape and the two tensors), in order.
 fn pairs<T>(
     spec: &NetSpec,
     prefix: &str,
     weights: &Weights,
     check_finite: bool,
-    norm: bool,
+    want: &str,
     build: impl Fn(&[usize], Vec<f32>, Vec<f32>) -> Option<T>,
 ) -> Result<Vec<T>> {
-    let params: Vec<_> = spec.parameters(prefix).into_iter().filter(|p| is_norm(&p.0) == norm).collect();
+    let norm = |name: &str| matches!(kind(name), "ln" | "bn");
+    let params: Vec<_> =
+        spec.parameters(prefix).into_iter().filter(|p| if want == "fc" { !norm(&p.0) } else { kind(&p.0) == want }).collect();
     params
         .chunks_exact(2)
         .map(|pair| {
@@ -246,12 +295,44 @@ fn pairs<T>(
 
 /// The layer norms of `prefix`, in order, from `weights` (none without them).
 fn norms(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) -> Result<Vec<layers::LayerNorm>> {
-    pairs(spec, prefix, weights, check_finite, true, |_, w, b| layers::LayerNorm::new(w, b))
+    pairs(spec, prefix, weights, check_finite, "ln", |_, w, b| layers::LayerNorm::new(w, b))
+}
+
+/// The batch renormalisations of `prefix`, in order, with their running statistics, from
+/// `weights` (none without them).
+fn renorms(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) -> Result<Vec<layers::BatchRenorm>> {
+    let stats = spec.statistics(prefix);
+    let affine = pairs(spec, prefix, weights, check_finite, "bn", |_, w, b| Some((w, b)))?;
+    affine
+        .into_iter()
+        .zip(stats.chunks_exact(2))
+        .map(|((w, b), names)| {
+            let ((mean_name, shape), var_name) = (&names[0], &names[1].0);
+            let mean = io::take(weights, mean_name, shape, check_finite)?.data.clone();
+            let var = io::take(weights, var_name, shape, check_finite)?.data.clone();
+            if var.iter().any(|v| *v < 0.0) {
+                return Err(NetError::Spec(format!("{var_name} holds a negative variance")));
+            }
+            layers::BatchRenorm::new(w, b, mean, var).ok_or_else(|| NetError::Spec(format!("{mean_name} does not fit its shape")))
+        })
+        .collect()
 }
 
 /// The linear layers of `prefix`, in order, from `weights`.
 fn linears(spec: &NetSpec, prefix: &str, weights: &Weights, check_finite: bool) -> Result<Vec<Linear>> {
-    pairs(spec, prefix, weights, check_finite, false, |shape, w, b| Linear::new(shape[1], shape[0], w, b))
+    pairs(spec, prefix, weights, check_finite, "fc", |shape, w, b| Linear::new(shape[1], shape[0], w, b))
+}
+
+/// Initial running statistics of `prefix`'s batch renormalisations: mean 0, variance 1.
+pub(crate) fn init_statistics(spec: &NetSpec, prefix: &str) -> Weights {
+    spec.statistics(prefix)
+        .into_iter()
+        .map(|(name, shape)| {
+            let v = if name.ends_with("running_var") { 1.0 } else { 0.0 };
+            let n = shape.iter().product();
+            (name, Array { shape, data: vec![v; n] })
+        })
+        .collect()
 }
 
 /// `tensors` (in [`NetSpec::parameters`] order) named for `prefix`.
@@ -260,6 +341,15 @@ fn named<'a>(spec: &NetSpec, prefix: &str, tensors: impl Iterator<Item = &'a Vec
         .into_iter()
         .zip(tensors)
         .map(|((name, shape, _), data)| (name, Array { shape, data: data.clone() }))
+        .collect()
+}
+
+/// Running statistics (in [`NetSpec::statistics`] order) named for `prefix`.
+fn named_statistics<'a>(spec: &NetSpec, prefix: &str, stats: impl Iterator<Item = &'a Vec<f32>>) -> Weights {
+    spec.statistics(prefix)
+        .into_iter()
+        .zip(stats)
+        .map(|((name, shape), data)| (name, Array { shape, data: data.clone() }))
         .collect()
 }
 

@@ -38,12 +38,43 @@ impl Linear {
 }
 
 /// A ReLU MLP; `relu_last` says whether the last layer is followed by ReLU too; `norms`,
-/// layer norm's scale and shift after each hidden layer (before its ReLU), when it has them.
+/// layer norm's scale and shift after each hidden layer (before its ReLU), when it has them;
+/// `renorms`, batch renormalisation's scale, shift, running mean and variance in front of
+/// every layer, when it has them.
 #[derive(Clone, Debug)]
 struct Mlp {
     layers: Vec<Linear>,
     relu_last: bool,
     norms: Vec<(Tensor, Tensor)>,
+    renorms: Vec<[Tensor; 4]>,
+}
+
+/// Which statistics batch renormalisation uses: the running ones (`None`), or the batch's
+/// with `Some(clip)` as in [`super::layers::Statistics::Batch`].
+pub type Renorm = Option<Option<(f32, f32)>>;
+
+/// Batch renormalisation over the batch dimension in candle's ops; r and d are detached.
+fn batch_renorm(x: &Tensor, [w, b, rm, rv]: &[Tensor; 4], mode: Renorm) -> Result<Tensor> {
+    let eps = super::layers::RENORM_EPS as f64;
+    let run_std = (rv + eps)?.sqrt()?;
+    let normed = match mode {
+        None => x.broadcast_sub(rm)?.broadcast_div(&run_std)?,
+        Some(clip) => {
+            let mean = x.mean_keepdim(0)?;
+            let centred = x.broadcast_sub(&mean)?;
+            let std = (centred.sqr()?.mean_keepdim(0)? + eps)?.sqrt()?;
+            let xhat = centred.broadcast_div(&std)?;
+            match clip {
+                None => xhat,
+                Some((r_max, d_max)) => {
+                    let r = std.broadcast_div(&run_std)?.detach().clamp(1.0 / r_max, r_max)?;
+                    let d = mean.broadcast_sub(rm)?.broadcast_div(&run_std)?.detach().clamp(-d_max, d_max)?;
+                    xhat.broadcast_mul(&r)?.broadcast_add(&d)?
+                }
+            }
+        }
+    };
+    normed.broadcast_mul(w)?.broadcast_add(b)
 }
 
 /// torch's `nn.LayerNorm` over the last dimension, in candle's ops.
@@ -57,9 +88,10 @@ fn layer_norm(x: &Tensor, weight: &Tensor, bias: &Tensor) -> Result<Tensor> {
 impl Mlp {
     fn load(spec: &NetSpec, prefix: &str, weights: &Weights, relu_last: bool) -> Result<Self> {
         let params = spec.parameters(prefix);
-        let is_norm = |name: &str| name.rsplit('.').nth(1).is_some_and(|l| l.starts_with("ln"));
-        let (norms, linears): (Vec<_>, Vec<_>) = params.into_iter().partition(|p| is_norm(&p.0));
-        let n = if prefix == "policy" { spec.hidden.len() } else { spec.hidden.len() + 1 };
+        let layer_kind = |name: &str| name.rsplit('.').nth(1).map_or(String::new(), |l| l.chars().take(2).collect());
+        let (renorm_params, params): (Vec<_>, Vec<_>) = params.into_iter().partition(|p| layer_kind(&p.0) == "bn");
+        let (norms, linears): (Vec<_>, Vec<_>) = params.into_iter().partition(|p| layer_kind(&p.0) == "ln");
+        let n = if prefix == "policy" { spec.hidden.len() } else { spec.critic_hidden().len() + 1 };
         let pair = |p: &[(String, Vec<usize>, usize)]| -> Result<(Tensor, Tensor)> {
             Ok((take(weights, &p[0].0, &p[0].1)?, take(weights, &p[1].0, &p[1].1)?))
         };
@@ -69,13 +101,29 @@ impl Mlp {
             layers.push(Linear { weight, bias });
         }
         let norms = norms.chunks_exact(2).map(pair).collect::<Result<_>>()?;
-        Ok(Self { layers, relu_last, norms })
+        let stats = spec.statistics(prefix);
+        let renorms = renorm_params
+            .chunks_exact(2)
+            .zip(stats.chunks_exact(2))
+            .map(|(p, s)| {
+                let (w, b) = pair(p)?;
+                Ok([w, b, take(weights, &s[0].0, &s[0].1)?, take(weights, &s[1].0, &s[1].1)?])
+            })
+            .collect::<Result<_>>()?;
+        Ok(Self { layers, relu_last, norms, renorms })
     }
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
+        self.forward_with(x, None)
+    }
+
+    fn forward_with(&self, x: &Tensor, mode: Renorm) -> Result<Tensor> {
         let mut h = x.clone();
         let last = self.layers.len() - 1;
         for (i, layer) in self.layers.iter().enumerate() {
+            if let Some(bn) = self.renorms.get(i) {
+                h = batch_renorm(&h, bn, mode)?;
+            }
             h = layer.forward(&h)?;
             if let Some((w, b)) = self.norms.get(i) {
                 h = layer_norm(&h, w, b)?;
@@ -196,5 +244,10 @@ impl QNet {
     /// `[batch, 1]`
     pub fn forward(&self, obs: &Tensor, action: &Tensor) -> Result<Tensor> {
         self.mlp.forward(&Tensor::cat(&[obs, action], D::Minus1)?)
+    }
+
+    /// As [`QNet::forward`], batch renormalisation by `mode`'s statistics.
+    pub fn forward_with(&self, obs: &Tensor, action: &Tensor, mode: Renorm) -> Result<Tensor> {
+        self.mlp.forward_with(&Tensor::cat(&[obs, action], D::Minus1)?, mode)
     }
 }

@@ -77,7 +77,7 @@ impl TanhGaussian {
             spec.action_low.iter().zip(&spec.action_high).map(|(l, h)| (((h - l) / 2.0) as f32, ((h + l) / 2.0) as f32)).unzip();
         Ok(Self {
             encoder: None,
-            trunk: Mlp { layers: linears, relu_last: true, norms: vec![] },
+            trunk: Mlp { layers: linears, relu_last: true, norms: vec![], renorms: vec![] },
             mean,
             log_std,
             mode: spec.log_std,

@@ -164,7 +164,7 @@ fn policy_gradients_match_candle_autograd() {
 /// The twin, and an ensemble of 3 with layer norm: outputs, value, weight and action gradients.
 #[test]
 fn critic_gradients_match_candle_autograd() {
-    for critic in [CriticSpec::default(), CriticSpec { count: 3, norm: true }] {
+    for critic in [CriticSpec::default(), CriticSpec { count: 3, norm: true, ..CriticSpec::default() }] {
         critics_match_candle(NetSpec { critic, ..spec(LogStdMode::TanhRescale) });
     }
 }
@@ -215,6 +215,87 @@ fn critics_match_candle(spec: NetSpec) {
         close(&ours[name].data, &flat(g.get(v.as_tensor()).unwrap()), 1e-4, name);
     }
     close(&da, &flat(g.get(a.as_tensor()).unwrap()), 1e-4, "action gradient");
+}
+
+/// CrossQ's critics: batch renormalisation in front of every layer, critics wider than the
+/// policy, at random running statistics and affine parts. By the running statistics (the
+/// policy step's critic), by the batch's (before the warm-up ends), and by the batch's
+/// renormalised with r and d clipped hard enough that both clip: outputs, weight and action
+/// gradients against candle; then the running statistics' step.
+#[test]
+fn renormalised_critic_gradients_match_candle_autograd() {
+    let critic = CriticSpec { renorm: true, hidden: vec![6, 5], ..CriticSpec::default() };
+    let spec = NetSpec { critic, ..spec(LogStdMode::TanhRescale) };
+    let prefixes = QRole::Online.prefixes(2);
+    let mut w = Weights::new();
+    for p in &prefixes {
+        w.extend(weights(&spec, p));
+        w.extend(init_statistics(&spec, p));
+    }
+    assert!(w.contains_key("q2.bn2.running_var") && w["q1.bn0.weight"].shape == vec![5], "names and shapes");
+    let mut r = rng(9);
+    for (name, a) in w.iter_mut().filter(|(n, _)| n.contains(".bn")) {
+        let z = standard_normal(&mut r, a.data.len());
+        a.data = match name.rsplit('.').next() {
+            Some("weight") => z.iter().map(|v| 1.0 + 0.3 * v).collect(),
+            Some("running_var") => z.iter().map(|v| 0.5 + v * v).collect(),
+            _ => z.iter().map(|v| 0.5 * v).collect(),
+        };
+    }
+    let trained: Weights = w.iter().filter(|(n, _)| !n.contains("running")).map(|(n, a)| (n.clone(), a.clone())).collect();
+    let engine = Critics::from_weights(&spec, &w, QRole::Online, true).unwrap();
+    assert_eq!(engine.weights(&spec, QRole::Online), w, "every tensor round-trips, statistics included");
+    let b = 12;
+    let mut r = rng(13);
+    let (obs, act) = (standard_normal(&mut r, b * 3), standard_normal(&mut r, b * 2));
+    let d: Vec<Vec<f32>> = prefixes.iter().map(|_| standard_normal(&mut r, b)).collect();
+    for mode in [None, Some(None), Some(Some((1.05f32, 0.1f32)))] {
+        let passes = match mode {
+            None => engine.forward(&obs, &act, b),
+            Some(clip) => engine.forward_train(&obs, &act, b, clip),
+        };
+        let mut grads = engine.zeros_like();
+        engine.backward_params(&passes, &d, &mut grads);
+        let da = engine.action_grad(&passes, &d);
+        let (vs, cw) = vars(&trained);
+        let mut cw = cw;
+        for (n, a) in w.iter().filter(|(n, _)| n.contains("running")) {
+            cw.insert(n.clone(), t(&a.data, 1).reshape(a.data.len()).unwrap());
+        }
+        let a = Var::from_tensor(&t(&act, b)).unwrap();
+        let mut loss = Tensor::zeros((), candle_core::DType::F32, &Device::Cpu).unwrap();
+        for (k, p) in prefixes.iter().enumerate() {
+            let q = oracle::QNet::load(&spec, p, &cw).unwrap().forward_with(&t(&obs, b), a.as_tensor(), mode).unwrap();
+            close(passes[k].output(), &flat(&q), 1e-5, &format!("{p} {mode:?}"));
+            loss = (loss + (q * t(&d[k], b)).unwrap().sum_all().unwrap()).unwrap();
+        }
+        let g = loss.backward().unwrap();
+        let ours = grads.weights(&spec, QRole::Online);
+        for ((name, _), v) in trained.iter().zip(&vs) {
+            close(&ours[name].data, &flat(g.get(v.as_tensor()).unwrap()), 1e-4, &format!("{name} {mode:?}"));
+        }
+        close(&da, &flat(g.get(a.as_tensor()).unwrap()), 1e-4, &format!("action gradient {mode:?}"));
+        if mode.is_some() {
+            let mut moved = engine.clone();
+            moved.track(&passes, 0.25);
+            let after = moved.weights(&spec, QRole::Online);
+            // The first layer's input is the batch itself: its statistics are the rows'.
+            let input = super::critic::concat_rows(&obs, 3, &act, 2, b);
+            for f in 0..5 {
+                let col: Vec<f64> = (0..b).map(|i| input[i * 5 + f] as f64).collect();
+                let mean = col.iter().sum::<f64>() / b as f64;
+                let var = col.iter().map(|v| (v - mean).powi(2)).sum::<f64>() / b as f64;
+                let (m0, v0) = (w["q1.bn0.running_mean"].data[f] as f64, w["q1.bn0.running_var"].data[f] as f64);
+                assert!((after["q1.bn0.running_mean"].data[f] as f64 - (0.75 * m0 + 0.25 * mean)).abs() < 1e-5);
+                assert!((after["q1.bn0.running_var"].data[f] as f64 - (0.75 * v0 + 0.25 * var)).abs() < 1e-5);
+            }
+        }
+    }
+    // A negative variance from a file is refused by name.
+    let mut bad = w.clone();
+    bad.get_mut("q1.bn1.running_var").unwrap().data[0] = -1.0;
+    let err = Critics::from_weights(&spec, &bad, QRole::Online, true).unwrap_err().to_string();
+    assert!(err.contains("q1.bn1.running_var"), "{err}");
 }
 
 #[test]
