@@ -158,18 +158,18 @@ pub enum Statistics {
     Batch { clip: Option<(f32, f32)> },
 }
 
-/// One renormalisation's record for the backward pass: the normalised values before the
-/// affine part, the 1/σ that scaled them, and in batch mode what batch norm's gradient needs.
+/// One renormalisation's record for the backward pass: the 1/σ that scaled the input, and in
+/// batch mode what batch norm's gradient needs.
 pub(crate) struct RenormRecord {
-    normed: Vec<f32>,
     rstd: Vec<f32>,
     batch: Option<BatchRecord>,
 }
 
 struct BatchRecord {
-    /// `(x − μ_B)/σ_B`, and per feature r and the batch's mean and (biased) variance.
+    /// `(x − μ_B)/σ_B`; per feature r and d, and the batch's mean and (biased) variance.
     xhat: Vec<f32>,
     r: Vec<f32>,
+    d: Vec<f32>,
     mean: Vec<f32>,
     var: Vec<f32>,
 }
@@ -185,34 +185,42 @@ impl BatchRenorm {
         Self { weight: z.clone(), bias: z.clone(), mean: z.clone(), var: z }
     }
 
-    /// `x` (`rows × features`) normalised and scaled, and its record.
+    /// `x` (`rows × features`) normalised and scaled, and its record. Each pass is a whole-row
+    /// loop over features with the per-feature factors folded in beforehand, so it vectorises
+    /// (a pass per operation, with copies between, cost as much as a 256-wide layer's matmul).
     fn forward(&self, x: &[f32], stats: Statistics) -> (Vec<f32>, RenormRecord) {
         let f = self.weight.len();
-        let rows = (x.len() / f.max(1)).max(1);
+        let rows = x.len() / f.max(1);
         let running_rstd: Vec<f32> = self.var.iter().map(|v| 1.0 / (v + RENORM_EPS).sqrt()).collect();
-        let (normed, rstd, batch) = match stats {
+        let mut y = vec![0.0f32; x.len()];
+        match stats {
             Statistics::Running => {
-                let mut normed = x.to_vec();
-                for row in normed.chunks_exact_mut(f) {
-                    for ((v, m), s) in row.iter_mut().zip(&self.mean).zip(&running_rstd) {
-                        *v = (*v - m) * s;
+                // y = x·a + c with a = γ/σ_run, c = β − μ_run·a.
+                let a: Vec<f32> = self.weight.iter().zip(&running_rstd).map(|(w, s)| w * s).collect();
+                let c: Vec<f32> = self.bias.iter().zip(&a).zip(&self.mean).map(|((b, a), m)| b - m * a).collect();
+                for (yr, xr) in y.chunks_exact_mut(f).zip(x.chunks_exact(f)) {
+                    for (((y, x), a), c) in yr.iter_mut().zip(xr).zip(&a).zip(&c) {
+                        *y = x * a + c;
                     }
                 }
-                (normed, running_rstd, None)
+                (y, RenormRecord { rstd: running_rstd, batch: None })
             }
             Statistics::Batch { clip } => {
+                let n = rows.max(1) as f32;
                 let mut mean = vec![0.0f32; f];
-                for row in x.chunks_exact(f) {
-                    mean.iter_mut().zip(row).for_each(|(m, v)| *m += v);
+                for xr in x.chunks_exact(f) {
+                    mean.iter_mut().zip(xr).for_each(|(m, v)| *m += v);
                 }
-                mean.iter_mut().for_each(|m| *m /= rows as f32);
-                let mut xhat = x.to_vec();
+                mean.iter_mut().for_each(|m| *m /= n);
+                let mut xhat = vec![0.0f32; x.len()];
                 let mut var = vec![0.0f32; f];
-                for row in xhat.chunks_exact_mut(f) {
-                    row.iter_mut().zip(&mean).for_each(|(v, m)| *v -= m);
-                    var.iter_mut().zip(row.iter()).for_each(|(s, c)| *s += c * c);
+                for (hr, xr) in xhat.chunks_exact_mut(f).zip(x.chunks_exact(f)) {
+                    for (((h, x), m), v) in hr.iter_mut().zip(xr).zip(&mean).zip(&mut var) {
+                        *h = x - m;
+                        *v += *h * *h;
+                    }
                 }
-                var.iter_mut().for_each(|v| *v /= rows as f32);
+                var.iter_mut().for_each(|v| *v /= n);
                 let rstd: Vec<f32> = var.iter().map(|v| 1.0 / (v + RENORM_EPS).sqrt()).collect();
                 let (mut r, mut d) = (vec![1.0f32; f], vec![0.0f32; f]);
                 if let Some((r_max, d_max)) = clip {
@@ -222,62 +230,78 @@ impl BatchRenorm {
                         d[k] = ((mean[k] - self.mean[k]) * running_rstd[k]).clamp(-d_max, d_max);
                     }
                 }
-                for row in xhat.chunks_exact_mut(f) {
-                    row.iter_mut().zip(&rstd).for_each(|(v, s)| *v *= s);
-                }
-                let mut normed = xhat.clone();
-                for row in normed.chunks_exact_mut(f) {
-                    for ((v, r), d) in row.iter_mut().zip(&r).zip(&d) {
-                        *v = *v * r + d;
+                // y = x̂·γr + (γd + β).
+                let a: Vec<f32> = self.weight.iter().zip(&r).map(|(w, r)| w * r).collect();
+                let c: Vec<f32> = self.weight.iter().zip(&d).zip(&self.bias).map(|((w, d), b)| w * d + b).collect();
+                for (hr, yr) in xhat.chunks_exact_mut(f).zip(y.chunks_exact_mut(f)) {
+                    for ((((h, y), s), a), c) in hr.iter_mut().zip(yr.iter_mut()).zip(&rstd).zip(&a).zip(&c) {
+                        *h *= s;
+                        *y = *h * a + c;
                     }
                 }
-                (normed, rstd, Some(BatchRecord { xhat, r, mean, var }))
-            }
-        };
-        let mut y = normed.clone();
-        for row in y.chunks_exact_mut(f) {
-            for ((v, w), b) in row.iter_mut().zip(&self.weight).zip(&self.bias) {
-                *v = *v * w + b;
+                (y, RenormRecord { rstd, batch: Some(BatchRecord { xhat, r, d, mean, var }) })
             }
         }
-        (y, RenormRecord { normed, rstd, batch })
     }
 
-    /// The gradient at the input from `d` at the output, adding the scale's and shift's into
-    /// `grad`. In batch mode the gradient runs through the batch's statistics (batch norm's),
-    /// with r and d constants; in running mode it is a per-feature scale.
-    fn backward(&self, rec: &RenormRecord, d: &[f32], grad: Option<&mut BatchRenorm>) -> Vec<f32> {
+    /// The gradient at the input `x` from `dy` at the output, adding the scale's and shift's
+    /// into `grad`. In batch mode the gradient runs through the batch's statistics (batch
+    /// norm's), with r and d constants; in running mode it is a per-feature scale.
+    fn backward(&self, rec: &RenormRecord, x: &[f32], dy: &[f32], grad: Option<&mut BatchRenorm>) -> Vec<f32> {
         let f = self.weight.len();
-        let rows = d.len() / f.max(1);
-        if let Some(g) = grad {
-            for (drow, nrow) in d.chunks_exact(f).zip(rec.normed.chunks_exact(f)) {
-                g.weight.iter_mut().zip(drow).zip(nrow).for_each(|((g, d), x)| *g += d * x);
-                g.bias.iter_mut().zip(drow).for_each(|(g, d)| *g += d);
-            }
-        }
-        let mut dx = d.to_vec();
+        let rows = dy.len() / f.max(1);
+        let mut dx = vec![0.0f32; dy.len()];
         match &rec.batch {
             None => {
-                for row in dx.chunks_exact_mut(f) {
-                    for ((v, w), s) in row.iter_mut().zip(&self.weight).zip(&rec.rstd) {
-                        *v *= w * s;
+                if let Some(g) = grad {
+                    for (dr, xr) in dy.chunks_exact(f).zip(x.chunks_exact(f)) {
+                        for ((((gw, gb), d), x), (m, s)) in
+                            g.weight.iter_mut().zip(g.bias.iter_mut()).zip(dr).zip(xr).zip(self.mean.iter().zip(&rec.rstd))
+                        {
+                            *gw += d * (x - m) * s;
+                            *gb += d;
+                        }
                     }
+                }
+                let a: Vec<f32> = self.weight.iter().zip(&rec.rstd).map(|(w, s)| w * s).collect();
+                for (o, dr) in dx.chunks_exact_mut(f).zip(dy.chunks_exact(f)) {
+                    o.iter_mut().zip(dr).zip(&a).for_each(|((o, d), a)| *o = d * a);
                 }
             }
             Some(b) => {
-                let scale: Vec<f32> = self.weight.iter().zip(&b.r).map(|(w, r)| w * r).collect();
+                let a: Vec<f32> = self.weight.iter().zip(&b.r).map(|(w, r)| w * r).collect();
+                // Σ over rows of g = dy·γr and of g·x̂, with the affine part's gradients.
                 let (mut mg, mut mgx) = (vec![0.0f32; f], vec![0.0f32; f]);
-                for (row, xrow) in dx.chunks_exact_mut(f).zip(b.xhat.chunks_exact(f)) {
-                    for ((((v, s), m), mx), x) in row.iter_mut().zip(&scale).zip(&mut mg).zip(&mut mgx).zip(xrow) {
-                        *v *= s;
-                        *m += *v;
-                        *mx += *v * x;
+                let (mut gw, mut gb) = (vec![0.0f32; f], vec![0.0f32; f]);
+                for (dr, hr) in dy.chunks_exact(f).zip(b.xhat.chunks_exact(f)) {
+                    for ((((((m, mx), gw), gb), d), h), (a, (r, dd))) in mg
+                        .iter_mut()
+                        .zip(&mut mgx)
+                        .zip(&mut gw)
+                        .zip(&mut gb)
+                        .zip(dr)
+                        .zip(hr)
+                        .zip(a.iter().zip(b.r.iter().zip(&b.d)))
+                    {
+                        let g = d * a;
+                        *m += g;
+                        *mx += g * h;
+                        *gw += d * (h * r + dd);
+                        *gb += d;
                     }
                 }
-                let n = rows as f32;
-                for (row, xrow) in dx.chunks_exact_mut(f).zip(b.xhat.chunks_exact(f)) {
-                    for ((((v, m), mx), x), s) in row.iter_mut().zip(&mg).zip(&mgx).zip(xrow).zip(&rec.rstd) {
-                        *v = s * (*v - m / n - x * mx / n);
+                if let Some(g) = grad {
+                    g.weight.iter_mut().zip(&gw).for_each(|(g, v)| *g += v);
+                    g.bias.iter_mut().zip(&gb).for_each(|(g, v)| *g += v);
+                }
+                let n = rows.max(1) as f32;
+                mg.iter_mut().for_each(|m| *m /= n);
+                mgx.iter_mut().for_each(|m| *m /= n);
+                for ((o, dr), hr) in dx.chunks_exact_mut(f).zip(dy.chunks_exact(f)).zip(b.xhat.chunks_exact(f)) {
+                    for (((((o, d), h), a), (m, mx)), s) in
+                        o.iter_mut().zip(dr).zip(hr).zip(&a).zip(mg.iter().zip(&mgx)).zip(&rec.rstd)
+                    {
+                        *o = s * (d * a - m - h * mx);
                     }
                 }
             }
@@ -418,7 +442,7 @@ impl Mlp {
             let mut dx = vec![0.0; batch * layer.inp];
             layer.input_grad(&d, batch, &mut dx, false);
             if let Some((bn, (_, rec))) = renorm {
-                dx = bn.backward(rec, &dx, grads.as_deref_mut().map(|g| &mut g.renorms[l]));
+                dx = bn.backward(rec, &tape.acts[l], &dx, grads.as_deref_mut().map(|g| &mut g.renorms[l]));
             }
             d = dx;
             if l == 0 && !want_input {
