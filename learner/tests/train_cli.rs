@@ -338,20 +338,24 @@ fn selective_runs_resume_exactly_too() {
     assert_eq!(a, b);
 }
 
+/// Trains `args` for 1000 steps, and again stopped at 700 and resumed to 1000: the two must
+/// give the same evaluations. Returns the uninterrupted run's folder.
+fn stopped_at_700_replays_1000(name: &str, args: &[&str]) -> PathBuf {
+    let (whole, parts) = (tempdir(&format!("{name}-whole")), tempdir(&format!("{name}-parts")));
+    ok(train(&whole, &[&["--steps", "1000"], args].concat()));
+    ok(train(&parts, &[&["--steps", "700"], args].concat()));
+    ok(Command::new(BIN).args(["train", "--resume", "--steps", "1000", "--out"]).arg(&parts).output().unwrap());
+    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("700,")).collect();
+    assert_eq!(resumed, returns(&whole));
+    whole
+}
+
 /// The critic options (issue 32): an ensemble of 3 with layer norm at UTD 2 trains, names its
 /// tensors in the checkpoint, and a stop and resume replays the uninterrupted run exactly (the
 /// target pair's draws and layer norm's parameters and moments included).
 #[test]
 fn an_ensemble_with_layer_norm_at_utd_2_resumes_exactly() {
-    let (whole, parts) = (tempdir("ens-whole"), tempdir("ens-parts"));
-    let args = ["--steps", "1000", "--critics", "3", "--critic-norm", "true", "--utd", "2", "--seed", "4"];
-    ok(train(&whole, &args));
-    let mut first = args;
-    first[1] = "700";
-    ok(train(&parts, &first));
-    ok(Command::new(BIN).args(["train", "--resume", "--steps", "1000", "--out"]).arg(&parts).output().unwrap());
-    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("700,")).collect();
-    assert_eq!(resumed, returns(&whole));
+    let whole = stopped_at_700_replays_1000("ens", &["--critics", "3", "--critic-norm", "true", "--utd", "2", "--seed", "4"]);
     // Twice UTD 1's critic updates: 2 for each of the 700 steps after learning starts at 300.
     let state = std::fs::read_to_string(whole.join("checkpoint/state.json")).unwrap();
     assert!(state.contains("\"critic_updates\": 1400,"), "{state}");
@@ -373,15 +377,8 @@ fn an_ensemble_with_layer_norm_at_utd_2_resumes_exactly() {
 /// are in the checkpoint; there are no target networks; layer norm with it is refused.
 #[test]
 fn crossq_resumes_exactly_without_targets() {
-    let (whole, parts) = (tempdir("crossq-whole"), tempdir("crossq-parts"));
-    let args = ["--steps", "1000", "--preset", "crossq", "--critic-hidden", "32,32", "--renorm-warmup", "500", "--seed", "4"];
-    ok(train(&whole, &args));
-    let mut first = args;
-    first[1] = "700";
-    ok(train(&parts, &first));
-    ok(Command::new(BIN).args(["train", "--resume", "--steps", "1000", "--out"]).arg(&parts).output().unwrap());
-    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("700,")).collect();
-    assert_eq!(resumed, returns(&whole));
+    let args = ["--preset", "crossq", "--critic-hidden", "32,32", "--renorm-warmup", "500", "--seed", "4"];
+    let whole = stopped_at_700_replays_1000("crossq", &args);
     let state = std::fs::read_to_string(whole.join("checkpoint/state.json")).unwrap();
     assert!(state.contains("\"renorm_steps\": 700,"), "{state}");
     let config = std::fs::read_to_string(whole.join("config.toml")).unwrap();
