@@ -73,6 +73,12 @@ fn at_budget(run: &Run, budget: f64) -> Option<f64> {
     run.rows.iter().rev().find(|r| r.0 <= budget).map(|r| r.2)
 }
 
+/// What a run cost in wall seconds up to `budget`: at its last evaluation at or before it (a run
+/// that a wall limit or a stop ended earlier: what it cost by then).
+fn wall_at(run: &Run, budget: f64) -> Option<f64> {
+    run.rows.iter().rev().find(|r| r.0 <= budget).map(|r| r.1)
+}
+
 /// Mean curve over seeds: at each evaluated step, over the seeds that have got that far, so a run
 /// still going counts as far as it got (as at the budgets). A step that some seed went past without
 /// evaluating there (the extra evaluation a stop adds) is left out rather than drawn from a subset.
@@ -243,8 +249,15 @@ pub fn aggregate(
         let first = cfgs.iter().flat_map(|(_, runs)| runs.iter().filter_map(|r| r.rows.first().map(|f| f.0))).fold(0.0, f64::max);
         let horizon = budgets.iter().copied().filter(|&b| b <= last).reduce(f64::max);
         if let Some(h) = horizon {
-            write!(head, " mean, last 20 % of {}k | mean, {}k–{}k |", h / 1000.0, first / 1000.0, h / 1000.0)?;
-            rule.push_str("---|---|");
+            write!(
+                head,
+                " mean, last 20 % of {}k | mean, {}k–{}k | wall s to {}k |",
+                h / 1000.0,
+                first / 1000.0,
+                h / 1000.0,
+                h / 1000.0
+            )?;
+            rule.push_str("---|---|---|");
         }
         let threshold = thresholds.get(env);
         let scale = threshold.copied().unwrap_or_else(|| {
@@ -279,6 +292,15 @@ pub fn aggregate(
                     let (m, s) = mean_std(&v);
                     write!(line, " {} |", cell(m, s, v.len(), runs.len(), digits))?;
                     writeln!(csv_out, "{env},{label},{},{statistic},{h},{m},{s}", v.len())?;
+                }
+                // What each point of the row cost (issue 32 item 5).
+                let v: Vec<f64> = runs.iter().filter_map(|r| wall_at(r, h)).collect();
+                if v.is_empty() {
+                    line.push_str(" – |");
+                } else {
+                    let (m, s) = mean_std(&v);
+                    write!(line, " {} |", cell(m, s, v.len(), runs.len(), 0))?;
+                    writeln!(csv_out, "{env},{label},{},wall_s,{h},{m},{s}", v.len())?;
                 }
             }
             if let Some(&t) = threshold {
@@ -335,6 +357,14 @@ pub fn aggregate(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_runs_cost_is_its_wall_clock_at_the_budget_or_at_its_end() {
+        let run = Run { rows: vec![(50_000.0, 400.0, 100.0), (100_000.0, 900.0, 200.0), (100_500.0, 905.0, 210.0)] };
+        assert_eq!(wall_at(&run, 100_000.0), Some(900.0));
+        assert_eq!(wall_at(&run, 75_000.0), Some(400.0));
+        assert_eq!(wall_at(&run, 10_000.0), None);
+    }
 
     #[test]
     fn a_run_counts_at_a_budget_only_once_it_got_there() {
