@@ -354,11 +354,11 @@ impl Sac {
         proposals: &[f32],
         rng: &mut Rng64,
     ) -> Result<CriticStats, UpdateError> {
-        if proposals.len() != batch.len * self.spec.act_dim || self.pixels.is_some() {
+        if proposals.len() != batch.len * self.spec.act_dim {
             return Err(UpdateError::Rejected {
                 what: "critic",
                 reason: format!(
-                    "{} bootstrap proposal values for {} next states of {} action values (vector observations only)",
+                    "{} bootstrap proposal values for {} next states of {} action values",
                     proposals.len(),
                     batch.len,
                     self.spec.act_dim
@@ -921,6 +921,16 @@ mod tests {
     /// proto::nets) carries that to the encoder's weights. Our step must give all of them.
     #[test]
     fn pixel_critic_gradients_match_candle_through_the_encoder() {
+        let proposals: Vec<f32> = standard_normal(&mut stream(4, 4), 32).iter().map(|v| v.tanh()).collect();
+        let plain = pixel_critic_matches_candle(None);
+        // IBRL's bootstrap on pictures: the target critics value the proposals at the next
+        // pictures' target features.
+        let bootstrapped = pixel_critic_matches_candle(Some(&proposals));
+        assert_ne!(plain, bootstrapped, "the proposals changed the target somewhere");
+    }
+
+    /// The critics' gradients of one step, once held to candle's.
+    fn pixel_critic_matches_candle(bootstrap: Option<&[f32]>) -> Vec<Vec<f32>> {
         let mut sac = pixel_small();
         let (b, o) = (16, sac.spec.obs_dim);
         let bt = pixel_batch(&mut stream(8, 8), b, o);
@@ -953,9 +963,12 @@ mod tests {
         let feats = Var::from_tensor(&t(&pass.features, f)).unwrap();
         let next = policy.sample(&t(&nf, f), &t(&eps_next, 2)).unwrap();
         let nft = t(&nft, f);
-        let soft = (q1t.forward(&nft, &next.action).unwrap().minimum(&q2t.forward(&nft, &next.action).unwrap()).unwrap()
-            - (next.log_prob * sac.alpha()).unwrap())
-        .unwrap();
+        let min_t = |a: &Tensor| q1t.forward(&nft, a).unwrap().minimum(&q2t.forward(&nft, a).unwrap()).unwrap();
+        let mut q_next = min_t(&next.action);
+        if let Some(p) = bootstrap {
+            q_next = q_next.maximum(&min_t(&t(p, 2))).unwrap();
+        }
+        let soft = (q_next - (next.log_prob * sac.alpha()).unwrap()).unwrap();
         let nd = (1.0 - t(&bt.done, 1)).unwrap();
         let y = (t(&bt.reward, 1) + (nd * soft).unwrap().affine(sac.hyper.gamma, 0.0).unwrap()).unwrap().detach();
         let act = t(&bt.action, 2);
@@ -971,7 +984,10 @@ mod tests {
         sac.q_opt = Adam::new(recording.clone(), &sizes(sac.q.tensors()));
         let px = sac.pixels.as_mut().unwrap();
         px.opt = Adam::new(recording, &sizes(enc.tensors()));
-        sac.update_critic(&bt, &mut r1).unwrap();
+        match bootstrap {
+            Some(p) => sac.update_critic_bootstrapped(&bt, p, &mut r1).unwrap(),
+            None => sac.update_critic(&bt, &mut r1).unwrap(),
+        };
         close(&sac.q_opt.m, &want_q, "critic");
         close(&sac.pixels.as_ref().unwrap().opt.m, &tensors(want_enc.tensors().cloned()), "encoder");
         assert_ne!(sac.policy.encoder(), Some(&enc), "the critic step trains the encoder");
@@ -979,6 +995,7 @@ mod tests {
         let trained = sac.policy.encoder().cloned();
         sac.update_actor(&bt, &mut r1).unwrap();
         assert_eq!(sac.policy.encoder().cloned(), trained);
+        want_q
     }
 
     /// DrQ-v2's schedule: a policy step on the critic step's batch reads that step's features

@@ -186,11 +186,6 @@ impl Opened {
         proto::nets::kernel::init_threads(cfg.threads);
         let first_env = env::make_with(&cfg.env, &cfg.env_config)?;
         let spec = cfg.net_spec(first_env.spec(), first_env.picture());
-        anyhow::ensure!(
-            !(cfg.bootstrap_proposals && spec.encoder.is_some()),
-            "bootstrap_proposals needs vector observations: {}'s are pictures, whose proposals live in the encoder's embedding",
-            cfg.env
-        );
         let mut sac = Sac::new(spec.clone(), cfg.sac_hyper(), &mut stream(cfg.seed, STREAM_INIT))?;
         let mut replay = match first_env.picture() {
             Some(p) => {
@@ -464,7 +459,12 @@ impl Core {
                 }
             };
             let bootstrap = match (&self.selective, self.cfg.bootstrap_proposals) {
-                (Some(sel), true) => sel.model.as_ref().and_then(|m| m.propose_nearest(&batch.next_obs, batch.len)),
+                // Pictures: the model's states are the embedding of the encoder it was built
+                // with, so the next pictures go through that one first.
+                (Some(sel), true) => sel.model.as_ref().and_then(|m| match &sel.embed {
+                    Some(enc) => m.propose_nearest(&enc.encode(&batch.next_obs, batch.len), batch.len),
+                    None => m.propose_nearest(&batch.next_obs, batch.len),
+                }),
                 _ => None,
             };
             let stats = match &bootstrap {

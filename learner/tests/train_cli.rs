@@ -570,12 +570,33 @@ fn record_uses_the_runs_env_options_and_records_pictures() {
     );
     ok(rec(&scripted, &d.join("again")));
     assert_eq!(actor::dataset::Dataset::load(&d.join("again")).unwrap().episodes, data.episodes, "bit for bit");
-    // The picture dataset is expert data for a picture run: SACfD, RLPD mixing and a
-    // clustering buffer with an expert part all train from it.
+    // The picture dataset is expert data for a picture run: SACfD, RLPD mixing, a clustering
+    // buffer with an expert part and IBRL's proposals all train from it.
     for (label, mode) in [
         ("sacfd", &["--sacfd", "true"][..]),
         ("mix", &["--expert-mix", "0.5"][..]),
         ("ss", &["--exploration", "softmax", "--ratio", "112", "--cluster-size", "128", "--cluster-every", "100"][..]),
+        // `ibrl-knn-boot` on pictures: proposals and the critic's bootstrap read the model in
+        // the embedding of the encoder it was built with.
+        (
+            "ibrl",
+            &[
+                "--exploration",
+                "argmax-q",
+                "--candidates",
+                "1",
+                "--proposals",
+                "1",
+                "--bootstrap-proposals",
+                "true",
+                "--ratio",
+                "001",
+                "--cluster-size",
+                "128",
+                "--cluster-every",
+                "100",
+            ][..],
+        ),
     ] {
         let small =
             "--env-config image_size=16 --hidden 16,16 --batch-size 16 --learning-starts 100 --steps 250 --eval-every 250";
