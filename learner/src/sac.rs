@@ -199,11 +199,11 @@ fn sizes<'a>(tensors: impl Iterator<Item = &'a Vec<f32>>) -> Vec<usize> {
 
 impl Sac {
     pub fn new(spec: NetSpec, hyper: SacHyper, rng: &mut Rng64) -> Result<Self, UpdateError> {
-        if hyper.crossq.is_some() != spec.critic.renorm || (spec.critic.renorm && spec.encoder.is_some()) {
-            return Err(UpdateError::Rejected {
-                what: "setup",
-                reason: "CrossQ's step needs batch-renormalised critics and vector observations (not built for pictures)".into(),
-            });
+        if hyper.crossq.is_some() != spec.critic.renorm {
+            return Err(NetError::Spec("CrossQ's step and batch-renormalised critics go together".into()).into());
+        }
+        if spec.critic.renorm && spec.encoder.is_some() {
+            return Err(NetError::Spec("crossq is built for vector observations only, not pictures".into()).into());
         }
         let policy = TanhGaussian::init(&spec, rng)?;
         let q = Critics::init(&spec, rng)?;

@@ -394,6 +394,10 @@ fn crossq_resumes_exactly_without_targets() {
     let out = train(&whole.join("bad"), &["--crossq", "true", "--critic-norm", "true"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("crossq") && err.contains("critic_norm"), "{err}");
+    let out =
+        Command::new(BIN).arg("train").args(PICTURES).args(["--crossq", "true", "--out"]).arg(whole.join("px")).output().unwrap();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("crossq is built for vector observations only"), "{err}");
 }
 
 /// Three envs in lockstep: every transition is an env step, their episodes all reach the log, a
