@@ -288,7 +288,7 @@ impl TrainConfig {
             alpha_init: self.alpha,
             encoder_tau: self.encoder_tau,
             shift: self.shift,
-            crossq: self.crossq.then_some(crate::sac::CrossqHyper { renorm_warmup: self.renorm_warmup }),
+            renorm_warmup: self.renorm_warmup,
             adam_beta1: self.adam_beta1,
         }
     }

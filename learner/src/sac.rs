@@ -31,18 +31,17 @@ pub struct SacHyper {
     pub encoder_tau: f64,
     #[serde(default)]
     pub shift: usize,
-    /// CrossQ's critic step instead of SAC's (the critics must be batch-renormalised).
-    #[serde(default)]
-    pub crossq: Option<CrossqHyper>,
+    /// Batch-renormalised critics (CrossQ, which the spec says): critic updates of plain batch
+    /// normalisation before r and d correct it.
+    #[serde(default = "default_renorm_warmup")]
+    pub renorm_warmup: u64,
     /// Adam's β1 of every optimiser.
     #[serde(default = "default_beta1")]
     pub adam_beta1: f64,
 }
 
-#[derive(Clone, Copy, Debug, Serialize, Deserialize)]
-pub struct CrossqHyper {
-    /// Critic updates of plain batch normalisation before r and d correct it.
-    pub renorm_warmup: u64,
+fn default_renorm_warmup() -> u64 {
+    100_000
 }
 
 fn default_encoder_tau() -> f64 {
@@ -199,9 +198,6 @@ fn sizes<'a>(tensors: impl Iterator<Item = &'a Vec<f32>>) -> Vec<usize> {
 
 impl Sac {
     pub fn new(spec: NetSpec, hyper: SacHyper, rng: &mut Rng64) -> Result<Self, UpdateError> {
-        if hyper.crossq.is_some() != spec.critic.renorm {
-            return Err(NetError::Spec("CrossQ's step and batch-renormalised critics go together".into()).into());
-        }
         if spec.critic.renorm && spec.encoder.is_some() {
             return Err(NetError::Spec("crossq is built for vector observations only, not pictures".into()).into());
         }
@@ -226,7 +222,8 @@ impl Sac {
             target_entropy: -(spec.act_dim as f64),
             policy_names: names(&spec, &["policy".into()]),
             q_names: names(&spec, &QRole::Online.prefixes(spec.critic.count)),
-            q_target: hyper.crossq.is_none().then(|| q.clone()),
+            // Batch-renormalised critics are CrossQ's, which has no targets.
+            q_target: (!spec.critic.renorm).then(|| q.clone()),
             renorm_steps: 0,
             policy,
             q,
@@ -471,7 +468,7 @@ impl Sac {
             obs.extend_from_slice(&batch.next_obs);
             act.extend_from_slice(p);
         }
-        let warmed_up = self.hyper.crossq.is_some_and(|c| self.renorm_steps >= c.renorm_warmup);
+        let warmed_up = self.renorm_steps >= self.hyper.renorm_warmup;
         let passes = self.q.forward_train(&obs, &act, blocks * b, warmed_up.then_some((RENORM_R_MAX, RENORM_D_MAX)));
         let pair = target_pair(self.q.count(), rng);
         let min_at = |row: usize| passes[pair[0]].output()[row].min(passes[pair[1]].output()[row]);
@@ -656,7 +653,7 @@ mod tests {
             alpha_init: 0.5,
             encoder_tau: 0.05,
             shift: 0,
-            crossq: None,
+            renorm_warmup: 100_000,
             adam_beta1: 0.9,
         };
         Sac::new(spec, hyper, &mut stream(3, 0)).unwrap()
@@ -778,7 +775,7 @@ mod tests {
         let mut sac = small(LogStdMode::TanhRescale);
         let mut spec = sac.spec.clone();
         spec.critic = proto::nets::CriticSpec { renorm: true, hidden: vec![24, 20], ..Default::default() };
-        let hyper = SacHyper { crossq: Some(CrossqHyper { renorm_warmup }), adam_beta1: 0.5, ..sac.hyper.clone() };
+        let hyper = SacHyper { renorm_warmup, adam_beta1: 0.5, ..sac.hyper.clone() };
         sac = Sac::new(spec, hyper, &mut stream(3, 0)).unwrap();
         sac
     }

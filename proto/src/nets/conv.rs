@@ -545,8 +545,9 @@ impl Encoder {
                             for (a, g) in s.acts.iter_mut().zip(&geo) {
                                 a.resize(n * g.img_out, 0.0);
                             }
-                            let top = kept.pop().expect("the last layer is always held");
-                            s.acts.iter_mut().map(|a| a.as_mut_slice()).chain([top]).collect()
+                            // The last layer's piece is always held (a spec has a layer).
+                            let top = kept.pop();
+                            s.acts.iter_mut().map(|a| a.as_mut_slice()).chain(top).collect()
                         }
                     };
                     let x = &images[first * geo[0].img_in..(first + n) * geo[0].img_in];

@@ -116,11 +116,6 @@ impl Critics {
         w
     }
 
-    /// Whether batch renormalisation is in front of the layers (CrossQ).
-    pub fn renormalised(&self) -> bool {
-        self.nets.first().is_some_and(|n| !n.renorms.is_empty())
-    }
-
     /// Every network on `batch` rows, batch renormalisation by the batch's own statistics
     /// (corrected by `clip`, see [`Statistics::Batch`]): CrossQ's training pass. The running
     /// statistics move only by [`Critics::track`].
