@@ -4,13 +4,13 @@
 #   scripts/bench-pixels-torch.py (the same networks and DrQ-v2 schedule in torch)
 # back to back at 64x64, batch 256, THREADS threads, so that a noisy host hits both alike.
 # Prints every run and the medians; BENCH_PY is a Python with torch.
-#   BENCH_PY=<venv>/bin/python scripts/bench-pixels.sh [ROUNDS] [THREADS]
+#   BENCH_PY=<venv>/bin/python [LEARNER=<binary>] scripts/bench-pixels.sh [ROUNDS] [THREADS]
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 : "${BENCH_PY:?set BENCH_PY to a Python with torch}"
 rounds=${1:-8}
 threads=${2:-2}
-learner="$root/target/release/learner"
+learner="${LEARNER:-$root/target/release/learner}"
 [ -x "$learner" ] || { echo "build first: scripts/build.sh" >&2; exit 1; }
 echo "cpu: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores; torch $("$BENCH_PY" -c 'import torch; print(torch.__version__)'); threads $threads"
 echo "| round | ours ms | ours GFLOP/s | ours vs own 1024³ ceiling | torch ms | torch / ours |"
