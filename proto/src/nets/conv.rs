@@ -10,10 +10,9 @@ use serde::{Deserialize, Serialize};
 use super::io::{Array, Weights, take};
 use rayon::prelude::*;
 
-use super::direct::{Grid, sum};
+use super::direct::{GradAcc, Grid, Packed, correlate, sum, weight_grad};
 use super::kernel::{View, matmul, serial};
 use super::layers::Linear;
-use super::winograd::{Kernel, WeightGrad, correlate, weight_grad};
 use super::{NetError, Result};
 
 /// The shapes of an encoder.
@@ -302,10 +301,14 @@ struct Geo {
     img_out: usize,
 }
 
-/// The output gradient of a stride-1 layer, padded by 2 on every side: the input gradient is
-/// the full correlation of it, and the weight gradient reads the values inside the padding.
+/// The output gradient of a stride-1 layer in the two layouts its backward pass reads: on its
+/// input's wide grid (zero past the output's columns) for the weight gradient, and padded by
+/// 2 on every side for the input gradient.
 #[derive(Default)]
 struct GradForms {
+    wide: Vec<f32>,
+    wplane: usize,
+    wpitch: usize,
     padded: Vec<f32>,
     pplane: usize,
     ppitch: usize,
@@ -313,29 +316,32 @@ struct GradForms {
 
 impl GradForms {
     /// For a layer of `cout` channels over `g`. Zeroed when the shape changes; otherwise kept,
-    /// since every image writes the same positions and the padding stays zero.
+    /// since every image writes the same positions and the ones between (the wide grid's extra
+    /// columns, the padding) stay zero.
     fn reset(&mut self, cout: usize, g: Geo) {
+        let wplane = Grid::compact(g.h, g.w).wide_len().next_multiple_of(8);
         let (ppitch, pplane) = (g.ow + 4, (g.oh + 4) * (g.ow + 4));
-        if (self.ppitch, self.pplane) == (ppitch, pplane) && self.padded.len() == cout * pplane {
+        if (self.wplane, self.wpitch, self.ppitch, self.pplane) == (wplane, g.w, ppitch, pplane)
+            && self.wide.len() == cout * wplane
+            && self.padded.len() == cout * pplane
+        {
             return;
         }
-        (self.ppitch, self.pplane) = (ppitch, pplane);
-        self.padded.clear();
-        self.padded.resize(cout * pplane, 0.0);
+        (self.wplane, self.wpitch, self.ppitch, self.pplane) = (wplane, g.w, ppitch, pplane);
+        for (buf, len) in [(&mut self.wide, cout * wplane), (&mut self.padded, cout * pplane)] {
+            buf.clear();
+            buf.resize(len, 0.0);
+        }
     }
 
     /// Output gradient values of channel `c`, row `y`, from column `x`.
     fn put(&mut self, c: usize, y: usize, x: usize, g: &[f32]) {
+        self.wide[c * self.wplane + y * self.wpitch + x..][..g.len()].copy_from_slice(g);
         self.padded[c * self.pplane + (y + 2) * self.ppitch + x + 2..][..g.len()].copy_from_slice(g);
     }
 
     fn padded_grid(&self, g: Geo) -> Grid {
         Grid::compact(g.oh + 4, g.ow + 4)
-    }
-
-    /// The output gradient itself: planes `pplane` apart, rows `ppitch` apart.
-    fn inner(&self) -> &[f32] {
-        &self.padded[2 * self.ppitch + 2..]
     }
 }
 
@@ -349,7 +355,7 @@ struct Scratch {
     /// Per layer, so that each keeps its shape between images.
     forms: Vec<GradForms>,
     /// Weight-gradient sums of the stride-1 layers.
-    accs: Vec<WeightGrad>,
+    accs: Vec<GradAcc>,
     /// The output gradient of the last strided layer, then of each one below it, for the
     /// chunk's images.
     dy: Vec<f32>,
@@ -513,7 +519,7 @@ impl Encoder {
         let geo = self.geometry();
         // The stride-1 layers' kernels, `packed[l - strided]` for layer `l`.
         let strided = self.spec.strided;
-        let packed: Vec<Kernel> = self.convs[strided..].iter().map(|c| Kernel::forward(&c.weight, c.cout, c.cin)).collect();
+        let packed: Vec<Packed> = self.convs[strided..].iter().map(|c| Packed::forward(&c.weight, c.cout, c.cin)).collect();
         let f = self.spec.features;
         let chunks = batch.div_ceil(CHUNK);
         // The last layer's output is always held for the whole batch: the linear layer after it
@@ -615,8 +621,8 @@ impl Encoder {
         self.fc.add_param_grads(last, &dz, b, &mut grads.fc, true);
         let geo = self.geometry();
         // As in the forward pass: `flipped[l - strided]` for stride-1 layer `l`.
-        let flipped: Vec<Kernel> =
-            self.convs[self.spec.strided..].iter().map(|c| Kernel::flipped(&c.weight, c.cout, c.cin)).collect();
+        let flipped: Vec<Packed> =
+            self.convs[self.spec.strided..].iter().map(|c| Packed::flipped(&c.weight, c.cout, c.cin)).collect();
         let mut dfc = vec![0.0; b * self.fc.inp];
         self.fc.input_grad(&dz, b, &mut dfc, false);
         let partials: Vec<ChunkGrads> = (0..b.div_ceil(CHUNK))
@@ -641,7 +647,7 @@ impl Encoder {
         pass: &EncoderPass,
         dfc: &[f32],
         geo: &[Geo],
-        flipped: &[Kernel],
+        flipped: &[Packed],
         c: usize,
         s: &mut Scratch,
     ) -> ChunkGrads {
@@ -649,7 +655,7 @@ impl Encoder {
         let (layers, strided) = (geo.len(), self.spec.strided);
         let mut out: ChunkGrads = self.convs.iter().map(|c| (vec![0.0; c.weight.len()], vec![0.0; c.cout])).collect();
         let mut accs = std::mem::take(&mut s.accs);
-        accs.resize_with(layers, WeightGrad::default);
+        accs.resize_with(layers, GradAcc::default);
         for (acc, conv) in accs.iter_mut().zip(&self.convs) {
             acc.reset(conv.cout, if conv.stride == 1 { conv.cin } else { 0 });
         }
@@ -678,7 +684,7 @@ impl Encoder {
                 let (lower, upper) = s.forms.split_at_mut(l);
                 let (cur, below) = (&upper[0], &mut lower[l - 1]);
                 let g = geo[l];
-                weight_grad(cur.inner(), cur.pplane, cur.ppitch, act(l - 1, i), Grid::compact(g.h, g.w), &mut accs[l]);
+                weight_grad(&cur.wide, cur.wplane, act(l - 1, i), Grid::compact(g.h, g.w), &mut accs[l]);
                 let k = &flipped[l - strided];
                 let below_act = act(l - 1, i);
                 let gp = cur.padded_grid(g);

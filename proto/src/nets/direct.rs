@@ -47,16 +47,16 @@ impl Grid {
 }
 
 /// Output channels of one tile.
-pub(crate) const CO: usize = 2;
+const CO: usize = 2;
 /// Wide-grid positions of one tile: six 8-lane vectors. 12 accumulators, 2 broadcast weights
 /// and one input vector fit AVX2's 16 registers; 4 channels × 3 vectors needs 17 and spilled
 /// (measured: 1.2× slower).
-pub(crate) const LANES: usize = 48;
+const LANES: usize = 48;
 
 /// AVX-512's tile: 4 output channels × six 16-lane vectors: 24 accumulators, 4 broadcast
 /// weights and one input vector of the 32 registers. Each input load feeds 4 channels, not 2.
-pub(crate) const CO512: usize = 4;
-pub(crate) const LANES512: usize = 96;
+const CO512: usize = 4;
+const LANES512: usize = 96;
 /// Output channels a packed kernel is padded to, for either tile.
 const PAD: usize = CO512;
 
@@ -89,11 +89,6 @@ impl Packed {
         }
         Self { data, cout: cin, cin: cout }
     }
-}
-
-/// The 3×3 kernel's taps on a grid of this pitch, in `3ky + kx` order.
-fn taps(pitch: usize) -> [usize; 9] {
-    [0, 1, 2, pitch, pitch + 1, pitch + 2, 2 * pitch, 2 * pitch + 1, 2 * pitch + 2]
 }
 
 /// Runs `kernel(t0, cb, tile)` over every tile of C output channels × L wide-grid positions
@@ -142,15 +137,7 @@ pub(crate) fn correlate(x: &[f32], g: Grid, w: &Packed, mut store: impl FnMut(us
         // (asserted), and `w.data` at `(cb + j) · cin · 9 + i · 9 + tap` for j < CO512, inside
         // since `data` is padded to a multiple of PAD = CO512 output channels.
         tiles::<CO512, LANES512>(g, w, t_len, &mut store, |t0, cb, tile| unsafe {
-            avx512::tile(
-                x.as_ptr().add(t0),
-                g.plane,
-                taps(g.pitch),
-                w.cin,
-                w.data.as_ptr().add(cb * w.cin * 9),
-                tile.as_mut_ptr().cast(),
-                LANES512,
-            )
+            avx512::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
         });
         return;
     }
@@ -159,15 +146,7 @@ pub(crate) fn correlate(x: &[f32], g: Grid, w: &Packed, mut store: impl FnMut(us
         // SAFETY: AVX2 and FMA were detected above; the bounds as for the AVX-512 tile, with
         // CO ≤ PAD output channels.
         tiles::<CO, LANES>(g, w, t_len, &mut store, |t0, cb, tile| unsafe {
-            avx2::tile(
-                x.as_ptr().add(t0),
-                g.plane,
-                taps(g.pitch),
-                w.cin,
-                w.data.as_ptr().add(cb * w.cin * 9),
-                tile.as_mut_ptr().cast(),
-                LANES,
-            )
+            avx2::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
         });
         return;
     }
@@ -289,30 +268,28 @@ pub(crate) fn weight_grad(dy: &[f32], dy_plane: usize, x: &[f32], g: Grid, acc: 
     }
 }
 
-/// The correlation's tile for one vector width: `out[j][lane] = Σ_i Σ_tap w[j · cin · K + i · K +
-/// tap] · x[i · plane + lane + offs[tap]]` for the `$co` output channels at `w` and the `$lanes`
-/// positions at `x`, stored to `out` in rows `out_stride` apart; `$width` lanes a vector. With the 9 offsets `ky · pitch + kx` it is a 3×3
-/// correlation; with one offset of 0, a matmul of `[co, cin]` by `[cin, lanes]` (Winograd's
-/// products, [`super::winograd`]).
+/// The correlation's tile for one vector width: `out[j][lane] = Σ_i Σ_tap w[j · cin · 9 + i · 9 +
+/// tap] · x[i · plane + lane + off(tap)]` for the `$co` output channels at `w` and the `$lanes`
+/// positions at `x`, with `off(3ky + kx) = ky · pitch + kx`; `$width` lanes a vector.
 #[cfg(target_arch = "x86_64")]
 macro_rules! tile_kernel {
     ($feature:literal, $co:ident, $lanes:ident, $width:literal, $vec:ty, $zero:ident, $set1:ident, $load:ident, $fma:ident, $store:ident) => {
         #[target_feature(enable = $feature)]
-        pub(crate) unsafe fn tile<const K: usize>(
+        pub(super) unsafe fn tile(
             x: *const f32,
             plane: usize,
-            offs: [usize; K],
+            pitch: usize,
             cin: usize,
             w: *const f32,
-            out: *mut f32,
-            out_stride: usize,
+            out: &mut [[f32; $lanes]; $co],
         ) {
             const NV: usize = $lanes / $width;
-            let ws = cin * K;
+            let offs = [0, 1, 2, pitch, pitch + 1, pitch + 2, 2 * pitch, 2 * pitch + 1, 2 * pitch + 2];
+            let ws = cin * 9;
             let mut acc: [[$vec; NV]; $co] = [[$zero(); NV]; $co];
             for i in 0..cin {
-                // SAFETY (all pointer arithmetic below): within the bounds the caller states.
-                let (xi, wi) = unsafe { (x.add(i * plane), w.add(i * K)) };
+                // SAFETY (all pointer arithmetic below): within the bounds `correlate` states.
+                let (xi, wi) = unsafe { (x.add(i * plane), w.add(i * 9)) };
                 for (tap, &off) in offs.iter().enumerate() {
                     let xp = unsafe { xi.add(off) };
                     let mut b: [$vec; $co] = [$zero(); $co];
@@ -327,10 +304,10 @@ macro_rules! tile_kernel {
                     }
                 }
             }
-            for (j, a) in acc.iter().enumerate() {
+            for (row, a) in out.iter_mut().zip(&acc) {
                 for (k, &v) in a.iter().enumerate() {
-                    // SAFETY: the caller's `$co` rows of `$lanes` floats, `out_stride` apart.
-                    unsafe { $store(out.add(j * out_stride + $width * k), v) };
+                    // SAFETY: `row` holds `$lanes` = `$width` · NV floats.
+                    unsafe { $store(row.as_mut_ptr().add($width * k), v) };
                 }
             }
         }
@@ -340,7 +317,7 @@ macro_rules! tile_kernel {
 use tile_kernel;
 
 #[cfg(target_arch = "x86_64")]
-pub(crate) mod avx2 {
+mod avx2 {
     use std::arch::x86_64::*;
 
     use super::{CO, LANES};
@@ -415,7 +392,7 @@ pub(crate) mod avx2 {
 }
 
 #[cfg(target_arch = "x86_64")]
-pub(crate) mod avx512 {
+mod avx512 {
     use std::arch::x86_64::*;
 
     use super::{CO512, LANES512};
@@ -470,27 +447,11 @@ mod tests {
             let t_len = g.wide_len();
             if wide {
                 tiles::<CO512, LANES512>(g, &w, t_len, &mut store, |t0, cb, tile| unsafe {
-                    avx512::tile(
-                        x.as_ptr().add(t0),
-                        g.plane,
-                        taps(g.pitch),
-                        w.cin,
-                        w.data.as_ptr().add(cb * w.cin * 9),
-                        tile.as_mut_ptr().cast(),
-                        LANES512,
-                    )
+                    avx512::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
                 });
             } else {
                 tiles::<CO, LANES>(g, &w, t_len, &mut store, |t0, cb, tile| unsafe {
-                    avx2::tile(
-                        x.as_ptr().add(t0),
-                        g.plane,
-                        taps(g.pitch),
-                        w.cin,
-                        w.data.as_ptr().add(cb * w.cin * 9),
-                        tile.as_mut_ptr().cast(),
-                        LANES,
-                    )
+                    avx2::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
                 });
             }
             y

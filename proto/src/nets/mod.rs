@@ -34,7 +34,6 @@ mod layers;
 #[cfg(any(test, feature = "oracle"))]
 pub mod oracle;
 mod policy;
-mod winograd;
 
 pub use conv::{Encoder, EncoderPass, EncoderSpec, is_pixel, pixels_to_input};
 pub use critic::{Critics, QPass, QRole, value_of as critic_value};
