@@ -1,9 +1,8 @@
 //! The image encoder of pixel observations (SAC-AE / DrQ's architecture): 3×3 convolutions, the
 //! first with stride 2 (or the first few: a lighter encoder), ReLU after each, then a linear
 //! layer, layer norm and tanh. Layouts are PyTorch's (`[batch, channels, height, width]` inputs,
-//! `[out, in, k, k]` kernels), so weight files load there too. Every convolution's forward pass
-//! runs on the direct kernels of [`super::direct`] (the strided ones over each image's four
-//! phases); the strided ones' backward passes run as im2col + gemm.
+//! `[out, in, k, k]` kernels), so weight files load there too. The strided convolutions run as
+//! im2col + gemm, the others on the direct kernels of [`super::direct`].
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -11,7 +10,7 @@ use serde::{Deserialize, Serialize};
 use super::io::{Array, Weights, take};
 use rayon::prelude::*;
 
-use super::direct::{GradAcc, Grid, Packed, Phases, correlate, correlate_strided, sum, weight_grad};
+use super::direct::{GradAcc, Grid, Packed, correlate, sum, weight_grad};
 use super::kernel::{View, matmul, serial};
 use super::layers::Linear;
 use super::{NetError, Result};
@@ -217,21 +216,24 @@ impl Conv2d {
     }
 
     /// A strided layer on a chunk of `images` (`[cin, h, w]` each) → `out` (`[cout, oh, ow]`
-    /// each, after ReLU): each image split into its four phases, then the direct kernels
-    /// ([`correlate_strided`]). im2col + gemm was a third of a lighter encoder's update: nine
-    /// copies of the input, and gemm at a quarter of the machine's ceiling on 27 or 288 inputs.
-    fn forward_strided(&self, x: &[f32], images: usize, g: Geo, k: &Packed, split: &mut Vec<f32>, out: &mut [f32]) {
-        let (p, on) = (Phases::new(g.h, g.w), g.oh * g.ow);
+    /// each, after ReLU): im2col and one matmul. The first has 3 input channels and a twentieth
+    /// of DrQ's work, too few channels for the direct kernels to pay; a strided layer after it
+    /// reads a quarter of the positions the direct kernels are laid out for.
+    fn forward_im2col(&self, x: &[f32], images: usize, h: usize, w: usize, cols: &mut Vec<f32>, out: &mut [f32]) {
+        let (oh, ow) = self.out_hw(h, w);
+        let (n, p) = (oh * ow, self.patch());
+        self.im2col(x, images, h, w, cols);
+        let mut y = vec![0.0; self.cout * images * n];
+        matmul(&mut y, View::rows(&self.weight, self.cout, p), View::rows(cols, p, images * n), false);
         for i in 0..images {
-            p.split(&x[i * g.img_in..][..g.img_in], self.cin, split);
-            let yi = &mut out[i * g.img_out..][..g.img_out];
-            correlate_strided(split, p, k, |o, oy, ox, v| {
-                bias_relu(&mut yi[o * on + oy * g.ow + ox..][..v.len()], v, self.bias[o])
-            });
+            for co in 0..self.cout {
+                let (src, b) = (&y[co * images * n + i * n..][..n], self.bias[co]);
+                out[(i * self.cout + co) * n..][..n].iter_mut().zip(src).for_each(|(d, s)| *d = (s + b).max(0.0));
+            }
         }
     }
 
-    /// The weight and bias gradients of [`Conv2d::forward_strided`] on the same chunk (by im2col), for the
+    /// The weight and bias gradients of [`Conv2d::forward_im2col`] on the same chunk, for the
     /// output gradient `dy` (`[cout, oh, ow]` per image), added into `dw`, `db`; with `dx`, also
     /// the input gradient (`[cin, h, w]` per image, overwritten).
     #[allow(clippy::too_many_arguments)]
@@ -370,11 +372,6 @@ fn with_scratch<R>(f: impl FnOnce(&mut Scratch) -> R) -> R {
     let out = f(&mut s);
     SCRATCH.with(|c| c.replace(s));
     out
-}
-
-/// `dst = max(v + b, 0)`: a convolution's store.
-fn bias_relu(dst: &mut [f32], v: &[f32], b: f32) {
-    dst.iter_mut().zip(v).for_each(|(d, s)| *d = (s + b).max(0.0));
 }
 
 /// `dst = g` where the ReLU output `a` is positive, else 0.
@@ -520,7 +517,9 @@ impl Encoder {
     /// input and 1/σ per row, and the features.
     fn run(&self, images: &[f32], batch: usize, keep: bool) -> (Vec<Vec<f32>>, Vec<f32>, Vec<f32>, Vec<f32>) {
         let geo = self.geometry();
-        let packed: Vec<Packed> = self.convs.iter().map(|c| Packed::forward(&c.weight, c.cout, c.cin)).collect();
+        // The stride-1 layers' kernels, `packed[l - strided]` for layer `l`.
+        let strided = self.spec.strided;
+        let packed: Vec<Packed> = self.convs[strided..].iter().map(|c| Packed::forward(&c.weight, c.cout, c.cin)).collect();
         let f = self.spec.features;
         let chunks = batch.div_ceil(CHUNK);
         // The last layer's output is always held for the whole batch: the linear layer after it
@@ -551,23 +550,23 @@ impl Encoder {
                             s.acts.iter_mut().map(|a| a.as_mut_slice()).chain(top).collect()
                         }
                     };
-                    for l in 0..self.spec.strided {
+                    let x = &images[first * geo[0].img_in..(first + n) * geo[0].img_in];
+                    self.convs[0].forward_im2col(x, n, geo[0].h, geo[0].w, &mut s.cols, &mut outs[0][..]);
+                    for l in 1..self.spec.strided {
                         let (prev, rest) = outs.split_at_mut(l);
-                        let x = match l {
-                            0 => &images[first * geo[0].img_in..(first + n) * geo[0].img_in],
-                            _ => &prev[l - 1][..],
-                        };
-                        self.convs[l].forward_strided(x, n, geo[l], &packed[l], &mut s.cols, &mut rest[0][..]);
+                        self.convs[l].forward_im2col(&prev[l - 1][..], n, geo[l].h, geo[l].w, &mut s.cols, &mut rest[0][..]);
                     }
                     for l in self.spec.strided..geo.len() {
-                        let (g, conv, k) = (geo[l], &self.convs[l], &packed[l]);
+                        let (g, conv, k) = (geo[l], &self.convs[l], &packed[l - strided]);
                         let (prev, rest) = outs.split_at_mut(l);
                         let (prev, out) = (&prev[l - 1], &mut rest[0]);
                         for i in 0..n {
                             let yi = &mut out[i * g.img_out..][..g.img_out];
                             let on = g.oh * g.ow;
                             correlate(&prev[i * g.img_in..][..g.img_in], Grid::compact(g.h, g.w), k, |o, oy, ox, v| {
-                                bias_relu(&mut yi[o * on + oy * g.ow + ox..][..v.len()], v, conv.bias[o])
+                                let b = conv.bias[o];
+                                let dst = &mut yi[o * on + oy * g.ow + ox..][..v.len()];
+                                dst.iter_mut().zip(v).for_each(|(d, s)| *d = (s + b).max(0.0));
                             });
                         }
                     }

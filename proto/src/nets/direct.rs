@@ -95,12 +95,13 @@ impl Packed {
 /// and stores its lanes: the last tile ends at `t_len`, overlapping the one before, whose
 /// lanes it then skips.
 fn tiles<const C: usize, const L: usize>(
-    g: Wide,
+    g: Grid,
     w: &Packed,
+    t_len: usize,
     store: &mut impl FnMut(usize, usize, usize, &[f32]),
     mut kernel: impl FnMut(usize, usize, &mut [[f32; L]; C]),
 ) {
-    let (ow, t_len) = (g.ow, g.len());
+    let (_, ow) = g.out();
     let mut tile = [[0.0f32; L]; C];
     for from in (0..t_len).step_by(L) {
         let t0 = from.min(t_len - L);
@@ -122,117 +123,21 @@ fn tiles<const C: usize, const L: usize>(
     }
 }
 
-/// The 3×3 kernel's taps on a grid of this pitch, in `3ky + kx` order.
-fn taps(pitch: usize) -> [usize; 9] {
-    [0, 1, 2, pitch, pitch + 1, pitch + 2, 2 * pitch, 2 * pitch + 1, 2 * pitch + 2]
-}
-
-/// The outputs of a correlation on a wide grid: output `(oy, ox)` at `oy · pitch + ox`, every
-/// input channel `plane` values on from the one before, and tap `t` read at `offs[t]` on from
-/// the output's position.
-#[derive(Clone, Copy, Debug)]
-struct Wide {
-    plane: usize,
-    pitch: usize,
-    oh: usize,
-    ow: usize,
-    offs: [usize; 9],
-}
-
-impl Wide {
-    /// Positions that hold every output: up to the last row's last valid column.
-    fn len(&self) -> usize {
-        (self.oh - 1) * self.pitch + self.ow
-    }
-}
-
 /// The valid 3×3 correlation of one image: `x` holds `w.cin` planes laid out as `g`, and
 /// `store(o, oy, ox, values)` is called with runs of consecutive outputs `(oy, ox..)` of one row,
 /// once for every output channel `o` and every `(oy, ox)` of [`Grid::out`].
-pub(crate) fn correlate(x: &[f32], g: Grid, w: &Packed, store: impl FnMut(usize, usize, usize, &[f32])) {
+pub(crate) fn correlate(x: &[f32], g: Grid, w: &Packed, mut store: impl FnMut(usize, usize, usize, &[f32])) {
     let (oh, ow) = g.out();
     assert!(g.pitch >= g.cols && g.plane >= g.rows * g.pitch && x.len() >= (w.cin - 1) * g.plane + g.rows * g.pitch);
-    correlate_wide(x, Wide { plane: g.plane, pitch: g.pitch, oh, ow, offs: taps(g.pitch) }, w, store);
-}
-
-/// A stride-2 image split into its four phases, `[channel][row parity][column parity][hp][wp]`:
-/// phase `(a, b)` holds input `(2y + a, 2x + b)` at `(y, x)`. A stride-2 correlation is then a
-/// stride-1 one over the phases, each tap reading one phase at an offset of 0 or 1 (row 2y + 2
-/// is even row y + 1), so the direct kernels run it without im2col's nine copies of the input.
-#[derive(Clone, Copy, Debug, PartialEq, Eq)]
-pub(crate) struct Phases {
-    h: usize,
-    w: usize,
-    hp: usize,
-    wp: usize,
-}
-
-impl Phases {
-    /// For `h × w` input planes.
-    pub fn new(h: usize, w: usize) -> Self {
-        Self { h, w, hp: h.div_ceil(2), wp: w.div_ceil(2) }
-    }
-
-    /// Values per input channel.
-    pub fn plane(&self) -> usize {
-        4 * self.hp * self.wp
-    }
-
-    /// `cin` planes of `h × w` (`x`) into `dst`, `[cin][plane()]`; a phase's row or column past
-    /// the input (odd `h` or `w`) is zero.
-    pub fn split(&self, x: &[f32], cin: usize, dst: &mut Vec<f32>) {
-        let (q, pp) = (self.hp * self.wp, self.plane());
-        dst.clear();
-        dst.resize(cin * pp, 0.0);
-        for c in 0..cin {
-            let (src, out) = (&x[c * self.h * self.w..][..self.h * self.w], &mut dst[c * pp..][..pp]);
-            for (y, row) in src.chunks_exact(self.w).enumerate() {
-                let (a, yy) = (y % 2, y / 2);
-                let (even, odd) = out[2 * a * q..][..2 * q].split_at_mut(q);
-                let (even, odd) = (&mut even[yy * self.wp..][..self.wp], &mut odd[yy * self.wp..][..self.wp]);
-                for (k, pair) in row.chunks(2).enumerate() {
-                    even[k] = pair[0];
-                    if let Some(&v) = pair.get(1) {
-                        odd[k] = v;
-                    }
-                }
-            }
-        }
-    }
-
-    fn taps(&self) -> [usize; 9] {
-        let q = self.hp * self.wp;
-        // Kernel row or column 0, 1, 2 reads parity 0, 1, 0 at offset 0, 0, 1.
-        let (par, off) = ([0, 1, 0], [0, 0, 1]);
-        std::array::from_fn(|t| {
-            let (ky, kx) = (t / 3, t % 3);
-            (2 * par[ky] + par[kx]) * q + off[ky] * self.wp + off[kx]
-        })
-    }
-}
-
-/// The stride-2 3×3 correlation of one image, split by [`Phases::split`] into `x`; `store` as
-/// for [`correlate`], over the `((h − 3) / 2 + 1) × ((w − 3) / 2 + 1)` outputs.
-pub(crate) fn correlate_strided(x: &[f32], p: Phases, w: &Packed, store: impl FnMut(usize, usize, usize, &[f32])) {
-    let (oh, ow) = ((p.h - 3) / 2 + 1, (p.w - 3) / 2 + 1);
-    // Every read is inside its channel: the farthest, phase (1, 1) at offset 0 or phase (0, 0)
-    // at wp + 1, ends before the last output's position plus 3 · hp · wp, and oh < hp.
-    assert!(oh < p.hp && ow < p.wp && x.len() >= w.cin * p.plane());
-    correlate_wide(x, Wide { plane: p.plane(), pitch: p.wp, oh, ow, offs: p.taps() }, w, store);
-}
-
-fn correlate_wide(x: &[f32], g: Wide, w: &Packed, mut store: impl FnMut(usize, usize, usize, &[f32])) {
-    let (oh, ow) = (g.oh, g.ow);
-    let t_len = g.len();
-    debug_assert!(x.len() >= (w.cin - 1) * g.plane + t_len + g.offs.iter().max().copied().unwrap_or(0));
+    let t_len = g.wide_len();
     #[cfg(target_arch = "x86_64")]
     if t_len >= LANES512 && std::arch::is_x86_feature_detected!("avx512f") {
         // SAFETY: AVX-512F was detected. The tile reads `x` at `i · plane` (i < cin) plus
-        // `t0 + lane + offs[tap]` ≤ t_len − 1 + offs[tap], inside the channel (asserted by the
-        // callers), and `w.data` at `(cb + j) · cin · 9 + i · 9 + tap` for j < CO512, inside
+        // `t0 + lane + ky · pitch + kx` ≤ wide_len − 1 + 2 · pitch + 2, inside the plane
+        // (asserted), and `w.data` at `(cb + j) · cin · 9 + i · 9 + tap` for j < CO512, inside
         // since `data` is padded to a multiple of PAD = CO512 output channels.
-        tiles::<CO512, LANES512>(g, w, &mut store, |t0, cb, tile| unsafe {
-            avx512::tile(x.as_ptr().add(t0), g.plane, g.offs, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
+        tiles::<CO512, LANES512>(g, w, t_len, &mut store, |t0, cb, tile| unsafe {
+            avx512::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
         });
         return;
     }
@@ -240,8 +145,8 @@ fn correlate_wide(x: &[f32], g: Wide, w: &Packed, mut store: impl FnMut(usize, u
     if t_len >= LANES && std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
         // SAFETY: AVX2 and FMA were detected above; the bounds as for the AVX-512 tile, with
         // CO ≤ PAD output channels.
-        tiles::<CO, LANES>(g, w, &mut store, |t0, cb, tile| unsafe {
-            avx2::tile(x.as_ptr().add(t0), g.plane, g.offs, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
+        tiles::<CO, LANES>(g, w, t_len, &mut store, |t0, cb, tile| unsafe {
+            avx2::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
         });
         return;
     }
@@ -253,8 +158,10 @@ fn correlate_wide(x: &[f32], g: Wide, w: &Packed, mut store: impl FnMut(usize, u
                 let mut s = 0.0f32;
                 for i in 0..w.cin {
                     let base = i * g.plane + oy * g.pitch + ox;
-                    for (t, off) in g.offs.iter().enumerate() {
-                        s += k[i * 9 + t] * x[base + off];
+                    for ky in 0..3 {
+                        for kx in 0..3 {
+                            s += k[i * 9 + ky * 3 + kx] * x[base + ky * g.pitch + kx];
+                        }
                     }
                 }
                 *out = s;
@@ -362,9 +269,8 @@ pub(crate) fn weight_grad(dy: &[f32], dy_plane: usize, x: &[f32], g: Grid, acc: 
 }
 
 /// The correlation's tile for one vector width: `out[j][lane] = Σ_i Σ_tap w[j · cin · 9 + i · 9 +
-/// tap] · x[i · plane + lane + offs[tap]]` for the `$co` output channels at `w` and the `$lanes`
-/// positions at `x` ([`taps`] for a stride-1 grid, [`Phases::taps`] for stride 2); `$width`
-/// lanes a vector.
+/// tap] · x[i · plane + lane + off(tap)]` for the `$co` output channels at `w` and the `$lanes`
+/// positions at `x`, with `off(3ky + kx) = ky · pitch + kx`; `$width` lanes a vector.
 #[cfg(target_arch = "x86_64")]
 macro_rules! tile_kernel {
     ($feature:literal, $co:ident, $lanes:ident, $width:literal, $vec:ty, $zero:ident, $set1:ident, $load:ident, $fma:ident, $store:ident) => {
@@ -372,12 +278,13 @@ macro_rules! tile_kernel {
         pub(super) unsafe fn tile(
             x: *const f32,
             plane: usize,
-            offs: [usize; 9],
+            pitch: usize,
             cin: usize,
             w: *const f32,
             out: &mut [[f32; $lanes]; $co],
         ) {
             const NV: usize = $lanes / $width;
+            let offs = [0, 1, 2, pitch, pitch + 1, pitch + 2, 2 * pitch, 2 * pitch + 1, 2 * pitch + 2];
             let ws = cin * 9;
             let mut acc: [[$vec; NV]; $co] = [[$zero(); NV]; $co];
             for i in 0..cin {
@@ -537,14 +444,14 @@ mod tests {
             let mut y = vec![f32::NAN; cout * oh * ow];
             let mut store =
                 |o: usize, oy: usize, ox: usize, v: &[f32]| y[(o * oh + oy) * ow + ox..][..v.len()].copy_from_slice(v);
-            let wg = Wide { plane: g.plane, pitch: g.pitch, oh, ow, offs: taps(g.pitch) };
+            let t_len = g.wide_len();
             if wide {
-                tiles::<CO512, LANES512>(wg, &w, &mut store, |t0, cb, tile| unsafe {
-                    avx512::tile(x.as_ptr().add(t0), g.plane, wg.offs, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
+                tiles::<CO512, LANES512>(g, &w, t_len, &mut store, |t0, cb, tile| unsafe {
+                    avx512::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
                 });
             } else {
-                tiles::<CO, LANES>(wg, &w, &mut store, |t0, cb, tile| unsafe {
-                    avx2::tile(x.as_ptr().add(t0), g.plane, wg.offs, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
+                tiles::<CO, LANES>(g, &w, t_len, &mut store, |t0, cb, tile| unsafe {
+                    avx2::tile(x.as_ptr().add(t0), g.plane, g.pitch, w.cin, w.data.as_ptr().add(cb * w.cin * 9), tile)
                 });
             }
             y
@@ -552,37 +459,6 @@ mod tests {
         let (a, b) = (run(true), run(false));
         assert!(a.iter().all(|v| v.is_finite()), "every output stored");
         assert_eq!(a.iter().map(|v| v.to_bits()).collect::<Vec<_>>(), b.iter().map(|v| v.to_bits()).collect::<Vec<_>>());
-    }
-
-    /// The stride-2 correlation over the phases against the plain definition: even and odd
-    /// sizes (a phase's last row or column past the input), both vector tiles and the scalar path.
-    #[test]
-    fn the_strided_correlation_matches_the_definition() {
-        for (cin, cout, h, w) in [(3, 5, 64, 64), (4, 6, 31, 31), (2, 3, 9, 8), (5, 7, 21, 30)] {
-            let (x, wt) = (values(cin * h * w, 6), values(cout * cin * 9, 7));
-            let p = Phases::new(h, w);
-            let mut split = vec![f32::NAN; 3];
-            p.split(&x, cin, &mut split);
-            let (oh, ow) = ((h - 3) / 2 + 1, (w - 3) / 2 + 1);
-            let mut y = vec![f32::NAN; cout * oh * ow];
-            correlate_strided(&split, p, &Packed::forward(&wt, cout, cin), |o, oy, ox, v| {
-                y[(o * oh + oy) * ow + ox..][..v.len()].copy_from_slice(v);
-            });
-            for o in 0..cout {
-                for oy in 0..oh {
-                    for ox in 0..ow {
-                        let want: f64 = (0..cin)
-                            .flat_map(|i| (0..9).map(move |t| (i, t)))
-                            .map(|(i, t)| {
-                                wt[(o * cin + i) * 9 + t] as f64 * x[(i * h + 2 * oy + t / 3) * w + 2 * ox + t % 3] as f64
-                            })
-                            .sum();
-                        let got = y[(o * oh + oy) * ow + ox];
-                        assert!((got as f64 - want).abs() < 1e-4, "{h}×{w}: output ({o}, {oy}, {ox}): {got} vs {want}");
-                    }
-                }
-            }
-        }
     }
 
     /// The vector path against the plain definition, on a grid with a pitch wider than its
