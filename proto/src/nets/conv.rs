@@ -176,36 +176,32 @@ impl Conv2d {
         ((h - KERNEL) / self.stride + 1, (w - KERNEL) / self.stride + 1)
     }
 
-    /// The patches of `images` as columns, image after image: `[cin·k·k, images·oh·ow]`.
-    fn im2col(&self, x: &[f32], images: usize, h: usize, w: usize, cols: &mut Vec<f32>) {
+    /// The patches of `images` as columns, image after image: `[cin·k·k, images·oh·ow]` into
+    /// `b.cols` (every value overwritten, so the buffer is only sized, never cleared).
+    fn im2col(&self, x: &[f32], images: usize, h: usize, w: usize, b: &mut Cols) {
         let (oh, ow) = self.out_hw(h, w);
         let (n, width) = (oh * ow, images * oh * ow);
-        cols.clear();
-        cols.resize(self.patch() * width, 0.0);
-        // Stride 2 reads every other column: each plane's rows are split once into their even
-        // and odd columns, so that every tap's row is one contiguous copy (a gather per tap
-        // was a fifth of a lighter encoder's update).
-        let (half, mut split) = (w.div_ceil(2), Vec::new());
+        b.cols.resize(self.patch() * width, 0.0);
+        let half = w.div_ceil(2);
         for (i, img) in x.chunks_exact(self.cin * h * w).take(images).enumerate() {
             for c in 0..self.cin {
                 let plane = &img[c * h * w..(c + 1) * h * w];
+                // Stride 2 reads every other column: each plane's rows are split once into
+                // their even and odd columns, so that every tap's row is one contiguous copy (a
+                // gather per tap was a fifth of a lighter encoder's update).
                 if self.stride == 2 {
-                    split.clear();
-                    for row in plane.chunks_exact(w) {
-                        split.extend(row.iter().step_by(2));
-                        split.extend(row.iter().skip(1).step_by(2));
-                    }
+                    split_columns(plane, w, &mut b.split);
                 }
                 for ki in 0..KERNEL {
                     for kj in 0..KERNEL {
                         let at = ((c * KERNEL + ki) * KERNEL + kj) * width + i * n;
-                        for (oy, out) in cols[at..at + n].chunks_exact_mut(ow).enumerate() {
+                        for (oy, out) in b.cols[at..at + n].chunks_exact_mut(ow).enumerate() {
                             let y = oy * self.stride + ki;
                             // Strides are 1 or 2 ([`EncoderSpec::stride`]); with 2, column
                             // 2·ox + kj is at even ox, odd ox, even ox + 1 of the split row.
                             let src = match self.stride {
                                 1 => &plane[y * w + kj..][..ow],
-                                _ => &split[y * w + [0, half, 0][kj] + kj / 2..][..ow],
+                                _ => &b.split[y * w + [0, half, 0][kj] + kj / 2..][..ow],
                             };
                             out.copy_from_slice(src);
                         }
@@ -218,17 +214,19 @@ impl Conv2d {
     /// A strided layer on a chunk of `images` (`[cin, h, w]` each) → `out` (`[cout, oh, ow]`
     /// each, after ReLU): im2col and one matmul. The first has 3 input channels and a twentieth
     /// of DrQ's work, too few channels for the direct kernels to pay; a strided layer after it
-    /// reads a quarter of the positions the direct kernels are laid out for.
-    fn forward_im2col(&self, x: &[f32], images: usize, h: usize, w: usize, cols: &mut Vec<f32>, out: &mut [f32]) {
+    /// reads a quarter of the positions the direct kernels are laid out for (measured: over the
+    /// four phases of its input, the direct kernels were 4 % slower, commit 7b42340a).
+    fn forward_im2col(&self, x: &[f32], images: usize, h: usize, w: usize, b: &mut Cols, out: &mut [f32]) {
         let (oh, ow) = self.out_hw(h, w);
         let (n, p) = (oh * ow, self.patch());
-        self.im2col(x, images, h, w, cols);
-        let mut y = vec![0.0; self.cout * images * n];
-        matmul(&mut y, View::rows(&self.weight, self.cout, p), View::rows(cols, p, images * n), false);
+        self.im2col(x, images, h, w, b);
+        // Overwritten by the matmul: sized, not cleared.
+        b.prod.resize(self.cout * images * n, 0.0);
+        matmul(&mut b.prod, View::rows(&self.weight, self.cout, p), View::rows(&b.cols, p, images * n), false);
         for i in 0..images {
             for co in 0..self.cout {
-                let (src, b) = (&y[co * images * n + i * n..][..n], self.bias[co]);
-                out[(i * self.cout + co) * n..][..n].iter_mut().zip(src).for_each(|(d, s)| *d = (s + b).max(0.0));
+                let (src, bias) = (&b.prod[co * images * n + i * n..][..n], self.bias[co]);
+                out[(i * self.cout + co) * n..][..n].iter_mut().zip(src).for_each(|(d, s)| *d = (s + bias).max(0.0));
             }
         }
     }
@@ -244,43 +242,99 @@ impl Conv2d {
         h: usize,
         w: usize,
         dy: &[f32],
-        cols: &mut Vec<f32>,
+        b: &mut Cols,
         dw: &mut [f32],
         db: &mut [f32],
         dx: Option<&mut [f32]>,
     ) {
         let (oh, ow) = self.out_hw(h, w);
         let (n, p, width) = (oh * ow, self.patch(), images * oh * ow);
-        self.im2col(x, images, h, w, cols);
-        // The output gradient as `[cout, images·n]`, the layout of the columns.
-        let mut d = vec![0.0; self.cout * width];
+        self.im2col(x, images, h, w, b);
+        // The output gradient as `[cout, images·n]`, the layout of the columns (every value
+        // written below).
+        b.prod.resize(self.cout * width, 0.0);
         for i in 0..images {
             for co in 0..self.cout {
                 let src = &dy[(i * self.cout + co) * n..][..n];
-                d[co * width + i * n..][..n].copy_from_slice(src);
+                b.prod[co * width + i * n..][..n].copy_from_slice(src);
                 db[co] += sum(src);
             }
         }
-        matmul(dw, View::rows(&d, self.cout, width), View::transposed(cols, p, width), true);
+        let d = &b.prod;
+        matmul(dw, View::rows(d, self.cout, width), View::transposed(&b.cols, p, width), true);
         let Some(dx) = dx else { return };
-        // The columns' gradient, then each back to the pixel it was read from (col2im).
-        matmul(cols, View::transposed(&self.weight, self.cout, p), View::rows(&d, self.cout, width), false);
-        dx[..images * self.cin * h * w].fill(0.0);
+        // The columns' gradient, then each back to the pixel it was read from (col2im). With
+        // stride 2, into the split layout of [`Conv2d::im2col`] (each tap's row one contiguous
+        // add), interleaved back once per plane.
+        matmul(&mut b.cols, View::transposed(&self.weight, self.cout, p), View::rows(d, self.cout, width), false);
+        let half = w.div_ceil(2);
         for (i, img) in dx.chunks_exact_mut(self.cin * h * w).take(images).enumerate() {
             for c in 0..self.cin {
                 let plane = &mut img[c * h * w..(c + 1) * h * w];
+                let acc: &mut [f32] = match self.stride {
+                    1 => plane,
+                    _ => {
+                        b.split.resize(h * w, 0.0);
+                        &mut b.split[..h * w]
+                    }
+                };
+                acc.fill(0.0);
                 for ki in 0..KERNEL {
                     for kj in 0..KERNEL {
                         let row = ((c * KERNEL + ki) * KERNEL + kj) * width + i * n;
-                        let src = &cols[row..row + n];
-                        let span = (ow - 1) * self.stride + 1;
+                        let src = &b.cols[row..row + n];
                         for (oy, part) in src.chunks_exact(ow).enumerate() {
-                            let dst = &mut plane[(oy * self.stride + ki) * w + kj..][..span];
-                            dst.iter_mut().step_by(self.stride).zip(part).for_each(|(d, v)| *d += v);
+                            let y = oy * self.stride + ki;
+                            let at = match self.stride {
+                                1 => y * w + kj,
+                                _ => y * w + [0, half, 0][kj] + kj / 2,
+                            };
+                            acc[at..][..ow].iter_mut().zip(part).for_each(|(d, v)| *d += v);
                         }
                     }
                 }
+                if self.stride == 2 {
+                    merge_columns(&b.split, w, plane);
+                }
             }
+        }
+    }
+}
+
+/// Buffers of the im2col layers, kept per thread: the columns, one plane split into its rows'
+/// even and odd columns, and the matmul's `[cout, images·n]` product.
+#[derive(Default)]
+struct Cols {
+    cols: Vec<f32>,
+    split: Vec<f32>,
+    prod: Vec<f32>,
+}
+
+/// Each `w`-wide row of `plane` as its even columns, then its odd ones, into `dst`.
+fn split_columns(plane: &[f32], w: usize, dst: &mut Vec<f32>) {
+    let half = w.div_ceil(2);
+    dst.resize(plane.len(), 0.0);
+    for (row, out) in plane.chunks_exact(w).zip(dst.chunks_exact_mut(w)) {
+        let (even, odd) = out.split_at_mut(half);
+        for ((e, o), pair) in even.iter_mut().zip(odd.iter_mut()).zip(row.chunks_exact(2)) {
+            (*e, *o) = (pair[0], pair[1]);
+        }
+        if w % 2 == 1 {
+            even[half - 1] = row[w - 1];
+        }
+    }
+}
+
+/// The inverse of [`split_columns`]: `split`'s rows interleaved back into `plane`.
+fn merge_columns(split: &[f32], w: usize, plane: &mut [f32]) {
+    let half = w.div_ceil(2);
+    for (row, out) in split.chunks_exact(w).zip(plane.chunks_exact_mut(w)) {
+        let (even, odd) = row.split_at(half);
+        for ((pair, &e), &o) in out.chunks_exact_mut(2).zip(even).zip(odd) {
+            (pair[0], pair[1]) = (e, o);
+        }
+        if w % 2 == 1 {
+            out[w - 1] = even[half - 1];
         }
     }
 }
@@ -349,7 +403,7 @@ impl GradForms {
 /// fresh pages for every chunk.
 #[derive(Default)]
 struct Scratch {
-    cols: Vec<f32>,
+    cols: Cols,
     /// Activations of one chunk, per layer, when the pass keeps none.
     acts: Vec<Vec<f32>>,
     /// Per layer, so that each keeps its shape between images.
@@ -743,5 +797,24 @@ impl Encoder {
             .flat_map(|c| [&mut c.weight, &mut c.bias])
             .chain(self.fc.tensors_mut())
             .chain([&mut self.ln_weight, &mut self.ln_bias])
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    /// Splitting a plane's columns and merging them back is the identity, for even and odd widths.
+    #[test]
+    fn split_columns_then_merge_is_the_identity() {
+        for (h, w) in [(3, 6), (4, 7), (1, 1)] {
+            let plane: Vec<f32> = (0..h * w).map(|v| v as f32).collect();
+            let mut split = Vec::new();
+            split_columns(&plane, w, &mut split);
+            assert_eq!(split[..w.div_ceil(2)], (0..w).step_by(2).map(|v| v as f32).collect::<Vec<_>>()[..]);
+            let mut back = vec![f32::NAN; h * w];
+            merge_columns(&split, w, &mut back);
+            assert_eq!(back, plane, "{h}×{w}");
+        }
     }
 }
