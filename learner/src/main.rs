@@ -270,7 +270,12 @@ fn record(
     data.write_minari(out, id, &obs_space, &act_space, author)?;
     let returns = data.returns();
     let (mean, std) = proto::stats::mean_std(&returns);
-    let summary = serde_json::json!({"dataset_id": id, "env": env_name, "episodes": returns.len(), "steps": data.total_steps(), "return_mean": mean, "return_std": std, "returns": returns, "source_run": source});
+    // The env options go beside the returns so that the dataset can be checked (and recorded
+    // again) in the env that made it.
+    let mut summary = serde_json::json!({"dataset_id": id, "env": env_name, "episodes": returns.len(), "steps": data.total_steps(), "return_mean": mean, "return_std": std, "returns": returns, "source_run": source});
+    if !env_config.is_empty() {
+        summary["env_config"] = serde_json::to_value(&env_config)?;
+    }
     std::fs::write(out.join("returns.json"), serde_json::to_vec_pretty(&summary)?)?;
     println!(
         "recorded {} episodes ({} steps) into {}: return {mean:.1} ± {std:.1}",

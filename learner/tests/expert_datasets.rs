@@ -30,9 +30,13 @@ fn check(dir: &Path, readme: &str) {
     let name = dir.display().to_string();
     let summary = read_json(&dir.join("returns.json"));
     let env_name = summary["env"].as_str().unwrap_or_else(|| panic!("{name}/returns.json: no env"));
+    // The env's options (pictures, frame stacks) when the recording had any.
+    let options: actor::env::EnvConfig = summary.get("env_config").map_or_else(Default::default, |v| {
+        serde_json::from_value(v.clone()).unwrap_or_else(|e| panic!("{name}/returns.json: env_config: {e}"))
+    });
     let data = Dataset::load(dir).unwrap_or_else(|e| panic!("{e}"));
     assert_eq!(data.env_id.as_deref(), Some(env_name), "{name}: env_id");
-    let env = actor::env::make(env_name).unwrap();
+    let env = actor::env::make_with(env_name, &options).unwrap();
     data.check_dims(dir, env.spec().observation.dim(), env.spec().action.dim()).unwrap_or_else(|e| panic!("{e}"));
 
     let meta = read_json(&dir.join("data/metadata.json"));
@@ -44,13 +48,15 @@ fn check(dir: &Path, readme: &str) {
     assert_eq!(written, data.returns(), "{name}: returns.json holds the sums of the rewards in the file");
     let mean = summary["return_mean"].as_f64().unwrap();
     let std = summary["return_std"].as_f64().unwrap();
+    // A row names its folder in the command that made it (an env can have several datasets).
+    let folder = dir.file_name().and_then(|f| f.to_str()).unwrap_or_default();
     let row = readme
         .lines()
-        .find(|l| l.starts_with(&format!("| {env_name} |")))
-        .unwrap_or_else(|| panic!("datasets/README.md has no row for {env_name}"));
+        .find(|l| l.starts_with(&format!("| {env_name}")) && l.contains(&format!("--out datasets/{folder} ")))
+        .unwrap_or_else(|| panic!("datasets/README.md has no row for {env_name} made with `--out datasets/{folder}`"));
     assert!(
         row.contains(&as_in_readme(mean, std)),
-        "datasets/README.md row for {env_name} must say {}: {row}",
+        "datasets/README.md row for {folder} must say {}: {row}",
         as_in_readme(mean, std)
     );
 
@@ -60,7 +66,7 @@ fn check(dir: &Path, readme: &str) {
 
     // The env, from the episode's reset seed and its recorded actions, gives back its
     // observations, rewards and ends bit for bit (no network involved: this must be exact).
-    let mut env = actor::env::make(env_name).unwrap();
+    let mut env = actor::env::make_with(env_name, &options).unwrap();
     assert_eq!(env.reset(Some(seed)).unwrap(), &first.observations[..d], "{name}: reset observation of episode 0");
     for t in 0..first.len() {
         let action: Vec<f64> = first.actions[t * a..(t + 1) * a].iter().map(|&v| v as f64).collect();
@@ -79,6 +85,9 @@ fn check(dir: &Path, readme: &str) {
     record.args(["record", "--episodes", "1", "--dataset-id", "check/rerecord-v0", "--seed", &seed.to_string()]);
     if scripted {
         record.args(["--scripted", env_name]);
+        for (k, v) in options.iter() {
+            record.arg("--env-config").arg(format!("{k}={v}"));
+        }
     } else {
         record.arg("--run").arg(dir.join("policy"));
     }
@@ -120,8 +129,8 @@ fn committed_expert_datasets_are_what_the_readme_says() {
         .filter(|p| p.join("returns.json").is_file())
         .collect();
     dirs.sort();
-    // The five MuJoCo experts and the scripted driver.
-    assert!(dirs.len() >= 6, "expected the committed datasets under {}, found {dirs:?}", datasets_dir().display());
+    // The five MuJoCo experts and the scripted driver, from the vector and from pictures.
+    assert!(dirs.len() >= 8, "expected the committed datasets under {}, found {dirs:?}", datasets_dir().display());
     for dir in &dirs {
         check(dir, &readme);
     }

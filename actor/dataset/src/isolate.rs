@@ -71,15 +71,16 @@ pub(super) fn load(path: &Path) -> Result<Dataset, DatasetError> {
 }
 
 /// What reading a file may add to the reader's memory: what `check_array` lets its arrays
-/// take (up to 64 bytes read per byte stored, for compression), twice, since the reply is
-/// encoded once more for the reply, and some more for the episodes and libhdf5's caches. A
-/// hostile header asks for far more (fuzzing: a superblock that made `H5Fopen` itself zero
-/// 1.9 GB of a 13 kB file), and a capped allocation fails where an uncapped one would have the
-/// kernel kill the process.
+/// take ([`super::COMPRESSION`] bytes per byte stored), twice, since the reply is encoded once
+/// more, and some more for the episodes and libhdf5's caches. (A fixed 160 bytes per byte
+/// stored, from when the check allowed 64, killed the reader of the project's own 2.6 MB
+/// dataset of 64×64 pictures.) A hostile header asks for far more (fuzzing: a superblock that
+/// made `H5Fopen` itself zero 1.9 GB of a 13 kB file), and a capped allocation fails where an
+/// uncapped one would have the kernel kill the process.
 fn budget(path: &Path) -> u64 {
     let file = if path.is_dir() { path.join("data/main_data.hdf5") } else { path.to_path_buf() };
     let len = std::fs::metadata(file).map(|m| m.len()).unwrap_or(0);
-    (256 << 20) + len.saturating_mul(160)
+    (256 << 20) + len.saturating_mul(2 * super::COMPRESSION + 32)
 }
 
 /// Caps this process's address space at its present size plus `extra` bytes (RLIMIT_AS), so

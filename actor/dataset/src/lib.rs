@@ -265,6 +265,12 @@ fn space_json(space: &BoxSpace, dtype: &str) -> String {
     )
 }
 
+/// Bytes an array may take in memory per byte it stores. Pictures compress far better than
+/// states: the lane-change camera's episodes, written as f64 by `learner record`, shrink
+/// 75-fold (a cap of 64 refused the project's own dataset). 1024 still holds a 1 MB file to at
+/// most 1 GB of reading; the reader's memory cap ([`isolate`]) follows from it.
+pub(crate) const COMPRESSION: u64 = 1024;
+
 /// Checks an array before it is read: it must hold one of the standard numeric types, and may
 /// not claim more values than its stored bytes can hold, with room for compression. Both found by
 /// fuzzing: a few flipped header bytes asked for exabytes, and an odd datatype sent HDF5's
@@ -274,10 +280,6 @@ fn space_json(space: &BoxSpace, dtype: &str) -> String {
 /// and the read asked for gigabytes). So arrays in external files are refused; Minari and D4RL
 /// write none.
 fn check_array(d: &hdf5::Dataset, file: &Path, err: impl Fn(String) -> DatasetError) -> Result<(), DatasetError> {
-    // Pictures compress far better than states: the lane-change camera's episodes, written as
-    // f64 by `learner record`, shrink 75-fold (a cap of 64 refused the project's own dataset).
-    // 1024 still holds a 1 MB file to at most 1 GB of reading, inside the reader's memory cap.
-    const RATIO: u64 = 1024;
     // Every array is read as f64 or bool, and a flag array may be read as f64 after a failed
     // bool read: what it takes in memory is at most 8 bytes a value.
     const READ_SIZE: u64 = 8;
@@ -313,7 +315,7 @@ fn check_array(d: &hdf5::Dataset, file: &Path, err: impl Fn(String) -> DatasetEr
     let claimed = values.saturating_mul(READ_SIZE.max(dtype.size() as u64));
     let file_len = std::fs::metadata(file).map(|m| m.len()).map_err(|e| err(format!("cannot measure the file ({e})")))?;
     let stored = d.storage_size().min(file_len);
-    let allowed = stored.saturating_mul(RATIO).saturating_add(64 << 10);
+    let allowed = stored.saturating_mul(COMPRESSION).saturating_add(64 << 10);
     if claimed > allowed {
         return Err(err(format!(
             "has shape {shape:?} ({claimed} bytes to read) but stores only {stored} bytes (HDF5 says {}, the file has {file_len})",
