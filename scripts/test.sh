@@ -25,4 +25,7 @@ if [ "${passed:-0}" -eq 0 ]; then
   exit 1
 fi
 echo "${passed} passed, ${failed:-0} failed"
+# The one CPU-dependent path a test cannot reach everywhere: say so rather than count it passed.
+grep -qw avx512f /proc/cpuinfo ||
+  echo "this CPU has no AVX-512: proto's direct::tests::the_avx512_tile_gives_the_avx2_tiles_bits could not run its AVX-512 tile (an AVX-512 machine checks it)"
 exit "$status"

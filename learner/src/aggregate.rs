@@ -13,9 +13,22 @@ use anyhow::Context;
 use crate::metrics::csv;
 use crate::metrics::plot::{self, Curve};
 
-/// One seed's evaluation curve: `(step, wall_s, return_mean)` rows.
+/// One seed's evaluation curve: `(step, wall_s, return_mean)` rows, and whether the run is over
+/// (at its `steps`, or out of its `wall_limit`) rather than stopped or still going.
 struct Run {
     rows: Vec<(f64, f64, f64)>,
+    ended: bool,
+}
+
+/// Whether a run whose last evaluation is `last` has ended, by the `steps` and `wall_limit` of
+/// its own `config.toml`. Without a readable one only the budgets tell: a run counts once it has
+/// got there, never early.
+fn ended(seed_dir: &Path, last: Option<&(f64, f64, f64)>) -> bool {
+    let Some(&(step, wall, _)) = last else { return false };
+    let Ok(text) = std::fs::read_to_string(seed_dir.join("config.toml")) else { return false };
+    let Ok(cfg) = text.parse::<toml::Table>() else { return false };
+    let int = |k: &str| cfg.get(k).and_then(|v| v.as_integer()).filter(|&v| v > 0).map(|v| v as f64);
+    int("steps").is_some_and(|s| step >= s) || int("wall_limit").is_some_and(|w| wall >= w)
 }
 
 /// Over seeds: the sample standard deviation (see [`proto::stats::mean_sample_std`]).
@@ -38,7 +51,8 @@ fn load_runs(dir: &Path) -> anyhow::Result<BTreeMap<String, Vec<Run>>> {
                 continue;
             }
             let (_, rows) = csv::read(&f)?;
-            runs.push(Run { rows: rows.iter().map(|r| (r[0], r[1], r[2])).collect() });
+            let rows: Vec<_> = rows.iter().map(|r| (r[0], r[1], r[2])).collect();
+            runs.push(Run { ended: ended(&seed, rows.last()), rows });
         }
         if !runs.is_empty() {
             let name = env.file_name().map(|n| n.to_string_lossy().into_owned()).unwrap_or_default();
@@ -58,7 +72,9 @@ fn selection_runs(env_dir: &Path) -> anyhow::Result<Vec<Run>> {
         let f = seed.join("selection.csv");
         if f.is_file() {
             let (_, rows) = csv::read(&f)?;
-            runs.push(Run { rows: rows.iter().filter(|r| r[8] > 0.0).map(|r| (r[0], r[1], r[6])).collect() });
+            let rows = rows.iter().filter(|r| r[8] > 0.0).map(|r| (r[0], r[1], r[6])).collect();
+            // Drawn as far as each seed got (`mean_curve`); whether it ended does not matter there.
+            runs.push(Run { rows, ended: false });
         }
     }
     Ok(runs)
@@ -73,9 +89,13 @@ fn at_budget(run: &Run, budget: f64) -> Option<f64> {
     run.rows.iter().rev().find(|r| r.0 <= budget).map(|r| r.2)
 }
 
-/// What a run cost in wall seconds up to `budget`: at its last evaluation at or before it (a run
-/// that a wall limit or a stop ended earlier: what it cost by then).
+/// What a run cost in wall seconds up to `budget`: at its last evaluation at or before it; for a
+/// run its wall limit ended earlier, what it cost by then. None for a run stopped or still going
+/// short of the budget: its cost so far would understate the row's.
 fn wall_at(run: &Run, budget: f64) -> Option<f64> {
+    if !run.ended && run.rows.last().is_none_or(|r| r.0 < budget) {
+        return None;
+    }
     run.rows.iter().rev().find(|r| r.0 <= budget).map(|r| r.1)
 }
 
@@ -135,12 +155,13 @@ enum Reach {
     Never(f64, f64),
 }
 
-/// None while the run has neither reached the threshold nor `horizon` (it may yet).
+/// None while the run has neither reached the threshold nor `horizon`, and has not ended (it may
+/// yet).
 fn to_threshold(run: &Run, threshold: f64, horizon: f64) -> Option<Reach> {
     if let Some(r) = run.rows.iter().find(|r| r.2 >= threshold) {
         return Some(Reach::At(r.0, r.1));
     }
-    run.rows.last().filter(|l| l.0 >= horizon).map(|l| Reach::Never(l.0, l.1))
+    run.rows.last().filter(|l| run.ended || l.0 >= horizon).map(|l| Reach::Never(l.0, l.1))
 }
 
 /// Evaluations whose mean must stay at the threshold for [`to_threshold_held`].
@@ -154,7 +175,7 @@ fn to_threshold_held(run: &Run, threshold: f64, horizon: f64) -> Option<Reach> {
     if let Some(w) = held {
         return Some(Reach::At(w[0].0, w[0].1));
     }
-    run.rows.last().filter(|l| l.0 >= horizon).map(|l| Reach::Never(l.0, l.1))
+    run.rows.last().filter(|l| run.ended || l.0 >= horizon).map(|l| Reach::Never(l.0, l.1))
 }
 
 /// Steps and wall seconds to a threshold over the seeds that have settled it (reached it, or
@@ -182,11 +203,11 @@ impl ThresholdStats {
 
     /// The steps and wall-seconds cells of `of` seeds.
     fn cells(&self, of: usize) -> (String, String) {
+        let going = if self.settled < of { format!(", {} still going", of - self.settled) } else { String::new() };
         if self.hit == 0 {
-            return (format!("not reached (0/{of})"), "–".into());
+            return (format!("not reached (0/{of}{going})"), "–".into());
         }
         let bound = if self.hit < self.settled { "≥ " } else { "" };
-        let going = if self.settled < of { format!(", {} still going", of - self.settled) } else { String::new() };
         let spread = |(m, s): (f64, f64)| if self.settled > 1 { format!("{m:.0} ± {s:.0}") } else { format!("{m:.0}") };
         (format!("{bound}{} ({}/{of}{going})", spread(self.steps), self.hit), format!("{bound}{}", spread(self.wall)))
     }
@@ -358,18 +379,60 @@ pub fn aggregate(
 mod tests {
     use super::*;
 
+    /// A run that has not ended: stopped, or still going.
+    fn unended(rows: Vec<(f64, f64, f64)>) -> Run {
+        Run { rows, ended: false }
+    }
+
     #[test]
     fn a_runs_cost_is_its_wall_clock_at_the_budget_or_at_its_end() {
-        let run = Run { rows: vec![(50_000.0, 400.0, 100.0), (100_000.0, 900.0, 200.0), (100_500.0, 905.0, 210.0)] };
+        let run = unended(vec![(50_000.0, 400.0, 100.0), (100_000.0, 900.0, 200.0), (100_500.0, 905.0, 210.0)]);
         assert_eq!(wall_at(&run, 100_000.0), Some(900.0));
         assert_eq!(wall_at(&run, 75_000.0), Some(400.0));
         assert_eq!(wall_at(&run, 10_000.0), None);
+        // Stopped at 81k (a checkpoint lost with its machine): what it cost so far is not what
+        // 100k costs, so it is left out, as its return is.
+        let stopped = unended(vec![(50_000.0, 400.0, 100.0), (80_000.0, 700.0, 200.0)]);
+        assert_eq!(wall_at(&stopped, 100_000.0), None);
+        assert_eq!(wall_at(&stopped, 75_000.0), Some(400.0));
+        // Its wall limit ended it at 80k: that is what the row costs.
+        let out_of_time = Run { ended: true, ..stopped };
+        assert_eq!(wall_at(&out_of_time, 100_000.0), Some(700.0));
+    }
+
+    #[test]
+    fn a_run_has_ended_at_its_steps_or_its_wall_limit_by_its_own_config() {
+        let dir = std::env::temp_dir().join(format!("aggregate-ended-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let last = (30_000.0, 7_200.5, 0.0);
+        assert!(!ended(&dir, Some(&last)), "no config.toml: only the budgets tell");
+        std::fs::write(dir.join("config.toml"), "steps = 100000\nwall_limit = 7200\n").unwrap();
+        assert!(ended(&dir, Some(&last)), "out of its 2 hours");
+        assert!(!ended(&dir, Some(&(30_000.0, 5_000.0, 0.0))), "stopped early");
+        assert!(ended(&dir, Some(&(100_000.0, 5_000.0, 0.0))), "at its steps");
+        std::fs::write(dir.join("config.toml"), "steps = 100000\nwall_limit = 0\n").unwrap();
+        assert!(!ended(&dir, Some(&last)), "0 is no limit");
+        std::fs::write(dir.join("config.toml"), "steps = [").unwrap();
+        assert!(!ended(&dir, Some(&last)), "unreadable: as if absent");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
+    #[test]
+    fn a_run_its_wall_limit_ended_short_of_the_horizon_never_reached_the_threshold() {
+        let rows = vec![(1_000.0, 10.0, 100.0), (2_000.0, 7_201.0, 200.0)];
+        let going = unended(rows.clone());
+        let out_of_time = Run { rows, ended: true };
+        assert_eq!(to_threshold(&going, 506.0, 40_000.0), None);
+        assert_eq!(to_threshold(&out_of_time, 506.0, 40_000.0), Some(Reach::Never(2_000.0, 7_201.0)));
+        assert_eq!(to_threshold_held(&out_of_time, 506.0, 40_000.0), Some(Reach::Never(2_000.0, 7_201.0)));
+        let cells = ThresholdStats::of(&[]).cells(1);
+        assert_eq!(cells.0, "not reached (0/1, 1 still going)");
     }
 
     #[test]
     fn a_run_counts_at_a_budget_only_once_it_got_there() {
-        let done = Run { rows: vec![(50_000.0, 1.0, 100.0), (100_000.0, 2.0, 200.0)] };
-        let going = Run { rows: vec![(25_000.0, 1.0, 300.0)] };
+        let done = unended(vec![(50_000.0, 1.0, 100.0), (100_000.0, 2.0, 200.0)]);
+        let going = unended(vec![(25_000.0, 1.0, 300.0)]);
         assert_eq!(at_budget(&done, 100_000.0), Some(200.0));
         assert_eq!(at_budget(&done, 75_000.0), Some(100.0));
         assert_eq!(at_budget(&going, 25_000.0), Some(300.0));
@@ -378,7 +441,7 @@ mod tests {
 
     #[test]
     fn time_averages_integrate_the_curve_between_evaluations() {
-        let run = Run { rows: vec![(5_000.0, 0.0, 0.0), (10_000.0, 0.0, 100.0), (20_000.0, 0.0, 100.0)] };
+        let run = unended(vec![(5_000.0, 0.0, 0.0), (10_000.0, 0.0, 100.0), (20_000.0, 0.0, 100.0)]);
         // 5k–10k rises 0 → 100 (mean 50), 10k–20k stays at 100: (5 · 50 + 10 · 100) / 15.
         assert!((time_average(&run, 0.0, 20_000.0).unwrap() - 1250.0 / 15.0).abs() < 1e-9);
         assert_eq!(time_average(&run, 16_000.0, 20_000.0), Some(100.0));
@@ -389,8 +452,8 @@ mod tests {
 
     #[test]
     fn the_curve_follows_a_run_still_going_and_skips_one_off_evaluations() {
-        let done = Run { rows: vec![(5_000.0, 1.0, 10.0), (10_000.0, 2.0, 20.0), (15_000.0, 3.0, 30.0)] };
-        let going = Run { rows: vec![(5_000.0, 1.0, 30.0), (7_300.0, 1.5, 99.0), (10_000.0, 2.0, 40.0)] };
+        let done = unended(vec![(5_000.0, 1.0, 10.0), (10_000.0, 2.0, 20.0), (15_000.0, 3.0, 30.0)]);
+        let going = unended(vec![(5_000.0, 1.0, 30.0), (7_300.0, 1.5, 99.0), (10_000.0, 2.0, 40.0)]);
         let curve = mean_curve(&[done, going]);
         let s = 200f64.sqrt();
         assert_eq!(curve, vec![(5_000.0, 20.0, s), (10_000.0, 30.0, s), (15_000.0, 30.0, 0.0)]);
@@ -398,9 +461,9 @@ mod tests {
 
     #[test]
     fn a_seed_that_never_reaches_the_threshold_counts_at_its_end() {
-        let fast = Run { rows: vec![(50_000.0, 500.0, 2500.0), (100_000.0, 1000.0, 2600.0)] };
-        let never = Run { rows: vec![(50_000.0, 500.0, 100.0), (100_000.0, 1000.0, 200.0)] };
-        let going = Run { rows: vec![(50_000.0, 500.0, 100.0)] };
+        let fast = unended(vec![(50_000.0, 500.0, 2500.0), (100_000.0, 1000.0, 2600.0)]);
+        let never = unended(vec![(50_000.0, 500.0, 100.0), (100_000.0, 1000.0, 200.0)]);
+        let going = unended(vec![(50_000.0, 500.0, 100.0)]);
         let reach = |r: &Run| to_threshold(r, 2000.0, 100_000.0);
         assert_eq!(reach(&fast), Some(Reach::At(50_000.0, 500.0)));
         assert_eq!(reach(&never), Some(Reach::Never(100_000.0, 1000.0)));
@@ -412,7 +475,7 @@ mod tests {
         // that of 50k and 100k.
         let s = 50_000.0 / 2f64.sqrt();
         assert_eq!(cells(&[&fast, &never]), (format!("≥ 75000 ± {s:.0} (1/2)"), format!("≥ 750 ± {:.0}", s / 100.0)));
-        assert_eq!(cells(&[&never, &going]).0, "not reached (0/2)");
+        assert_eq!(cells(&[&never, &going]).0, "not reached (0/2, 1 still going)");
         // One settled seed has no spread to show.
         assert_eq!(cells(&[&fast, &going]).0, "50000 (1/2, 1 still going)");
     }
@@ -420,7 +483,7 @@ mod tests {
     #[test]
     fn a_held_threshold_ignores_one_lucky_evaluation() {
         let rows = [600.0, 30.0, 100.0, 550.0, 500.0, 520.0, 700.0];
-        let run = Run { rows: rows.iter().enumerate().map(|(i, &r)| (1000.0 * (i + 1) as f64, i as f64, r)).collect() };
+        let run = unended(rows.iter().enumerate().map(|(i, &r)| (1000.0 * (i + 1) as f64, i as f64, r)).collect());
         assert_eq!(to_threshold(&run, 506.0, 7000.0), Some(Reach::At(1000.0, 0.0)));
         // 550, 500, 520 average 523: held from the fourth evaluation on.
         assert_eq!(to_threshold_held(&run, 506.0, 7000.0), Some(Reach::At(4000.0, 3.0)));

@@ -2,8 +2,12 @@
 //!
 //! `DIR/checkpoint/` holds `weights.safetensors` (tensor names in [`proto::nets`]),
 //! `optimizer.safetensors` (`{policy,q,alpha}_opt.{m,v}.<param>`), `replay.safetensors`
-//! (`obs`, `action`, `reward`, `next_obs`, `done`, rows in ring order) and `state.json` (counters,
-//! α, RNG states, the collector's episode in progress). A new checkpoint is written beside the
+//! (`action`, `reward`, `done` and the observations, rows in ring order: `obs` and `next_obs`
+//! for vectors; for pictures each frame once as bytes, `frames`, with `obs_ids` and `next_ids`
+//! naming each row's frames) and `state.json` (counters, α, RNG states, the collector's episode
+//! in progress). Picture checkpoints older than the frame store (issue 30 item 2) stay at
+//! format 1 and are refused by the missing `frames` tensor, which the error names: bumping the
+//! format would also refuse every vector checkpoint, which did not change. A new checkpoint is written beside the
 //! old one and swapped in by rename, so a crash mid-write leaves the previous one intact.
 
 use std::path::{Path, PathBuf};

@@ -189,7 +189,8 @@ pub struct TrainConfig {
     #[arg(long, default_value_t = 4)]
     pub encoder_layers: usize,
     /// Picture observations: the first this many convolutions have stride 2 (DrQ: 1; 2 is a
-    /// lighter encoder, a quarter of the work at 64×64).
+    /// lighter encoder: at 64×64 a quarter of the convolutions' work, a third with 3 stacked
+    /// frames).
     #[arg(long, default_value_t = 1)]
     pub encoder_strided: usize,
     /// Picture observations: the features the encoder hands to the policy and critics.
@@ -422,6 +423,14 @@ impl TrainConfig {
         }
         if self.crossq && self.critic_norm {
             bail!("crossq's critics are batch-renormalised: critic_norm (layer norm) cannot be set with it");
+        }
+        // The networks refuse this too (`Sac::new`); here a grid's pre-flight sees it.
+        if self.crossq && self.env_config.iter().any(|(k, v)| k == "observation" && v == "image") {
+            bail!("crossq is built for vector observations only, not pictures (env_config observation=image)");
+        }
+        // Their product is the critic updates of each `update_every` steps.
+        if self.critic_updates.checked_mul(self.utd).is_none() {
+            bail!("critic_updates × utd ({} × {}) is beyond 2³² − 1 updates", self.critic_updates, self.utd);
         }
         if !(0.0..1.0).contains(&self.adam_beta1) {
             bail!("adam_beta1 must be in [0, 1), got {}", self.adam_beta1);

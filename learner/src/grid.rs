@@ -109,9 +109,11 @@ fn start(bin: &Path, job: &Job) -> anyhow::Result<Child> {
     let mut cmd = Command::new(bin);
     cmd.arg("train");
     if job.dir.join("checkpoint").exists() {
-        // The run's own config.toml applies; only the target may have grown.
+        // The run's own config.toml applies; only the target and the wall limit may have grown
+        // (`finished` judges the run by the grid's, so the run must stop by the same one).
         let steps = job.config.get("steps").and_then(|v| v.as_integer()).unwrap_or(0);
         cmd.args(["--resume", "--steps", &steps.to_string()]);
+        cmd.args(["--wall-limit", &wall_limit(&job.config).to_string()]);
     } else {
         let file = job.dir.join("grid-config.toml");
         std::fs::write(&file, toml::to_string(&job.config)?)?;

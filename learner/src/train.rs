@@ -196,6 +196,7 @@ impl Opened {
         };
         let state = match resume {
             true => {
+                same_networks(out, &spec)?;
                 let s = checkpoint::load(out, &mut sac, &mut replay)?;
                 tracing::info!(step = s.step, replay = replay.len(), "resuming from the checkpoint");
                 Some(s)
@@ -204,6 +205,40 @@ impl Opened {
         };
         Ok((Self { cfg, out: out.to_path_buf(), lock, spec, sac, replay, state }, first_env))
     }
+}
+
+/// A resume must build the networks the run saved: the weights are read by the names the new
+/// shapes give, so `--critics 2` on an ensemble of 3 or `--critic-norm false` on a layer-norm
+/// critic would otherwise drop tensors without a word (and the next checkpoint forget them).
+fn same_networks(out: &Path, spec: &NetSpec) -> anyhow::Result<()> {
+    let path = out.join("net_spec.json");
+    // Runs older than net_spec.json: the checkpoint's shape checks are all there is.
+    let Ok(text) = std::fs::read(&path) else { return Ok(()) };
+    let saved: serde_json::Value =
+        serde_json::from_slice(&text).with_context(|| format!("{} is not valid JSON", path.display()))?;
+    let now = serde_json::to_value(spec)?;
+    let (Some(saved), Some(now)) = (saved.as_object(), now.as_object()) else {
+        anyhow::bail!("{} does not hold a network spec", path.display());
+    };
+    // A key the saved file lacks is one added since, with the value its runs had as default.
+    fn agrees(saved: &serde_json::Value, now: &serde_json::Value) -> bool {
+        match (saved.as_object(), now.as_object()) {
+            (Some(s), Some(n)) => n.iter().all(|(k, v)| s.get(k).is_none_or(|sv| agrees(sv, v))),
+            _ => saved == now,
+        }
+    }
+    let differ: Vec<String> = now
+        .iter()
+        .filter(|(k, v)| saved.get(*k).is_some_and(|s| !agrees(s, v)))
+        .map(|(k, v)| format!("{k}: {} in the run, {v} now", saved[k]))
+        .collect();
+    anyhow::ensure!(
+        differ.is_empty(),
+        "--resume {}: the settings give other networks than the run's ({}); a resumed run keeps its networks, so drop the flag that changes them",
+        out.display(),
+        differ.join("; ")
+    );
+    Ok(())
 }
 
 /// The expert dataset's parts a run uses: its rows for the clustering buffer, its

@@ -365,11 +365,23 @@ fn an_ensemble_with_layer_norm_at_utd_2_resumes_exactly() {
     for name in ["q3.fc0.weight", "q3.ln1.bias", "q3_target.ln0.weight"] {
         assert!(text.contains(name), "{name} missing from the weights");
     }
-    for bad in [&["--critics", "1"][..], &["--utd", "0"][..]] {
+    for (bad, named) in [(&["--critics", "1"][..], "critics must be"), (&["--utd", "0"][..], "utd must be")] {
         let out = train(&whole.join("bad"), bad);
         let err = String::from_utf8_lossy(&out.stderr);
-        assert!(!out.status.success() && (err.contains("critics") || err.contains("utd")), "{bad:?}: {err}");
+        assert!(!out.status.success() && err.contains(named), "{bad:?}: {err}");
     }
+    // A resume keeps the run's networks: another ensemble size or no layer norm would drop
+    // tensors of the checkpoint without a word.
+    for changed in [&["--critics", "2"][..], &["--critic-norm", "false"][..]] {
+        let out =
+            Command::new(BIN).args(["train", "--resume", "--steps", "1200", "--out"]).arg(&whole).args(changed).output().unwrap();
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert!(
+            !out.status.success() && err.contains("other networks than the run's") && err.contains("critic"),
+            "{changed:?}: {err}"
+        );
+    }
+    assert_eq!(returns(&whole).last().map(|r| r.starts_with("1000,")), Some(true), "a refused resume trains nothing");
 }
 
 /// CrossQ's preset (narrowed critics, the warm-up ending after the resume): a stop and resume
@@ -692,6 +704,15 @@ fn a_wall_limit_ends_a_run_evaluated_and_a_grid_counts_it_done() {
     // Resumed by hand past its limit, it stops at once without a second evaluation.
     ok(Command::new(BIN).args(["train", "--resume", "--out"]).arg(&run).output().unwrap());
     assert_eq!(std::fs::read_to_string(run.join("eval.csv")).unwrap(), eval);
+    // More time in the grid file: the grid resumes the run under the new limit (the run's own
+    // config.toml still says 2) and counts it done once that has passed.
+    let longer = std::fs::read_to_string(&file).unwrap().replace("wall_limit = 2", "wall_limit = 4");
+    std::fs::write(&file, longer).unwrap();
+    let more = ok(Command::new(BIN).arg("grid").arg(&file).output().unwrap());
+    assert!(String::from_utf8_lossy(&more.stderr).contains("1 runs, 1 to do"));
+    let eval = std::fs::read_to_string(run.join("eval.csv")).unwrap();
+    let last: Vec<f64> = eval.lines().last().unwrap().split(',').map(|c| c.parse().unwrap()).collect();
+    assert!(eval.lines().count() == 3 && last[1] >= 4.0 && last[0] > rows[0][0], "{eval}");
 }
 
 #[test]
@@ -702,6 +723,8 @@ fn a_grid_refuses_a_bad_configuration_before_it_starts_any_run() {
     for (config, names) in [
         ("[configs.z-typo]\nexploration = \"softmax\"\ntemprature = 0.5\n", "temprature"),
         ("[configs.z-data]\nsacfd = true\nexpert_dataset = \"no/such/{env}-expert\"\n", "no/such/pendulum-v1-expert"),
+        // The networks would refuse it when the run starts, hours into a grid.
+        ("[configs.z-px]\ncrossq = true\nenv_config = { observation = \"image\" }\n", "crossq is built for vector observations"),
     ] {
         let file = d.join("grid.toml");
         std::fs::write(&file, format!("{head}{config}")).unwrap();

@@ -27,8 +27,8 @@ pub struct EncoderSpec {
     /// Convolutions (DrQ: 4).
     pub layers: usize,
     /// The first this many convolutions have stride 2, the rest stride 1 (DrQ: 1; 2 is the
-    /// lighter encoder of issue 30, a quarter of DrQ's work at 64×64 and a ninth of its
-    /// linear layer). Files from before it have DrQ's.
+    /// lighter encoder of issue 30: at 64×64 a quarter of DrQ's convolution work and a fifth of
+    /// its linear layer). Files from before it have DrQ's.
     #[serde(default = "one")]
     pub strided: usize,
     /// Output features (DrQ: 50).

@@ -127,6 +127,9 @@ fn tiles<const C: usize, const L: usize>(
 /// `store(o, oy, ox, values)` is called with runs of consecutive outputs `(oy, ox..)` of one row,
 /// once for every output channel `o` and every `(oy, ox)` of [`Grid::out`].
 pub(crate) fn correlate(x: &[f32], g: Grid, w: &Packed, mut store: impl FnMut(usize, usize, usize, &[f32])) {
+    // A 3×3 kernel needs 3 rows and columns: below that `Grid::out` would wrap and the tiles'
+    // bounds below would not hold (`EncoderSpec::validate` keeps every layer's input larger).
+    assert!(g.rows >= 3 && g.cols >= 3, "a {}×{} input has no valid 3×3 output", g.rows, g.cols);
     let (oh, ow) = g.out();
     assert!(g.pitch >= g.cols && g.plane >= g.rows * g.pitch && x.len() >= (w.cin - 1) * g.plane + g.rows * g.pitch);
     let t_len = g.wide_len();
