@@ -15,6 +15,7 @@
 //! [configs.ss-110]
 //! exploration = "softmax"
 //! ratio = "110"
+//! seeds = [1, 2, 3, 4, 5]           # this config's own seeds instead of the grid's
 //! ```
 
 use std::collections::BTreeMap;
@@ -62,6 +63,19 @@ fn substitute(table: &toml::Table, env: &str) -> toml::Table {
             (k.clone(), v)
         })
         .collect()
+}
+
+/// A config's own `seeds` (taken out of its table: it is the grid's key, not `train`'s), else
+/// the grid's. Fig. 7 runs some rows on 5 seeds and the rest on 3, in one table.
+fn own_seeds(label: &str, table: &mut toml::Table, grid: &[u64]) -> anyhow::Result<Vec<u64>> {
+    let Some(value) = table.remove("seeds") else { return Ok(grid.to_vec()) };
+    let bad = || anyhow::anyhow!("configs.{label}.seeds must be a non-empty list of seeds (whole numbers ≥ 0), not {value}");
+    let list = value.as_array().ok_or_else(bad)?;
+    let seeds: Vec<u64> = list.iter().map(|v| v.as_integer().and_then(|i| u64::try_from(i).ok())).collect::<Option<_>>().ok_or_else(bad)?;
+    if seeds.is_empty() {
+        return Err(bad());
+    }
+    Ok(seeds)
 }
 
 /// What `learner train --config` would make of `config`, without training: unknown keys, bad
@@ -130,12 +144,30 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
         bail!("{}: configs, envs and seeds must each list at least one entry", file.display());
     }
     let bin = std::env::current_exe().context("locating the learner binary")?;
+    let mut configs = Vec::new();
+    for (label, table) in &grid.configs {
+        let mut table = table.clone();
+        let seeds = own_seeds(label, &mut table, &grid.seeds).with_context(|| format!("{}", file.display()))?;
+        configs.push((label, table, seeds));
+    }
+    // The grid's seeds in its order, then any that only some configs have.
+    let mut seeds = grid.seeds.clone();
+    for (_, _, own) in &configs {
+        for s in own {
+            if !seeds.contains(s) {
+                seeds.push(*s);
+            }
+        }
+    }
     let mut jobs = Vec::new();
     // Seed-major, so a grid stopped part-way leaves every config and env at the same number of
     // seeds, which is a table that can be read.
-    for &seed in &grid.seeds {
+    for &seed in &seeds {
         for env in &grid.envs {
-            for (label, table) in &grid.configs {
+            for (label, table, own) in &configs {
+                if !own.contains(&seed) {
+                    continue;
+                }
                 let mut config = substitute(table, env);
                 config.insert("env".into(), toml::Value::String(env.clone()));
                 config.insert("seed".into(), toml::Value::Integer(seed as i64));

@@ -680,6 +680,30 @@ cluster_every = 200
     assert_eq!(String::from_utf8_lossy(&again.stdout), md);
 }
 
+/// A config's own `seeds` replace the grid's for that config only (Fig. 7: 5 seeds for some
+/// rows, 3 for the rest), still seed-major, and `train` never sees the key.
+#[test]
+fn a_config_can_have_its_own_seeds() {
+    let d = tempdir("grid-seeds");
+    let run = "hidden = [16, 16]\nbatch_size = 16\nlearning_starts = 100\neval_every = 200\neval_episodes = 1\n";
+    let grid = format!(
+        "out = \"{}\"\nsteps = 200\nenvs = [\"pendulum-v1\"]\nseeds = [1]\n[configs.few]\n{run}[configs.more]\n{run}seeds = [2, 1]\n",
+        d.join("out").display()
+    );
+    let file = d.join("grid.toml");
+    std::fs::write(&file, grid).unwrap();
+    let out = ok(Command::new(BIN).arg("grid").arg(&file).output().unwrap());
+    let log = String::from_utf8_lossy(&out.stderr);
+    let starts: Vec<&str> = log.lines().filter_map(|l| l.strip_prefix("grid: start ")).collect();
+    let tail: Vec<String> = starts.iter().map(|p| p.split('/').rev().take(3).collect::<Vec<_>>().join(" ")).collect();
+    assert_eq!(tail, ["seed-1 pendulum-v1 few", "seed-1 pendulum-v1 more", "seed-2 pendulum-v1 more"], "{log}");
+    assert!(!d.join("out/few/pendulum-v1/seed-2").exists());
+    let written = std::fs::read_to_string(d.join("out/more/pendulum-v1/seed-2/grid-config.toml")).unwrap();
+    assert!(!written.contains("seeds") && written.contains("seed = 2"), "{written}");
+    let md = String::from_utf8_lossy(&out.stdout);
+    assert!(md.contains("| few | 1 |") && md.contains("| more | 2 |"), "{md}");
+}
+
 /// A budget in time: the run ends evaluated (once, with `eval_every = 0`) when its wall clock
 /// passes `wall_limit`, short of its steps, and the grid counts it done rather than rerun it.
 #[test]
@@ -725,6 +749,8 @@ fn a_grid_refuses_a_bad_configuration_before_it_starts_any_run() {
         ("[configs.z-data]\nsacfd = true\nexpert_dataset = \"no/such/{env}-expert\"\n", "no/such/pendulum-v1-expert"),
         // The networks would refuse it when the run starts, hours into a grid.
         ("[configs.z-px]\ncrossq = true\nenv_config = { observation = \"image\" }\n", "crossq is built for vector observations"),
+        ("[configs.z-seeds]\nseeds = [-1]\n", "configs.z-seeds.seeds"),
+        ("[configs.z-none]\nseeds = []\n", "configs.z-none.seeds"),
     ] {
         let file = d.join("grid.toml");
         std::fs::write(&file, format!("{head}{config}")).unwrap();
