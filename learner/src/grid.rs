@@ -71,7 +71,8 @@ fn own_seeds(label: &str, table: &mut toml::Table, grid: &[u64]) -> anyhow::Resu
     let Some(value) = table.remove("seeds") else { return Ok(grid.to_vec()) };
     let bad = || anyhow::anyhow!("configs.{label}.seeds must be a non-empty list of seeds (whole numbers ≥ 0), not {value}");
     let list = value.as_array().ok_or_else(bad)?;
-    let seeds: Vec<u64> = list.iter().map(|v| v.as_integer().and_then(|i| u64::try_from(i).ok())).collect::<Option<_>>().ok_or_else(bad)?;
+    let seeds: Vec<u64> =
+        list.iter().map(|v| v.as_integer().and_then(|i| u64::try_from(i).ok())).collect::<Option<_>>().ok_or_else(bad)?;
     if seeds.is_empty() {
         return Err(bad());
     }
