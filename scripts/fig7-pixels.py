@@ -112,14 +112,18 @@ print(f"p: one-sided Mann-Whitney of held steps against SAC's, {compared} config
 print()
 print("Pictures (64×64):")
 print()
-print("| config | seeds | first: steps | first: wall s | held: steps | held: wall s | reached first / held | "
-      "steps (held) vs SAC | wall (held) vs SAC | p | one_cluster_frac | margin_corr |")
-print("|---|---|---|---|---|---|---|---|---|---|---|---|")
+def header(*cols):
+    print("| " + " | ".join(cols) + " |")
+    print("|" + "---|" * len(cols))
+
+
+header("config", "seeds", "first: steps", "first: wall s", "held: steps", "held: wall s", "reached first / held",
+       "steps (held) vs SAC", "wall (held) vs SAC", "p", "one_cluster_frac", "margin_corr")
 base = pic.get("sac")
 for c in configs:
     t = pic[c]
     if t["n"] == 0:
-        print(f"| {c} | 0 | | | | | | | | | | |")
+        print(f"| {c} | 0 |" + " |" * 10)
         continue
     sel = [selection(run) for run, _ in finished_runs(PICTURES, c)]
     sel = [s for s in sel if s]
@@ -139,14 +143,13 @@ for c in configs:
 print()
 print("The vector observation (seeds 1-10, the 30k-step driving grids), the same configs:")
 print()
-print("| config | seeds | first: steps | held: steps | steps (first) vs SAC | steps (held) vs SAC |")
-print("|---|---|---|---|---|---|")
+header("config", "seeds", "first: steps", "held: steps", "steps (first) vs SAC", "steps (held) vs SAC")
 vbase = vec.get("sac")
 for c in configs:
-    t = vec[c]
-    if t["n"] == 0:
+    if vec[c]["n"] == 0:
         print(f"| {c} | 0 | not run on the vector | | | |")
         continue
+    t = vec[c]
     print(f"| {c} | {t['n']} | {ms(t['first_steps'])} | {ms(t['held_steps'])} | "
           f"{'' if c == 'sac' else change(t['first_steps'], vbase and vbase['first_steps'])} | "
           f"{'' if c == 'sac' else change(t['held_steps'], vbase and vbase['held_steps'])} |")
