@@ -92,6 +92,7 @@ def summarise(runs):
     first = [reach(r, False) for _, r in runs]
     held = [reach(r, True) for _, r in runs]
     return {
+        "runs": [run for run, _ in runs],
         "n": len(runs),
         "first_steps": [s for s, _, _ in first],
         "first_wall": [w for _, w, _ in first],
@@ -125,7 +126,7 @@ for c in configs:
     if t["n"] == 0:
         print(f"| {c} | 0 |" + " |" * 10)
         continue
-    sel = [selection(run) for run, _ in finished_runs(PICTURES, c)]
+    sel = [selection(run) for run in t["runs"]]
     sel = [s for s in sel if s]
 
     def diag(key):

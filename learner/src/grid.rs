@@ -70,9 +70,7 @@ fn substitute(table: &toml::Table, env: &str) -> toml::Table {
 fn own_seeds(label: &str, table: &mut toml::Table, grid: &[u64]) -> anyhow::Result<Vec<u64>> {
     let Some(value) = table.remove("seeds") else { return Ok(grid.to_vec()) };
     let bad = || anyhow::anyhow!("configs.{label}.seeds must be a non-empty list of seeds (whole numbers ≥ 0), not {value}");
-    let list = value.as_array().ok_or_else(bad)?;
-    let seeds: Vec<u64> =
-        list.iter().map(|v| v.as_integer().and_then(|i| u64::try_from(i).ok())).collect::<Option<_>>().ok_or_else(bad)?;
+    let seeds = Vec::<u64>::deserialize(value.clone()).map_err(|_| bad())?;
     if seeds.is_empty() {
         return Err(bad());
     }
@@ -151,9 +149,10 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
         let seeds = own_seeds(label, &mut table, &grid.seeds).with_context(|| format!("{}", file.display()))?;
         configs.push((label, table, seeds));
     }
-    // The grid's seeds in its order, then any that only some configs have.
-    let mut seeds = grid.seeds.clone();
-    for (_, _, own) in &configs {
+    // The grid's seeds in its order, then any that only some configs have; each once, since a
+    // repeated seed would put two processes on one run's folder.
+    let mut seeds: Vec<u64> = Vec::new();
+    for own in std::iter::once(&grid.seeds).chain(configs.iter().map(|(_, _, own)| own)) {
         for s in own {
             if !seeds.contains(s) {
                 seeds.push(*s);

@@ -681,13 +681,14 @@ cluster_every = 200
 }
 
 /// A config's own `seeds` replace the grid's for that config only (Fig. 7: 5 seeds for some
-/// rows, 3 for the rest), still seed-major, and `train` never sees the key.
+/// rows, 3 for the rest), still seed-major, each run once however often its seed is listed,
+/// and `train` never sees the key.
 #[test]
 fn a_config_can_have_its_own_seeds() {
     let d = tempdir("grid-seeds");
     let run = "hidden = [16, 16]\nbatch_size = 16\nlearning_starts = 100\neval_every = 200\neval_episodes = 1\n";
     let grid = format!(
-        "out = \"{}\"\nsteps = 200\nenvs = [\"pendulum-v1\"]\nseeds = [1]\n[configs.few]\n{run}[configs.more]\n{run}seeds = [2, 1]\n",
+        "out = \"{}\"\nsteps = 200\nenvs = [\"pendulum-v1\"]\nseeds = [1, 1]\n[configs.few]\n{run}[configs.more]\n{run}seeds = [2, 1, 2]\n",
         d.join("out").display()
     );
     let file = d.join("grid.toml");
