@@ -28,11 +28,18 @@ pub fn random_shift(images: &mut [f32], spec: &EncoderSpec, batch: usize, pad: u
         for ch in 0..c {
             let plane = &src[ch * h * w..(ch + 1) * h * w];
             let out = &mut img[ch * h * w..(ch + 1) * h * w];
+            // Each row: the columns that land inside the picture are one copy, the rest repeat
+            // the edge (a clamp per pixel was a few per cent of a small encoder's update).
+            let (lo, hi) = (clamp(-dx, w + 1).min(w), clamp(w as isize - dx, w + 1).min(w));
             for y in 0..h {
-                let sy = clamp(y as isize + dy, h);
-                for x in 0..w {
-                    out[y * w + x] = plane[sy * w + clamp(x as isize + dx, w)];
+                let row = &plane[clamp(y as isize + dy, h) * w..][..w];
+                let dst = &mut out[y * w..(y + 1) * w];
+                if lo < hi {
+                    let from = (lo as isize + dx) as usize;
+                    dst[lo..hi].copy_from_slice(&row[from..from + hi - lo]);
                 }
+                dst[..lo].fill(row[0]);
+                dst[hi..].fill(row[w - 1]);
             }
         }
     });

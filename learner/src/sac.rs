@@ -378,6 +378,7 @@ impl Sac {
                 let pass = enc.forward(obs_img, b);
                 let next_policy = enc.encode_images(&next_img, b);
                 let next_target = px.target.encode_images(&next_img, b);
+                proto::nets::conv::recycle(next_img);
                 (Cow::Owned(pass.features.clone()), Cow::Owned(next_policy), Cow::Owned(next_target), Some(pass))
             }
             _ => (Cow::Borrowed(&batch.obs[..]), Cow::Borrowed(&batch.next_obs[..]), Cow::Borrowed(&batch.next_obs[..]), None),
@@ -443,7 +444,10 @@ impl Sac {
         apply("critic", &self.q_names, self.q.tensors_mut(), grads.tensors(), &mut self.q_opt)?;
         if let (Some(g), Some(px), Some(enc)) = (enc_grads, self.pixels.as_mut(), self.policy.encoder_mut()) {
             apply("encoder", &px.names, enc.tensors_mut(), g.tensors(), &mut px.opt)?;
-            px.last = pass.map(|p| LastFeatures { key: batch_key(batch, self.spec.obs_dim), features: p.features });
+            px.last = pass.map(|mut p| LastFeatures {
+                key: batch_key(batch, self.spec.obs_dim),
+                features: std::mem::take(&mut p.features),
+            });
         }
         Ok(CriticStats { q_loss, q_mean: (q_sum / b as f64) as f32 })
     }

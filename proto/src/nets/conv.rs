@@ -13,6 +13,7 @@ use rayon::prelude::*;
 use super::direct::{GradAcc, Grid, Packed, correlate, sum, weight_grad};
 use super::kernel::{View, matmul, serial};
 use super::layers::Linear;
+use super::strided::{self, Lanes, Layout, Padded};
 use super::{NetError, Result};
 
 /// The shapes of an encoder.
@@ -145,7 +146,9 @@ pub fn is_pixel(v: f32) -> bool {
 /// Simulator's) — as PyTorch lays images out: channels first, scaled to [0, 1].
 pub fn pixels_to_input(spec: &EncoderSpec, obs: &[f32], batch: usize) -> Vec<f32> {
     let (c, hw) = (spec.channels, spec.height * spec.width);
-    let mut out = vec![0.0; batch * c * hw];
+    // Every value is written below (`take` checks that `obs` holds the batch).
+    let mut out = buffer(batch * c * hw);
+    assert!(obs.len() >= batch * c * hw, "pixels_to_input: {} values for {batch} pictures of {}", obs.len(), c * hw);
     out.par_chunks_exact_mut(c * hw).zip(obs.par_chunks_exact(c * hw)).take(batch).for_each(|(dst, img)| {
         for (p, px) in img.chunks_exact(c).enumerate() {
             for (ch, v) in px.iter().enumerate() {
@@ -154,6 +157,38 @@ pub fn pixels_to_input(spec: &EncoderSpec, obs: &[f32], batch: usize) -> Vec<f32
         }
     });
     out
+}
+
+/// Batch-sized buffers handed back by finished passes. A batch's pictures and activations are
+/// tens of MB; allocated afresh for every pass, each came back as new pages from the kernel,
+/// faulted in and zeroed (~6 % of the lighter encoder's update in `perf`, session 39).
+static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
+/// Buffers the pool keeps: a few passes' worth.
+const POOL_MAX: usize = 24;
+
+/// `len` values, from the pool where a buffer is large enough: its old values stay, so only
+/// for buffers whose every value is written before it is read.
+fn buffer(len: usize) -> Vec<f32> {
+    let reused = {
+        let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+        let best = pool.iter().enumerate().filter(|(_, v)| v.capacity() >= len).min_by_key(|(_, v)| v.capacity()).map(|(i, _)| i);
+        best.map(|i| pool.swap_remove(i))
+    };
+    let mut v = reused.unwrap_or_default();
+    v.resize(len, 0.0);
+    v.truncate(len);
+    v
+}
+
+/// Hands a batch-sized buffer (pictures from [`pixels_to_input`], say) back for reuse.
+pub fn recycle(v: Vec<f32>) {
+    if v.capacity() < 1 << 16 {
+        return;
+    }
+    let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
+    if pool.len() < POOL_MAX {
+        pool.push(v);
+    }
 }
 
 /// A 3×3 convolution without padding.
@@ -415,6 +450,9 @@ struct Scratch {
     dy: Vec<f32>,
     dx: Vec<f32>,
     masked: Vec<f32>,
+    /// The lane kernels' output gradients and weight-gradient sums, per strided layer.
+    pads: Vec<Padded>,
+    dwt: Vec<Vec<f32>>,
 }
 
 thread_local! {
@@ -449,6 +487,13 @@ pub struct EncoderPass {
     /// `batch × features`, in (-1, 1).
     pub features: Vec<f32>,
     batch: usize,
+}
+
+impl Drop for EncoderPass {
+    fn drop(&mut self) {
+        recycle(std::mem::take(&mut self.input));
+        self.acts.drain(..).for_each(recycle);
+    }
 }
 
 #[derive(Clone, Debug, PartialEq)]
@@ -567,6 +612,17 @@ impl Encoder {
             .collect()
     }
 
+    /// The strided layers' kernels for [`strided`]'s lane kernels, where they run: two strided
+    /// layers or more (with one, DrQ's, the first layer's output goes straight to the direct
+    /// kernels' planes, and it stays on im2col: unchanged bits), AVX2, whole vectors of filters.
+    /// The outputs of every strided layer but the last are then channels-last.
+    fn lanes(&self) -> Option<Vec<Lanes>> {
+        let strided = &self.convs[..self.spec.strided];
+        let ok =
+            strided.len() >= 2 && strided.iter().enumerate().all(|(l, c)| strided::available(c.cout, (l > 0).then_some(c.cin)));
+        ok.then(|| strided.iter().map(|c| Lanes::new(&c.weight, c.cout, c.cin)).collect())
+    }
+
     /// Every convolution's output after ReLU (when `keep`, else none), layer norm's normalised
     /// input and 1/σ per row, and the features.
     fn run(&self, images: &[f32], batch: usize, keep: bool) -> (Vec<Vec<f32>>, Vec<f32>, Vec<f32>, Vec<f32>) {
@@ -574,13 +630,15 @@ impl Encoder {
         // The stride-1 layers' kernels, `packed[l - strided]` for layer `l`.
         let strided = self.spec.strided;
         let packed: Vec<Packed> = self.convs[strided..].iter().map(|c| Packed::forward(&c.weight, c.cout, c.cin)).collect();
+        let lanes = self.lanes();
         let f = self.spec.features;
         let chunks = batch.div_ceil(CHUNK);
         // The last layer's output is always held for the whole batch: the linear layer after it
         // runs as one matmul over the batch (per chunk its 8 rows are too few for gemm).
         let last = geo.len() - 1;
+        // Every value of every kept activation is written below.
         let mut acts: Vec<Vec<f32>> =
-            geo.iter().enumerate().map(|(l, g)| vec![0.0; if keep || l == last { batch * g.img_out } else { 0 }]).collect();
+            geo.iter().enumerate().map(|(l, g)| buffer(if keep || l == last { batch * g.img_out } else { 0 })).collect();
         let mut kept: Vec<Vec<&mut [f32]>> = (0..chunks).map(|_| Vec::new()).collect();
         for (a, g) in acts.iter_mut().zip(&geo) {
             for (c, piece) in a.chunks_mut(CHUNK * g.img_out).enumerate() {
@@ -605,10 +663,25 @@ impl Encoder {
                         }
                     };
                     let x = &images[first * geo[0].img_in..(first + n) * geo[0].img_in];
-                    self.convs[0].forward_im2col(x, n, geo[0].h, geo[0].w, &mut s.cols, &mut outs[0][..]);
-                    for l in 1..self.spec.strided {
-                        let (prev, rest) = outs.split_at_mut(l);
-                        self.convs[l].forward_im2col(&prev[l - 1][..], n, geo[l].h, geo[l].w, &mut s.cols, &mut rest[0][..]);
+                    if let Some(lanes) = &lanes {
+                        for (l, (k, conv)) in lanes.iter().zip(&self.convs).enumerate() {
+                            let g = geo[l];
+                            let (prev, rest) = outs.split_at_mut(l);
+                            let (input, lin) = match l {
+                                0 => (x, Layout::planes(g.h, g.w)),
+                                _ => (&prev[l - 1][..], Layout::channels_last(g.w, conv.cin)),
+                            };
+                            for i in 0..n {
+                                let (xi, yi) = (&input[i * g.img_in..][..g.img_in], &mut rest[0][i * g.img_out..][..g.img_out]);
+                                strided::forward(k, &conv.bias, xi, lin, g.h, g.w, yi, l + 1 == strided);
+                            }
+                        }
+                    } else {
+                        self.convs[0].forward_im2col(x, n, geo[0].h, geo[0].w, &mut s.cols, &mut outs[0][..]);
+                        for l in 1..self.spec.strided {
+                            let (prev, rest) = outs.split_at_mut(l);
+                            self.convs[l].forward_im2col(&prev[l - 1][..], n, geo[l].h, geo[l].w, &mut s.cols, &mut rest[0][..]);
+                        }
                     }
                     for l in self.spec.strided..geo.len() {
                         let (g, conv, k) = (geo[l], &self.convs[l], &packed[l - strided]);
@@ -629,7 +702,7 @@ impl Encoder {
         });
         let z = self.fc.forward(&acts[last], batch);
         if !keep {
-            acts.clear();
+            acts.drain(..).for_each(recycle);
         }
         let (mut xhat, mut rstd, mut features) =
             (Vec::with_capacity(z.len()), Vec::with_capacity(batch), Vec::with_capacity(z.len()));
@@ -679,9 +752,10 @@ impl Encoder {
             self.convs[self.spec.strided..].iter().map(|c| Packed::flipped(&c.weight, c.cout, c.cin)).collect();
         let mut dfc = vec![0.0; b * self.fc.inp];
         self.fc.input_grad(&dz, b, &mut dfc, false);
+        let lanes = self.lanes();
         let partials: Vec<ChunkGrads> = (0..b.div_ceil(CHUNK))
             .into_par_iter()
-            .map(|c| serial(|| with_scratch(|s| self.chunk_backward(pass, &dfc, &geo, &flipped, c, s))))
+            .map(|c| serial(|| with_scratch(|s| self.chunk_backward(pass, &dfc, &geo, (&flipped, lanes.as_deref()), c, s))))
             .collect();
         // In chunk order: the same bits whatever the thread count.
         for chunk in &partials {
@@ -701,7 +775,7 @@ impl Encoder {
         pass: &EncoderPass,
         dfc: &[f32],
         geo: &[Geo],
-        flipped: &[Packed],
+        (flipped, lanes): (&[Packed], Option<&[Lanes]>),
         c: usize,
         s: &mut Scratch,
     ) -> ChunkGrads {
@@ -767,6 +841,10 @@ impl Encoder {
             acc.finish(&mut out[l].0);
         }
         s.accs = accs;
+        if let Some(lanes) = lanes {
+            self.strided_backward(pass, geo, lanes, (first, n), s, &mut out);
+            return out;
+        }
         for l in (0..strided).rev() {
             let g = geo[l];
             let x = match l {
@@ -784,6 +862,58 @@ impl Encoder {
             relu_grad(&mut s.dy, &s.dx, x);
         }
         out
+    }
+
+    /// The strided layers' gradients on [`strided`]'s lane kernels, image by image from the top
+    /// strided layer's output gradient in `s.dy` (channel planes), into `out`.
+    fn strided_backward(
+        &self,
+        pass: &EncoderPass,
+        geo: &[Geo],
+        lanes: &[Lanes],
+        (first, n): (usize, usize),
+        s: &mut Scratch,
+        out: &mut ChunkGrads,
+    ) {
+        let top = lanes.len() - 1;
+        s.pads.resize_with(lanes.len(), Padded::default);
+        s.dwt.resize_with(lanes.len(), Vec::new);
+        for (d, c) in s.dwt.iter_mut().zip(&self.convs) {
+            d.clear();
+            d.resize(c.weight.len(), 0.0);
+        }
+        for i in 0..n {
+            let g = geo[top];
+            s.pads[top].reset(g.oh, g.ow, self.convs[top].cout);
+            s.pads[top].fill_from_planes(&s.dy[i * g.img_out..][..g.img_out], &mut out[top].1);
+            for l in (0..=top).rev() {
+                let (g, conv) = (geo[l], &self.convs[l]);
+                let (x, lin) = match l {
+                    0 => (&pass.input[(first + i) * g.img_in..][..g.img_in], Layout::planes(g.h, g.w)),
+                    _ => (&pass.acts[l - 1][(first + i) * g.img_in..][..g.img_in], Layout::channels_last(g.w, conv.cin)),
+                };
+                strided::weight_grad(&lanes[l], x, lin, g.h, g.w, &s.pads[l], &mut s.dwt[l]);
+                if l == 0 {
+                    break;
+                }
+                s.dx.resize(g.img_in, 0.0);
+                strided::input_grad(&lanes[l], &s.pads[l], g.h, g.w, &mut s.dx);
+                // Through the ReLU of the layer below (its channels-last output is `x`) into its
+                // padded output gradient, summing its bias gradient on the way.
+                let (below, db) = (&mut s.pads[l - 1], &mut out[l - 1].1);
+                below.reset(g.h, g.w, conv.cin);
+                for (p, (dx, a)) in s.dx.chunks_exact(conv.cin).zip(x.chunks_exact(conv.cin)).enumerate() {
+                    let dst = below.at(p / g.w, p % g.w);
+                    for (((d, &v), &a), b) in dst.iter_mut().zip(dx).zip(a).zip(db.iter_mut()) {
+                        *d = if a > 0.0 { v } else { 0.0 };
+                        *b += *d;
+                    }
+                }
+            }
+        }
+        for (l, d) in s.dwt.iter().enumerate() {
+            strided::add_weight_grad(d, self.convs[l].cout, &mut out[l].0);
+        }
     }
 
     /// In [`EncoderSpec::parameters`] order.
@@ -816,5 +946,109 @@ mod tests {
             merge_columns(&split, w, &mut back);
             assert_eq!(back, plane, "{h}×{w}");
         }
+    }
+}
+
+#[cfg(test)]
+mod speed {
+    use super::*;
+    use rand::SeedableRng;
+    use std::time::Instant;
+
+    fn gflops(macs: f64, reps: usize, t: Instant) -> f64 {
+        2.0 * macs * reps as f64 / t.elapsed().as_secs_f64() / 1e9
+    }
+
+    /// `cargo test --release -p proto conv::speed -- --ignored --nocapture`: GFLOP/s of each
+    /// strided layer and of the whole encoder at issue 30's pick (the lighter encoder, 64×64,
+    /// batch 128), one thread.
+    #[test]
+    #[ignore]
+    fn layers_at_the_picks_sizes() {
+        let spec = EncoderSpec { channels: 3, height: 64, width: 64, filters: 32, layers: 4, strided: 2, features: 50 };
+        let mut rng = rand_pcg::Pcg64::seed_from_u64(1);
+        let enc = Encoder::init(&spec, &mut rng).expect("spec");
+        let geo = enc.geometry();
+        let reps = 40;
+        let mut b = Cols::default();
+        for l in 0..spec.strided {
+            let (g, c) = (geo[l], &enc.convs[l]);
+            let x: Vec<f32> = (0..CHUNK * g.img_in).map(|i| (i % 13) as f32 * 0.05).collect();
+            let mut y = vec![0.0; CHUNK * g.img_out];
+            let macs = (CHUNK * g.oh * g.ow * c.cout * c.patch()) as f64;
+            c.forward_im2col(&x, CHUNK, g.h, g.w, &mut b, &mut y);
+            let t = Instant::now();
+            for _ in 0..reps {
+                c.forward_im2col(&x, CHUNK, g.h, g.w, &mut b, &mut y);
+            }
+            println!("layer {l} forward: {:.1} GFLOP/s", gflops(macs, reps, t));
+            let t = Instant::now();
+            for _ in 0..reps {
+                c.im2col(&x, CHUNK, g.h, g.w, &mut b);
+            }
+            println!("layer {l} im2col alone: {:.2} ms a chunk", t.elapsed().as_secs_f64() * 1e3 / reps as f64);
+            let (mut dw, mut db, mut dx) = (vec![0.0; c.weight.len()], vec![0.0; c.cout], vec![0.0; CHUNK * g.img_in]);
+            let t = Instant::now();
+            for _ in 0..reps {
+                c.backward_im2col(&x, CHUNK, g.h, g.w, &y, &mut b, &mut dw, &mut db, (l > 0).then_some(&mut dx[..]));
+            }
+            let passes = if l > 0 { 2.0 } else { 1.0 };
+            println!("layer {l} backward: {:.1} GFLOP/s", gflops(passes * macs, reps, t));
+        }
+        // The same layers on the lane kernels (layer 0 writes channels-last, layer 1 reads it).
+        let lanes = enc.lanes().expect("this suite's CPUs have AVX2");
+        for l in 0..spec.strided {
+            let (g, c) = (geo[l], &enc.convs[l]);
+            let lin = if l == 0 { Layout::planes(g.h, g.w) } else { Layout::channels_last(g.w, c.cin) };
+            let x: Vec<f32> = (0..g.img_in).map(|i| (i % 13) as f32 * 0.05).collect();
+            let mut y = vec![0.0; g.img_out];
+            let macs = (CHUNK * g.oh * g.ow * c.cout * c.patch()) as f64;
+            let t = Instant::now();
+            for _ in 0..reps * CHUNK {
+                strided::forward(&lanes[l], &c.bias, &x, lin, g.h, g.w, &mut y, l + 1 == spec.strided);
+            }
+            println!("layer {l} forward, lanes: {:.1} GFLOP/s", gflops(macs, reps, t));
+            let mut pad = Padded::default();
+            pad.reset(g.oh, g.ow, c.cout);
+            let mut db = vec![0.0; c.cout];
+            pad.fill_from_planes(&y, &mut db);
+            let (mut dwt, mut dx) = (vec![0.0; c.weight.len()], vec![0.0; g.img_in]);
+            let t = Instant::now();
+            for _ in 0..reps * CHUNK {
+                strided::weight_grad(&lanes[l], &x, lin, g.h, g.w, &pad, &mut dwt);
+            }
+            println!("layer {l} weight gradient, lanes: {:.1} GFLOP/s", gflops(macs, reps, t));
+            if l > 0 {
+                let t = Instant::now();
+                for _ in 0..reps * CHUNK {
+                    strided::input_grad(&lanes[l], &pad, g.h, g.w, &mut dx);
+                }
+                println!("layer {l} input gradient, lanes: {:.1} GFLOP/s", gflops(macs, reps, t));
+            }
+        }
+        let batch = 128;
+        let images: Vec<f32> = (0..batch * spec.input_len()).map(|i| (i % 251) as f32 / 255.0).collect();
+        let macs: f64 =
+            geo.iter().zip(&enc.convs).map(|(g, c)| (g.oh * g.ow * c.cout * c.patch()) as f64).sum::<f64>() * batch as f64;
+        let first = (geo[0].oh * geo[0].ow * enc.convs[0].cout * enc.convs[0].patch() * batch) as f64;
+        let reps = 5;
+        let t = Instant::now();
+        for _ in 0..reps {
+            std::hint::black_box(enc.encode_images(&images, batch));
+        }
+        println!("encoder forward, nothing kept: {:.1} GFLOP/s", gflops(macs, reps, t));
+        let mut grads = enc.zeros_like();
+        let d = vec![0.01; batch * spec.features];
+        let (mut tf, mut tb) = (0.0, 0.0);
+        for _ in 0..reps {
+            let t = Instant::now();
+            let pass = enc.forward(images.clone(), batch);
+            tf += t.elapsed().as_secs_f64();
+            let t = Instant::now();
+            enc.backward(&pass, &d, &mut grads);
+            tb += t.elapsed().as_secs_f64();
+        }
+        println!("encoder forward, kept: {:.1} GFLOP/s", 2.0 * macs * reps as f64 / tf / 1e9);
+        println!("encoder backward: {:.1} GFLOP/s", 2.0 * (2.0 * macs - first) * reps as f64 / tb / 1e9);
     }
 }

@@ -34,6 +34,7 @@ mod layers;
 #[cfg(any(test, feature = "oracle"))]
 pub mod oracle;
 mod policy;
+mod strided;
 
 pub use conv::{Encoder, EncoderPass, EncoderSpec, is_pixel, pixels_to_input};
 pub use critic::{Critics, QPass, QRole, value_of as critic_value};

@@ -328,8 +328,9 @@ fn encoder_forward_and_gradients_match_candle_autograd() {
 /// odd here: candle 0.11's conv2d backward mis-sizes the input gradient of one that is not.
 #[test]
 fn a_strided_encoder_matches_candle_autograd() {
-    for (h, w, layers, strided) in [(31, 27, 4, 2), (23, 31, 3, 3)] {
-        encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters: 5, layers, strided, features: 6 });
+    // 5 filters run the strided layers on im2col; 8, on the lane kernels (`strided.rs`).
+    for (h, w, layers, strided, filters) in [(31, 27, 4, 2, 5), (23, 31, 3, 3, 5), (31, 27, 4, 2, 8), (23, 31, 3, 3, 8)] {
+        encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters, layers, strided, features: 6 });
     }
 }
 

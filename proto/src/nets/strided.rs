@@ -1,0 +1,514 @@
+//! Stride-2 3×3 convolutions with the output channels in the vector lanes (issue 30 item 1).
+//!
+//! im2col + gemm ran the lighter encoder's two strided layers at 20–23 GFLOP/s on a contended
+//! Zen 2 core where the direct kernels ran 51–89 (`conv::speed`, `direct::speed`): every input
+//! copied nine times, and an inner dimension of 27 (3 channels × 9 taps) at the first layer.
+//! Here a tile holds up to 3 output positions × 32 output channels in 12 AVX2 accumulators, and
+//! every (input channel, tap) broadcasts one input value per position into 4 vectors of weights:
+//! nothing is copied, and the stride costs nothing, since each input value is a scalar load from
+//! whatever layout it is in. Between two strided layers the activations are channels-last
+//! (`[y][x][c]`), so the stores, the weight gradient's loads and the input gradient's stores
+//! are whole vectors; the last strided layer writes the channel planes the direct kernels read.
+//!
+//! The gradients run the same way: the weight gradient is a tile of 3 (channel, tap) rows × 32
+//! output channels summed over every position; the input gradient gathers, for 3 input
+//! positions of one row and one column parity (which taps reach a position depends only on the
+//! parities of its row and column), over the output gradient zero-padded by one on every side,
+//! so that no tap needs a bounds check.
+
+/// Calls `$f::<P, NV>` for the runtime `$p` ∈ 1..=3 positions (or rows) and `$nv` ∈ 1..=4 vectors.
+macro_rules! dispatch {
+    ($p:expr, $nv:expr, $($f:ident)::+, $($arg:expr),*) => {
+        match ($p, $nv) {
+            (1, 1) => $($f)::+::<1, 1>($($arg),*),
+            (1, 2) => $($f)::+::<1, 2>($($arg),*),
+            (1, 3) => $($f)::+::<1, 3>($($arg),*),
+            (1, _) => $($f)::+::<1, 4>($($arg),*),
+            (2, 1) => $($f)::+::<2, 1>($($arg),*),
+            (2, 2) => $($f)::+::<2, 2>($($arg),*),
+            (2, 3) => $($f)::+::<2, 3>($($arg),*),
+            (2, _) => $($f)::+::<2, 4>($($arg),*),
+            (_, 1) => $($f)::+::<3, 1>($($arg),*),
+            (_, 2) => $($f)::+::<3, 2>($($arg),*),
+            (_, 3) => $($f)::+::<3, 3>($($arg),*),
+            (_, _) => $($f)::+::<3, 4>($($arg),*),
+        }
+    };
+}
+
+/// Where value `(c, y, x)` of one image is: `c · c + y · y + x · x` (the fields are strides).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) struct Layout {
+    pub c: usize,
+    pub y: usize,
+    pub x: usize,
+}
+
+impl Layout {
+    /// PyTorch's `[c, h, w]`.
+    pub fn planes(h: usize, w: usize) -> Self {
+        Self { c: h * w, y: w, x: 1 }
+    }
+
+    /// `[h, w, c]`.
+    pub fn channels_last(w: usize, c: usize) -> Self {
+        Self { c: 1, y: w * c, x: c }
+    }
+
+    /// Offsets of the `cin × 9` (channel, tap) rows from a position's first tap.
+    fn taps(&self, cin: usize) -> Vec<usize> {
+        (0..cin).flat_map(|c| (0..9).map(move |t| c * self.c + (t / 3) * self.y + (t % 3) * self.x)).collect()
+    }
+}
+
+/// Output size of a stride-2 3×3 convolution without padding.
+pub(crate) fn out_hw(h: usize, w: usize) -> (usize, usize) {
+    ((h - 3) / 2 + 1, (w - 3) / 2 + 1)
+}
+
+/// Whether these kernels run here for a layer of `cout` outputs (and, when its input gradient
+/// is needed, `cin` inputs): AVX2 and FMA, and whole vectors of channels.
+pub(crate) fn available(cout: usize, cin: Option<usize>) -> bool {
+    #[cfg(target_arch = "x86_64")]
+    {
+        cout % 8 == 0
+            && cin.is_none_or(|c| c % 8 == 0)
+            && std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+    }
+    #[cfg(not(target_arch = "x86_64"))]
+    {
+        let _ = (cout, cin);
+        false
+    }
+}
+
+/// A layer's kernel in the two layouts the tiles read: `fwd[(ci · 9 + tap) · cout + co]` and,
+/// for the input gradient, `bwd[(tap · cout + co) · cin + ci]`.
+pub(crate) struct Lanes {
+    fwd: Vec<f32>,
+    bwd: Vec<f32>,
+    cin: usize,
+    cout: usize,
+}
+
+impl Lanes {
+    /// From PyTorch's `[cout, cin, 3, 3]`.
+    pub fn new(w: &[f32], cout: usize, cin: usize) -> Self {
+        assert_eq!(w.len(), cout * cin * 9, "kernel shape");
+        let (mut fwd, mut bwd) = (vec![0.0; w.len()], vec![0.0; w.len()]);
+        for co in 0..cout {
+            for ci in 0..cin {
+                for t in 0..9 {
+                    let v = w[(co * cin + ci) * 9 + t];
+                    fwd[(ci * 9 + t) * cout + co] = v;
+                    bwd[(t * cout + co) * cin + ci] = v;
+                }
+            }
+        }
+        Self { fwd, bwd, cin, cout }
+    }
+}
+
+/// An output gradient `[oh + 2][ow + 2][cout]`, channels-last and zero-padded by one position on
+/// every side (the input gradient's taps then need no bounds checks).
+#[derive(Default)]
+pub(crate) struct Padded {
+    pub data: Vec<f32>,
+    oh: usize,
+    ow: usize,
+    c: usize,
+}
+
+impl Padded {
+    /// Sized for `oh × ow × c`; zeroed only when the shape changes, since every image writes the
+    /// same interior positions and the border stays zero.
+    pub fn reset(&mut self, oh: usize, ow: usize, c: usize) {
+        let len = (oh + 2) * (ow + 2) * c;
+        if (self.oh, self.ow, self.c) != (oh, ow, c) || self.data.len() != len {
+            self.data.clear();
+            self.data.resize(len, 0.0);
+            (self.oh, self.ow, self.c) = (oh, ow, c);
+        }
+    }
+
+    /// The `c` values at output `(oy, ox)`.
+    pub fn at(&mut self, oy: usize, ox: usize) -> &mut [f32] {
+        let i = ((oy + 1) * (self.ow + 2) + ox + 1) * self.c;
+        &mut self.data[i..i + self.c]
+    }
+
+    /// From channel planes `[c][oh · ow]`, adding each channel's sum into `db`.
+    pub fn fill_from_planes(&mut self, dy: &[f32], db: &mut [f32]) {
+        let (oh, ow, c) = (self.oh, self.ow, self.c);
+        for (co, plane) in dy.chunks_exact(oh * ow).take(c).enumerate() {
+            db[co] += super::direct::sum(plane);
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    self.data[((oy + 1) * (ow + 2) + ox + 1) * c + co] = plane[oy * ow + ox];
+                }
+            }
+        }
+    }
+}
+
+/// One image's convolution, bias and ReLU: `x` laid out as `lin` with `k.cin` channels of
+/// `h × w`; `out` channels-last (`[oh][ow][cout]`) or, with `planes`, `[cout][oh][ow]`.
+#[allow(clippy::too_many_arguments)]
+pub(crate) fn forward(k: &Lanes, bias: &[f32], x: &[f32], lin: Layout, h: usize, w: usize, out: &mut [f32], planes: bool) {
+    let (oh, ow) = out_hw(h, w);
+    let cout = k.cout;
+    let offs = lin.taps(k.cin);
+    let last = 2 * (oh - 1) * lin.y + 2 * (ow - 1) * lin.x + offs.last().copied().unwrap_or(0);
+    assert!(
+        available(cout, None) && last < x.len() && out.len() >= oh * ow * cout && bias.len() == cout,
+        "strided forward shapes"
+    );
+    let mut tile = [0.0f32; 3 * 32];
+    for oy in 0..oh {
+        for ox in (0..ow).step_by(3) {
+            let p = (ow - ox).min(3);
+            let base = 2 * oy * lin.y + 2 * ox * lin.x;
+            for cb in (0..cout).step_by(32) {
+                let nv = ((cout - cb) / 8).min(4);
+                let (dst, ps) = match planes {
+                    false => (out[(oy * ow + ox) * cout + cb..].as_mut_ptr(), cout),
+                    true => (tile.as_mut_ptr(), 32),
+                };
+                // SAFETY: AVX2 and FMA were checked (`available`). The tile reads `x` at `base +
+                // q · 2 · lin.x + offs[r]` for q < p, at most `last` (asserted inside `x`);
+                // `fwd` at `r · cout + cb + [0, 8 · nv)` and `bias` at `cb + [0, 8 · nv)`, with
+                // cb + 8 · nv ≤ cout; `dst` at `q · ps + [0, 8 · nv)`: inside `out` (position
+                // oy · ow + ox + q < oh · ow, channels up to cout) or inside `tile`.
+                #[cfg(target_arch = "x86_64")]
+                unsafe {
+                    let (xp, wp, bp) = (x.as_ptr().add(base), k.fwd.as_ptr().add(cb), bias.as_ptr().add(cb));
+                    dispatch!(p, nv, avx2::fwd_tile, xp, &offs, 2 * lin.x, wp, cout, bp, dst, ps);
+                }
+                if planes {
+                    let n = oh * ow;
+                    for j in 0..8 * nv {
+                        for q in 0..p {
+                            out[(cb + j) * n + oy * ow + ox + q] = tile[q * 32 + j];
+                        }
+                    }
+                }
+            }
+        }
+    }
+}
+
+/// Adds into `dwt` (`[cin · 9][cout]`) the weight gradient of one image: `dy` the output
+/// gradient, `x` the layer's input laid out as `lin`.
+pub(crate) fn weight_grad(k: &Lanes, x: &[f32], lin: Layout, h: usize, w: usize, dy: &Padded, dwt: &mut [f32]) {
+    let (oh, ow) = out_hw(h, w);
+    let (cin, cout) = (k.cin, k.cout);
+    let offs = lin.taps(cin);
+    let last = 2 * (oh - 1) * lin.y + 2 * (ow - 1) * lin.x + offs.last().copied().unwrap_or(0);
+    assert!(
+        available(cout, None) && (dy.oh, dy.ow, dy.c) == (oh, ow, cout) && last < x.len() && dwt.len() == cin * 9 * cout,
+        "strided weight-gradient shapes"
+    );
+    let first = (ow + 2 + 1) * cout;
+    for r0 in (0..cin * 9).step_by(3) {
+        let r = (cin * 9 - r0).min(3);
+        for cb in (0..cout).step_by(32) {
+            let nv = ((cout - cb) / 8).min(4);
+            // SAFETY: AVX2 and FMA checked. The tile reads `x` at `2 · oy · lin.y + 2 · ox ·
+            // lin.x + offs[r0 + j]` (oy < oh, ox < ow, j < r), at most `last`; `dy.data` at
+            // `first + oy · (ow + 2) · cout + ox · cout + cb + [0, 8 · nv)`, the interior; `dwt`
+            // at `(r0 + j) · cout + cb + [0, 8 · nv)`, j < r, inside (asserted).
+            #[cfg(target_arch = "x86_64")]
+            unsafe {
+                let dp = dy.data.as_ptr().add(first + cb);
+                let geo = [oh, ow, 2 * lin.y, 2 * lin.x, (ow + 2) * cout, cout];
+                let acc = dwt.as_mut_ptr().add(r0 * cout + cb);
+                dispatch!(r, nv, avx2::wgrad_tile, x.as_ptr(), &offs[r0..r0 + r], dp, geo, acc);
+            }
+        }
+    }
+}
+
+/// Adds a weight gradient in [`weight_grad`]'s layout into PyTorch's `[cout, cin, 3, 3]`.
+pub(crate) fn add_weight_grad(dwt: &[f32], cout: usize, dw: &mut [f32]) {
+    for (r, row) in dwt.chunks_exact(cout).enumerate() {
+        for (co, v) in row.iter().enumerate() {
+            dw[co * (dwt.len() / cout) + r] += v;
+        }
+    }
+}
+
+/// One image's input gradient, channels-last: `dx[(y · w + x) · cin + ci]` for the `h × w`
+/// input, overwritten.
+pub(crate) fn input_grad(k: &Lanes, dy: &Padded, h: usize, w: usize, dx: &mut [f32]) {
+    let (oh, ow) = out_hw(h, w);
+    let (cin, cout) = (k.cin, k.cout);
+    assert!(
+        available(cout, Some(cin)) && (dy.oh, dy.ow, dy.c) == (oh, ow, cout) && dx.len() >= h * w * cin,
+        "strided input-gradient shapes"
+    );
+    let pitch = (ow + 2) * cout;
+    let mut taps = Vec::with_capacity(4);
+    for y in 0..h {
+        for parity in 0..2 {
+            // Output (oy, ox) reaches input (2 oy + ky, 2 ox + kx): only the taps of this row's
+            // and column's parity, at padded output (y + 2 − ky) / 2, (x + 2 − kx) / 2.
+            taps.clear();
+            for ky in [0, 1, 2].into_iter().filter(|ky| (y + ky) % 2 == 0) {
+                for kx in [0, 1, 2].into_iter().filter(|kx| (parity + kx) % 2 == 0) {
+                    taps.push((ky * 3 + kx, (y + 2 - ky) / 2 * pitch, (parity + 2 - kx) / 2 * cout));
+                }
+            }
+            let xs: Vec<usize> = (parity..w).step_by(2).collect();
+            for (t, group) in xs.chunks(3).enumerate() {
+                let p = group.len();
+                for cb in (0..cin).step_by(32) {
+                    let nv = ((cin - cb) / 8).min(4);
+                    // SAFETY: AVX2 and FMA checked. For position q of the group (x = parity +
+                    // 2 · (3t + q)), tap (row, col) reads `dy.data` at `row + col + (3t + q) ·
+                    // cout + [0, cout)`: padded output ((y + 2 − ky) / 2, (x + 2 − kx) / 2), at
+                    // most (oh + 1, ow + 1) (shown in the module's note), inside the padded
+                    // buffer; `bwd` at `(tap · cout + co) · cin + cb + [0, 8 · nv)`; `dx` at
+                    // `(y · w + x) · cin + cb + [0, 8 · nv)` for x < w.
+                    #[cfg(target_arch = "x86_64")]
+                    unsafe {
+                        let dp = dy.data.as_ptr().add(3 * t * cout);
+                        let out = dx.as_mut_ptr().add((y * w + group[0]) * cin + cb);
+                        let wp = k.bwd.as_ptr().add(cb);
+                        dispatch!(p, nv, avx2::dgrad_tile, dp, &taps, cout, cin, wp, out, 2 * cin);
+                    }
+                }
+            }
+        }
+    }
+}
+
+#[cfg(target_arch = "x86_64")]
+mod avx2 {
+    use std::arch::x86_64::*;
+
+    /// `dst[q · ps + 8k..] = max(bias + Σ_r x[q · step + offs[r]] · w[r · cout + 8k..], 0)`.
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn fwd_tile<const P: usize, const NV: usize>(
+        x: *const f32,
+        offs: &[usize],
+        step: usize,
+        w: *const f32,
+        cout: usize,
+        bias: *const f32,
+        dst: *mut f32,
+        ps: usize,
+    ) {
+        // SAFETY (every pointer below): within the bounds `super::forward` states.
+        unsafe {
+            let mut acc = [[_mm256_setzero_ps(); NV]; P];
+            for (r, &off) in offs.iter().enumerate() {
+                let wr = w.add(r * cout);
+                let mut b = [_mm256_setzero_ps(); P];
+                for (q, bq) in b.iter_mut().enumerate() {
+                    *bq = _mm256_broadcast_ss(&*x.add(off + q * step));
+                }
+                for k in 0..NV {
+                    let wv = _mm256_loadu_ps(wr.add(8 * k));
+                    for q in 0..P {
+                        acc[q][k] = _mm256_fmadd_ps(b[q], wv, acc[q][k]);
+                    }
+                }
+            }
+            let zero = _mm256_setzero_ps();
+            for k in 0..NV {
+                let bv = _mm256_loadu_ps(bias.add(8 * k));
+                for (q, a) in acc.iter().enumerate() {
+                    _mm256_storeu_ps(dst.add(q * ps + 8 * k), _mm256_max_ps(_mm256_add_ps(a[k], bv), zero));
+                }
+            }
+        }
+    }
+
+    /// `acc[j · cout + 8k..] += Σ_{oy, ox} x[oy · ys + ox · xs + offs[j]] · dy[oy · dpitch + ox ·
+    /// dstep + 8k..]` for the R rows of `offs`; `geo = [oh, ow, ys, xs, dpitch, dstep]`.
+    #[target_feature(enable = "avx2,fma")]
+    pub(super) unsafe fn wgrad_tile<const R: usize, const NV: usize>(
+        x: *const f32,
+        offs: &[usize],
+        dy: *const f32,
+        geo: [usize; 6],
+        acc: *mut f32,
+    ) {
+        let [oh, ow, ys, xs, dpitch, dstep] = geo;
+        // SAFETY (every pointer below): within the bounds `super::weight_grad` states.
+        unsafe {
+            let cout = dstep;
+            let mut a = [[_mm256_setzero_ps(); NV]; R];
+            let mut o = [0usize; R];
+            o.copy_from_slice(&offs[..R]);
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let (xp, dp) = (x.add(oy * ys + ox * xs), dy.add(oy * dpitch + ox * dstep));
+                    let mut b = [_mm256_setzero_ps(); R];
+                    for (bj, &off) in b.iter_mut().zip(&o) {
+                        *bj = _mm256_broadcast_ss(&*xp.add(off));
+                    }
+                    for k in 0..NV {
+                        let dv = _mm256_loadu_ps(dp.add(8 * k));
+                        for j in 0..R {
+                            a[j][k] = _mm256_fmadd_ps(b[j], dv, a[j][k]);
+                        }
+                    }
+                }
+            }
+            for (j, row) in a.iter().enumerate() {
+                for (k, &v) in row.iter().enumerate() {
+                    let p = acc.add(j * cout + 8 * k);
+                    _mm256_storeu_ps(p, _mm256_add_ps(_mm256_loadu_ps(p), v));
+                }
+            }
+        }
+    }
+
+    /// `dst[q · ds + 8k..] = Σ_{(tap, row, col) ∈ taps} Σ_co dy[row + col + q · cout + co] ·
+    /// w[(tap · cout + co) · cin + 8k..]`.
+    #[target_feature(enable = "avx2,fma")]
+    #[allow(clippy::too_many_arguments)]
+    pub(super) unsafe fn dgrad_tile<const P: usize, const NV: usize>(
+        dy: *const f32,
+        taps: &[(usize, usize, usize)],
+        cout: usize,
+        cin: usize,
+        w: *const f32,
+        dst: *mut f32,
+        ds: usize,
+    ) {
+        // SAFETY (every pointer below): within the bounds `super::input_grad` states.
+        unsafe {
+            let mut acc = [[_mm256_setzero_ps(); NV]; P];
+            for &(tap, row, col) in taps {
+                let (dp, wt) = (dy.add(row + col), w.add(tap * cout * cin));
+                for co in 0..cout {
+                    let mut b = [_mm256_setzero_ps(); P];
+                    for (q, bq) in b.iter_mut().enumerate() {
+                        *bq = _mm256_broadcast_ss(&*dp.add(q * cout + co));
+                    }
+                    let wr = wt.add(co * cin);
+                    for k in 0..NV {
+                        let wv = _mm256_loadu_ps(wr.add(8 * k));
+                        for q in 0..P {
+                            acc[q][k] = _mm256_fmadd_ps(b[q], wv, acc[q][k]);
+                        }
+                    }
+                }
+            }
+            for (q, a) in acc.iter().enumerate() {
+                for (k, &v) in a.iter().enumerate() {
+                    _mm256_storeu_ps(dst.add(q * ds + 8 * k), v);
+                }
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn values(n: usize, seed: usize) -> Vec<f32> {
+        (0..n).map(|i| (((i * 37 + seed * 11) % 29) as f32 - 14.0) / 17.0).collect()
+    }
+
+    /// The definitions, on planes: `y[co][oy][ox] = b + Σ w[co][ci][ky][kx] x[ci][2oy + ky][2ox + kx]`.
+    fn conv_ref(w: &[f32], cout: usize, cin: usize, x: &[f32], h: usize, wd: usize) -> Vec<f32> {
+        let (oh, ow) = out_hw(h, wd);
+        let mut y = vec![0.0f64; cout * oh * ow];
+        for co in 0..cout {
+            for oy in 0..oh {
+                for ox in 0..ow {
+                    let mut s = 0.0f64;
+                    for ci in 0..cin {
+                        for t in 0..9 {
+                            let (ky, kx) = (t / 3, t % 3);
+                            s += w[(co * cin + ci) * 9 + t] as f64 * x[(ci * h + 2 * oy + ky) * wd + 2 * ox + kx] as f64;
+                        }
+                    }
+                    y[(co * oh + oy) * ow + ox] = s;
+                }
+            }
+        }
+        y.into_iter().map(|v| v as f32).collect()
+    }
+
+    fn close(a: &[f32], b: &[f32], what: &str) {
+        assert_eq!(a.len(), b.len(), "{what}: length");
+        for (i, (x, y)) in a.iter().zip(b).enumerate() {
+            assert!((x - y).abs() <= 1e-4 * (1.0 + y.abs()), "{what}[{i}]: {x} against {y}");
+        }
+    }
+
+    /// Forward (both output layouts, both input layouts), weight and input gradients against the
+    /// definitions, at odd and even sizes and channel counts that leave partial tiles (40 = a
+    /// 32-channel block and one of 8; 3 input channels as the first layer has).
+    #[test]
+    fn the_lane_kernels_match_the_definition() {
+        assert!(available(8, Some(8)), "this suite runs on x86-64 with AVX2 and FMA (the project's floor)");
+        for (cin, cout, h, w) in [(3, 40, 13, 16), (8, 16, 12, 11), (40, 8, 9, 9)] {
+            let (oh, ow) = out_hw(h, w);
+            let wt = values(cout * cin * 9, 1);
+            let x = values(cin * h * w, 2);
+            let bias = values(cout, 3);
+            let k = Lanes::new(&wt, cout, cin);
+            let pre = conv_ref(&wt, cout, cin, &x, h, w);
+            let want: Vec<f32> = pre.iter().enumerate().map(|(i, v)| (v + bias[i / (oh * ow)]).max(0.0)).collect();
+            let mut got = vec![f32::NAN; cout * oh * ow];
+            forward(&k, &bias, &x, Layout::planes(h, w), h, w, &mut got, true);
+            close(&got, &want, "forward to planes");
+            // The same input channels-last, the output channels-last.
+            let mut xl = vec![0.0; x.len()];
+            for c in 0..cin {
+                for p in 0..h * w {
+                    xl[p * cin + c] = x[c * h * w + p];
+                }
+            }
+            let mut got = vec![f32::NAN; cout * oh * ow];
+            forward(&k, &bias, &xl, Layout::channels_last(w, cin), h, w, &mut got, false);
+            let want_cl: Vec<f32> = (0..oh * ow * cout).map(|i| want[(i % cout) * oh * ow + i / cout]).collect();
+            close(&got, &want_cl, "forward channels-last");
+
+            // Gradients of Σ dy · conv(x): dw = Σ dy ⊗ x patches, dx by the transposed correlation.
+            let dyp = values(cout * oh * ow, 4);
+            let mut pad = Padded::default();
+            pad.reset(oh, ow, cout);
+            let mut db = vec![0.0; cout];
+            pad.fill_from_planes(&dyp, &mut db);
+            let mut dwt = vec![0.0; cin * 9 * cout];
+            weight_grad(&k, &xl, Layout::channels_last(w, cin), h, w, &pad, &mut dwt);
+            let mut dw = vec![0.0; cout * cin * 9];
+            add_weight_grad(&dwt, cout, &mut dw);
+            let (mut dw_ref, mut dx_ref, mut db_ref) = (vec![0.0f64; dw.len()], vec![0.0f64; x.len()], vec![0.0f64; cout]);
+            for co in 0..cout {
+                for oy in 0..oh {
+                    for ox in 0..ow {
+                        let g = dyp[(co * oh + oy) * ow + ox] as f64;
+                        db_ref[co] += g;
+                        for ci in 0..cin {
+                            for t in 0..9 {
+                                let xi = (ci * h + 2 * oy + t / 3) * w + 2 * ox + t % 3;
+                                dw_ref[(co * cin + ci) * 9 + t] += g * x[xi] as f64;
+                                dx_ref[xi] += g * wt[(co * cin + ci) * 9 + t] as f64;
+                            }
+                        }
+                    }
+                }
+            }
+            let f = |v: Vec<f64>| v.into_iter().map(|v| v as f32).collect::<Vec<_>>();
+            close(&dw, &f(dw_ref), "weight gradient");
+            close(&db, &f(db_ref), "bias gradient");
+            if cin % 8 == 0 {
+                let mut dx = vec![f32::NAN; h * w * cin];
+                input_grad(&k, &pad, h, w, &mut dx);
+                let dx_ref = f(dx_ref);
+                let want: Vec<f32> = (0..h * w * cin).map(|i| dx_ref[(i % cin) * h * w + i / cin]).collect();
+                close(&dx, &want, "input gradient");
+            }
+        }
+    }
+}
