@@ -27,16 +27,15 @@ import torch.nn.functional as F
 
 
 class Encoder(nn.Module):
-    def __init__(self, size, filters=32, layers=4, features=50):
+    def __init__(self, size, filters=32, layers=4, features=50, strided=1):
         super().__init__()
-        convs, c = [], 3
+        convs, c, s = [], 3, size
         for i in range(layers):
-            convs.append(nn.Conv2d(c, filters, 3, stride=2 if i == 0 else 1))
-            c = filters
+            stride = 2 if i < strided else 1
+            convs.append(nn.Conv2d(c, filters, 3, stride=stride))
+            c, s = filters, (s - 3) // stride + 1
         self.convs = nn.ModuleList(convs)
-        s = (size - 3) // 2 + 1
-        for _ in range(layers - 1):
-            s -= 2
+        self.strided = strided
         self.fc = nn.Linear(filters * s * s, features)
         self.ln = nn.LayerNorm(features)
 
@@ -93,11 +92,13 @@ def main():
     ap.add_argument("--threads", type=int, default=2)
     ap.add_argument("--iters", type=int, default=50)
     ap.add_argument("--schedule", choices=["drqv2", "separate"], default="drqv2")
+    # The first this many convolutions have stride 2 (`learner --encoder-strided`; 2 is issue 30's lighter encoder).
+    ap.add_argument("--strided", type=int, default=1)
     a = ap.parse_args()
     torch.set_num_threads(a.threads)
     hidden = [int(h) for h in a.hidden.split(",")]
     act, feat, b = 2, 50, a.batch
-    enc, enc_t = Encoder(a.size), Encoder(a.size)
+    enc, enc_t = Encoder(a.size, strided=a.strided), Encoder(a.size, strided=a.strided)
     enc_t.load_state_dict(enc.state_dict())
     q1, q2 = mlp(feat + act, hidden, 1), mlp(feat + act, hidden, 1)
     q1t, q2t = mlp(feat + act, hidden, 1), mlp(feat + act, hidden, 1)
@@ -171,7 +172,7 @@ def main():
     # weight gradient + input gradient (none at the first convolution).
     s, cin, conv_fwd, conv_dx = a.size, 3, 0.0, 0.0
     for i, conv in enumerate(enc.convs):
-        stride = 2 if i == 0 else 1
+        stride = 2 if i < a.strided else 1
         o = (s - 3) // stride + 1
         macs = o * o * conv.out_channels * cin * 9
         conv_fwd += macs
@@ -181,7 +182,7 @@ def main():
     fwd = conv_fwd + fc
     passes = 3 if a.schedule == "drqv2" else 4
     gflop = 2 * b * (passes * fwd + fwd + conv_dx + fc) / 1e9
-    print(json.dumps({"impl": f"torch {torch.__version__}", "schedule": a.schedule, "size": a.size, "batch": b,
+    print(json.dumps({"impl": f"torch {torch.__version__}", "schedule": a.schedule, "strided": a.strided, "size": a.size, "batch": b,
                       "hidden": hidden, "threads": a.threads, "critic_ms": c, "actor_ms": ac, "target_ms": tg,
                       "update_pair_ms": pair, "updates_per_s": 1e3 / pair, "encoder_gflop": gflop,
                       "encoder_gflops": gflop / (pair / 1e3)}))
