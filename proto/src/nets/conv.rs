@@ -163,12 +163,15 @@ pub fn pixels_to_input(spec: &EncoderSpec, obs: &[f32], batch: usize) -> Vec<f32
 /// tens of MB; allocated afresh for every pass, each came back as new pages from the kernel,
 /// faulted in and zeroed (~6 % of the lighter encoder's update in `perf`, session 39).
 static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
-/// Buffers the pool keeps: a few passes' worth.
+/// Buffers the pool keeps: a few passes' worth (DrQ's encoder at batch 256: ~250 MB held).
 const POOL_MAX: usize = 24;
 
 /// `len` values, from the pool where a buffer is large enough: its old values stay, so only
 /// for buffers whose every value is written before it is read.
 fn buffer(len: usize) -> Vec<f32> {
+    if len == 0 {
+        return Vec::new();
+    }
     let reused = {
         let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
         let best = pool.iter().enumerate().filter(|(_, v)| v.capacity() >= len).min_by_key(|(_, v)| v.capacity()).map(|(i, _)| i);
