@@ -114,7 +114,8 @@ impl Lanes {
 /// every side (the input gradient's taps then need no bounds checks).
 #[derive(Default)]
 pub(crate) struct Padded {
-    pub data: Vec<f32>,
+    /// Private: the kernels' raw reads rely on its length matching the shape ([`Padded::fits`]).
+    data: Vec<f32>,
     oh: usize,
     ow: usize,
     c: usize,
@@ -130,6 +131,11 @@ impl Padded {
             self.data.resize(len, 0.0);
             (self.oh, self.ow, self.c) = (oh, ow, c);
         }
+    }
+
+    /// Whether this holds an `oh × ow × c` gradient, border included.
+    fn fits(&self, oh: usize, ow: usize, c: usize) -> bool {
+        (self.oh, self.ow, self.c) == (oh, ow, c) && self.data.len() == (oh + 2) * (ow + 2) * c
     }
 
     /// The `c` values at output `(oy, ox)`.
@@ -206,7 +212,7 @@ pub(crate) fn weight_grad(k: &Lanes, x: &[f32], lin: Layout, h: usize, w: usize,
     let offs = lin.taps(cin);
     let last = 2 * (oh - 1) * lin.y + 2 * (ow - 1) * lin.x + offs.last().copied().unwrap_or(0);
     assert!(
-        available(cout, None) && (dy.oh, dy.ow, dy.c) == (oh, ow, cout) && last < x.len() && dwt.len() == cin * 9 * cout,
+        available(cout, None) && dy.fits(oh, ow, cout) && last < x.len() && dwt.len() == cin * 9 * cout,
         "strided weight-gradient shapes"
     );
     let first = (ow + 2 + 1) * cout;
@@ -243,10 +249,7 @@ pub(crate) fn add_weight_grad(dwt: &[f32], cout: usize, dw: &mut [f32]) {
 pub(crate) fn input_grad(k: &Lanes, dy: &Padded, h: usize, w: usize, dx: &mut [f32]) {
     let (oh, ow) = out_hw(h, w);
     let (cin, cout) = (k.cin, k.cout);
-    assert!(
-        available(cout, Some(cin)) && (dy.oh, dy.ow, dy.c) == (oh, ow, cout) && dx.len() >= h * w * cin,
-        "strided input-gradient shapes"
-    );
+    assert!(available(cout, Some(cin)) && dy.fits(oh, ow, cout) && dx.len() >= h * w * cin, "strided input-gradient shapes");
     let pitch = (ow + 2) * cout;
     let mut taps = Vec::with_capacity(4);
     for y in 0..h {
@@ -267,8 +270,8 @@ pub(crate) fn input_grad(k: &Lanes, dy: &Padded, h: usize, w: usize, dx: &mut [f
                     // SAFETY: AVX2 and FMA checked. For position q of the group (x = parity +
                     // 2 · (3t + q)), tap (row, col) reads `dy.data` at `row + col + (3t + q) ·
                     // cout + [0, cout)`: padded output ((y + 2 − ky) / 2, (x + 2 − kx) / 2), at
-                    // most (oh + 1, ow + 1) (shown in the module's note), inside the padded
-                    // buffer; `bwd` at `(tap · cout + co) · cin + cb + [0, 8 · nv)`; `dx` at
+                    // most (oh + 1, ow + 1) since 2 · oh ≥ h − 2 (for y = h − 1 the taps of
+                    // its parity give at most (h + 1) / 2 ≤ oh + 1), inside the padded buffer; `bwd` at `(tap · cout + co) · cin + cb + [0, 8 · nv)`; `dx` at
                     // `(y · w + x) · cin + cb + [0, 8 · nv)` for x < w.
                     #[cfg(target_arch = "x86_64")]
                     unsafe {
