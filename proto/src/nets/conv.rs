@@ -146,9 +146,10 @@ pub fn is_pixel(v: f32) -> bool {
 /// Simulator's) — as PyTorch lays images out: channels first, scaled to [0, 1].
 pub fn pixels_to_input(spec: &EncoderSpec, obs: &[f32], batch: usize) -> Vec<f32> {
     let (c, hw) = (spec.channels, spec.height * spec.width);
-    // Every value is written below (`take` checks that `obs` holds the batch).
+    // A pooled buffer keeps old values: the pictures `obs` holds are written below, the rest of
+    // the batch (none, from any caller today) is zeroed rather than left stale or panicking.
     let mut out = buffer(batch * c * hw);
-    assert!(obs.len() >= batch * c * hw, "pixels_to_input: {} values for {batch} pictures of {}", obs.len(), c * hw);
+    out[(obs.len() / (c * hw)).min(batch) * c * hw..].fill(0.0);
     out.par_chunks_exact_mut(c * hw).zip(obs.par_chunks_exact(c * hw)).take(batch).for_each(|(dst, img)| {
         for (p, px) in img.chunks_exact(c).enumerate() {
             for (ch, v) in px.iter().enumerate() {

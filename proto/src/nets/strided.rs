@@ -262,9 +262,10 @@ pub(crate) fn input_grad(k: &Lanes, dy: &Padded, h: usize, w: usize, dx: &mut [f
                     taps.push((ky * 3 + kx, (y + 2 - ky) / 2 * pitch, (parity + 2 - kx) / 2 * cout));
                 }
             }
-            let xs: Vec<usize> = (parity..w).step_by(2).collect();
-            for (t, group) in xs.chunks(3).enumerate() {
-                let p = group.len();
+            // This parity's columns parity, parity + 2, …, three at a time.
+            let count = (w - parity).div_ceil(2);
+            for t in 0..count.div_ceil(3) {
+                let (x0, p) = (parity + 6 * t, (count - 3 * t).min(3));
                 for cb in (0..cin).step_by(32) {
                     let nv = ((cin - cb) / 8).min(4);
                     // SAFETY: AVX2 and FMA checked. For position q of the group (x = parity +
@@ -276,7 +277,7 @@ pub(crate) fn input_grad(k: &Lanes, dy: &Padded, h: usize, w: usize, dx: &mut [f
                     #[cfg(target_arch = "x86_64")]
                     unsafe {
                         let dp = dy.data.as_ptr().add(3 * t * cout);
-                        let out = dx.as_mut_ptr().add((y * w + group[0]) * cin + cb);
+                        let out = dx.as_mut_ptr().add((y * w + x0) * cin + cb);
                         let wp = k.bwd.as_ptr().add(cb);
                         dispatch!(p, nv, avx2::dgrad_tile, dp, &taps, cout, cin, wp, out, 2 * cin);
                     }
