@@ -378,7 +378,7 @@ impl Sac {
                 let pass = enc.forward(obs_img, b);
                 let next_policy = enc.encode_images(&next_img, b);
                 let next_target = px.target.encode_images(&next_img, b);
-                proto::nets::conv::recycle(next_img);
+                proto::nets::pool::recycle(next_img);
                 (Cow::Owned(pass.features.clone()), Cow::Owned(next_policy), Cow::Owned(next_target), Some(pass))
             }
             _ => (Cow::Borrowed(&batch.obs[..]), Cow::Borrowed(&batch.next_obs[..]), Cow::Borrowed(&batch.next_obs[..]), None),

@@ -1,8 +1,10 @@
 //! The image encoder of pixel observations (SAC-AE / DrQ's architecture): 3×3 convolutions, the
 //! first with stride 2 (or the first few: a lighter encoder), ReLU after each, then a linear
 //! layer, layer norm and tanh. Layouts are PyTorch's (`[batch, channels, height, width]` inputs,
-//! `[out, in, k, k]` kernels), so weight files load there too. The strided convolutions run as
-//! im2col + gemm, the others on the direct kernels of [`super::direct`].
+//! `[out, in, k, k]` kernels), so weight files load there too. The stride-1 convolutions run on
+//! the direct kernels of [`super::direct`]; the strided ones on [`super::strided`]'s lane kernels
+//! where those apply (two strided layers or more, filters a multiple of 8, AVX2), else im2col +
+//! gemm.
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -13,7 +15,8 @@ use rayon::prelude::*;
 use super::direct::{GradAcc, Grid, Packed, correlate, sum, weight_grad};
 use super::kernel::{View, matmul, serial};
 use super::layers::Linear;
-use super::strided::{self, Lanes, Layout, Padded};
+use super::pool::{buffer, recycle};
+use super::strided::{self, Lanes, Layout, OutLayout, Padded};
 use super::{NetError, Result};
 
 /// The shapes of an encoder.
@@ -158,41 +161,6 @@ pub fn pixels_to_input(spec: &EncoderSpec, obs: &[f32], batch: usize) -> Vec<f32
         }
     });
     out
-}
-
-/// Batch-sized buffers handed back by finished passes. A batch's pictures and activations are
-/// tens of MB; allocated afresh for every pass, each came back as new pages from the kernel,
-/// faulted in and zeroed (~6 % of the lighter encoder's update in `perf`, session 39).
-static POOL: std::sync::Mutex<Vec<Vec<f32>>> = std::sync::Mutex::new(Vec::new());
-/// Buffers the pool keeps: a few passes' worth (DrQ's encoder at batch 256: ~250 MB held).
-const POOL_MAX: usize = 24;
-
-/// `len` values, from the pool where a buffer is large enough: its old values stay, so only
-/// for buffers whose every value is written before it is read.
-fn buffer(len: usize) -> Vec<f32> {
-    if len == 0 {
-        return Vec::new();
-    }
-    let reused = {
-        let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
-        let best = pool.iter().enumerate().filter(|(_, v)| v.capacity() >= len).min_by_key(|(_, v)| v.capacity()).map(|(i, _)| i);
-        best.map(|i| pool.swap_remove(i))
-    };
-    let mut v = reused.unwrap_or_default();
-    v.resize(len, 0.0);
-    v.truncate(len);
-    v
-}
-
-/// Hands a batch-sized buffer (pictures from [`pixels_to_input`], say) back for reuse.
-pub fn recycle(v: Vec<f32>) {
-    if v.capacity() < 1 << 16 {
-        return;
-    }
-    let mut pool = POOL.lock().unwrap_or_else(|e| e.into_inner());
-    if pool.len() < POOL_MAX {
-        pool.push(v);
-    }
 }
 
 /// A 3×3 convolution without padding.
@@ -587,7 +555,10 @@ impl Encoder {
 
     /// Features of `batch` observations as envs give them (pixels: see [`pixels_to_input`]).
     pub fn encode(&self, obs: &[f32], batch: usize) -> Vec<f32> {
-        self.encode_images(&pixels_to_input(&self.spec, obs, batch), batch)
+        let images = pixels_to_input(&self.spec, obs, batch);
+        let features = self.encode_images(&images, batch);
+        recycle(images);
+        features
     }
 
     /// Features of `batch` images (as [`Encoder::forward`] takes them), keeping nothing for a
@@ -621,19 +592,18 @@ impl Encoder {
     /// kernels' planes, and it stays on im2col: unchanged bits), AVX2, whole vectors of filters.
     /// The outputs of every strided layer but the last are then channels-last.
     fn lanes(&self) -> Option<Vec<Lanes>> {
-        let strided = &self.convs[..self.spec.strided];
-        let ok =
-            strided.len() >= 2 && strided.iter().enumerate().all(|(l, c)| strided::available(c.cout, (l > 0).then_some(c.cin)));
-        ok.then(|| strided.iter().map(|c| Lanes::new(&c.weight, c.cout, c.cin)).collect())
+        let convs = &self.convs[..self.spec.strided];
+        let ok = convs.len() >= 2 && convs.iter().enumerate().all(|(l, c)| strided::available(c.cout, (l > 0).then_some(c.cin)));
+        ok.then(|| convs.iter().map(|c| Lanes::new(&c.weight, c.cout, c.cin)).collect())
     }
 
     /// Every convolution's output after ReLU (when `keep`, else none), layer norm's normalised
     /// input and 1/σ per row, and the features.
     fn run(&self, images: &[f32], batch: usize, keep: bool) -> (Vec<Vec<f32>>, Vec<f32>, Vec<f32>, Vec<f32>) {
         let geo = self.geometry();
-        // The stride-1 layers' kernels, `packed[l - strided]` for layer `l`.
-        let strided = self.spec.strided;
-        let packed: Vec<Packed> = self.convs[strided..].iter().map(|c| Packed::forward(&c.weight, c.cout, c.cin)).collect();
+        // The stride-1 layers' kernels, `packed[l - n_strided]` for layer `l`.
+        let n_strided = self.spec.strided;
+        let packed: Vec<Packed> = self.convs[n_strided..].iter().map(|c| Packed::forward(&c.weight, c.cout, c.cin)).collect();
         let lanes = self.lanes();
         let f = self.spec.features;
         let chunks = batch.div_ceil(CHUNK);
@@ -677,7 +647,8 @@ impl Encoder {
                             };
                             for i in 0..n {
                                 let (xi, yi) = (&input[i * g.img_in..][..g.img_in], &mut rest[0][i * g.img_out..][..g.img_out]);
-                                strided::forward(k, &conv.bias, xi, lin, g.h, g.w, yi, l + 1 == strided);
+                                let layout = if l + 1 == n_strided { OutLayout::Planes } else { OutLayout::ChannelsLast };
+                                strided::forward(k, &conv.bias, xi, lin, g.h, g.w, yi, layout);
                             }
                         }
                     } else {
@@ -688,7 +659,7 @@ impl Encoder {
                         }
                     }
                     for l in self.spec.strided..geo.len() {
-                        let (g, conv, k) = (geo[l], &self.convs[l], &packed[l - strided]);
+                        let (g, conv, k) = (geo[l], &self.convs[l], &packed[l - n_strided]);
                         let (prev, rest) = outs.split_at_mut(l);
                         let (prev, out) = (&prev[l - 1], &mut rest[0]);
                         for i in 0..n {
@@ -751,7 +722,7 @@ impl Encoder {
         let last = pass.acts.last().map_or(&[][..], |v| v.as_slice());
         self.fc.add_param_grads(last, &dz, b, &mut grads.fc, true);
         let geo = self.geometry();
-        // As in the forward pass: `flipped[l - strided]` for stride-1 layer `l`.
+        // As in the forward pass: `flipped[l - n_strided]` for stride-1 layer `l`.
         let flipped: Vec<Packed> =
             self.convs[self.spec.strided..].iter().map(|c| Packed::flipped(&c.weight, c.cout, c.cin)).collect();
         let mut dfc = vec![0.0; b * self.fc.inp];
@@ -784,7 +755,7 @@ impl Encoder {
         s: &mut Scratch,
     ) -> ChunkGrads {
         let (first, n) = (c * CHUNK, CHUNK.min(pass.batch - c * CHUNK));
-        let (layers, strided) = (geo.len(), self.spec.strided);
+        let (layers, n_strided) = (geo.len(), self.spec.strided);
         let mut out: ChunkGrads = self.convs.iter().map(|c| (vec![0.0; c.weight.len()], vec![0.0; c.cout])).collect();
         let mut accs = std::mem::take(&mut s.accs);
         accs.resize_with(layers, GradAcc::default);
@@ -793,12 +764,12 @@ impl Encoder {
         }
         let top = geo[layers - 1];
         // The last strided layer's output gradient; every value is written below before it is read.
-        let gs = geo[strided - 1];
+        let gs = geo[n_strided - 1];
         s.dy.resize(n * gs.img_out, 0.0);
         let act = |l: usize, i: usize| &pass.acts[l][(first + i) * geo[l].img_out..][..geo[l].img_out];
         for i in 0..n {
             relu_grad(&mut s.masked, &dfc[(first + i) * top.img_out..][..top.img_out], act(layers - 1, i));
-            if layers == strided {
+            if layers == n_strided {
                 s.dy[i * top.img_out..][..top.img_out].copy_from_slice(&s.masked);
                 continue;
             }
@@ -812,15 +783,15 @@ impl Encoder {
                     out[layers - 1].1[ch] += sum(row);
                 }
             }
-            for l in (strided..layers).rev() {
+            for l in (n_strided..layers).rev() {
                 let (lower, upper) = s.forms.split_at_mut(l);
                 let (cur, below) = (&upper[0], &mut lower[l - 1]);
                 let g = geo[l];
                 weight_grad(&cur.wide, cur.wplane, act(l - 1, i), Grid::compact(g.h, g.w), &mut accs[l]);
-                let k = &flipped[l - strided];
+                let k = &flipped[l - n_strided];
                 let below_act = act(l - 1, i);
                 let gp = cur.padded_grid(g);
-                if l == strided {
+                if l == n_strided {
                     let dy = &mut s.dy[i * gs.img_out..][..gs.img_out];
                     correlate(&cur.padded, gp, k, |ch, y, x, v| {
                         let at = (ch * g.h + y) * g.w + x;
@@ -841,7 +812,7 @@ impl Encoder {
                 }
             }
         }
-        for (l, acc) in accs.iter().enumerate().skip(strided) {
+        for (l, acc) in accs.iter().enumerate().skip(n_strided) {
             acc.finish(&mut out[l].0);
         }
         s.accs = accs;
@@ -849,7 +820,7 @@ impl Encoder {
             self.strided_backward(pass, geo, lanes, (first, n), s, &mut out);
             return out;
         }
-        for l in (0..strided).rev() {
+        for l in (0..n_strided).rev() {
             let g = geo[l];
             let x = match l {
                 0 => &pass.input[first * g.img_in..(first + n) * g.img_in],
@@ -937,6 +908,41 @@ impl Encoder {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use rand::SeedableRng;
+
+    /// Pooled buffers keep whatever the last pass left in them: a pass after the pool's buffers
+    /// (one of every size a pass asks for among them) were filled with NaN gives the same bits
+    /// as one before —
+    /// features kept and not, and every gradient — on the lane kernels (8 filters) and on
+    /// im2col (5).
+    #[test]
+    fn stale_pooled_buffers_change_nothing() {
+        for filters in [8, 5] {
+            let spec = EncoderSpec { channels: 3, height: 64, width: 64, filters, layers: 4, strided: 2, features: 6 };
+            let enc = Encoder::init(&spec, &mut rand_pcg::Pcg64::seed_from_u64(2)).expect("spec");
+            let batch = 40;
+            let obs: Vec<f32> = (0..batch * spec.input_len()).map(|i| ((i * 37) % 256) as f32).collect();
+            let d: Vec<f32> = (0..batch * spec.features).map(|i| ((i % 7) as f32 - 3.0) / 10.0).collect();
+            let bits = |v: &[f32]| v.iter().map(|x| x.to_bits()).collect::<Vec<_>>();
+            let run = || {
+                let images = pixels_to_input(&spec, &obs, batch);
+                let plain = enc.encode_images(&images, batch);
+                let pass = enc.forward(images, batch);
+                assert_eq!(bits(&plain), bits(&pass.features), "{filters} filters: features without and with a backward pass");
+                let mut grads = enc.zeros_like();
+                enc.backward(&pass, &d, &mut grads);
+                (bits(&pass.features), grads.tensors().flat_map(|t| bits(t)).collect::<Vec<_>>())
+            };
+            let before = run();
+            for g in enc.geometry() {
+                recycle(vec![0.0; batch * g.img_in]);
+                recycle(vec![0.0; batch * g.img_out]);
+            }
+            crate::nets::pool::poison();
+            assert!(before.0.iter().all(|&b| f32::from_bits(b).is_finite()), "{filters} filters: finite features");
+            assert_eq!(run(), before, "{filters} filters: a pass on stale pooled buffers");
+        }
+    }
 
     /// Splitting a plane's columns and merging them back is the identity, for even and odd widths.
     #[test]
@@ -1009,7 +1015,8 @@ mod speed {
             let macs = (CHUNK * g.oh * g.ow * c.cout * c.patch()) as f64;
             let t = Instant::now();
             for _ in 0..reps * CHUNK {
-                strided::forward(&lanes[l], &c.bias, &x, lin, g.h, g.w, &mut y, l + 1 == spec.strided);
+                let layout = if l + 1 == spec.strided { OutLayout::Planes } else { OutLayout::ChannelsLast };
+                strided::forward(&lanes[l], &c.bias, &x, lin, g.h, g.w, &mut y, layout);
             }
             println!("layer {l} forward, lanes: {:.1} GFLOP/s", gflops(macs, reps, t));
             let mut pad = Padded::default();

@@ -34,6 +34,7 @@ mod layers;
 #[cfg(any(test, feature = "oracle"))]
 pub mod oracle;
 mod policy;
+pub mod pool;
 mod strided;
 
 pub use conv::{Encoder, EncoderPass, EncoderSpec, is_pixel, pixels_to_input};

@@ -23,15 +23,17 @@ macro_rules! dispatch {
             (1, 1) => $($f)::+::<1, 1>($($arg),*),
             (1, 2) => $($f)::+::<1, 2>($($arg),*),
             (1, 3) => $($f)::+::<1, 3>($($arg),*),
-            (1, _) => $($f)::+::<1, 4>($($arg),*),
+            (1, 4) => $($f)::+::<1, 4>($($arg),*),
             (2, 1) => $($f)::+::<2, 1>($($arg),*),
             (2, 2) => $($f)::+::<2, 2>($($arg),*),
             (2, 3) => $($f)::+::<2, 3>($($arg),*),
-            (2, _) => $($f)::+::<2, 4>($($arg),*),
-            (_, 1) => $($f)::+::<3, 1>($($arg),*),
-            (_, 2) => $($f)::+::<3, 2>($($arg),*),
-            (_, 3) => $($f)::+::<3, 3>($($arg),*),
-            (_, _) => $($f)::+::<3, 4>($($arg),*),
+            (2, 4) => $($f)::+::<2, 4>($($arg),*),
+            (3, 1) => $($f)::+::<3, 1>($($arg),*),
+            (3, 2) => $($f)::+::<3, 2>($($arg),*),
+            (3, 3) => $($f)::+::<3, 3>($($arg),*),
+            (3, 4) => $($f)::+::<3, 4>($($arg),*),
+            // A tile wider than its registers would read and write past the bounds asserted.
+            (p, nv) => unreachable!("a tile of {p} positions × {nv} vectors"),
         }
     };
 }
@@ -57,13 +59,31 @@ impl Layout {
 
     /// Offsets of the `cin × 9` (channel, tap) rows from a position's first tap.
     fn taps(&self, cin: usize) -> Vec<usize> {
-        (0..cin).flat_map(|c| (0..9).map(move |t| c * self.c + (t / 3) * self.y + (t % 3) * self.x)).collect()
+        let at = |c: usize, t: usize| {
+            let off = c.checked_mul(self.c)?.checked_add((t / 3).checked_mul(self.y)?)?;
+            off.checked_add((t % 3).checked_mul(self.x)?)
+        };
+        (0..cin).flat_map(|c| (0..9).map(move |t| at(c, t).expect("a layout whose offsets fit in usize"))).collect()
     }
 }
 
 /// Output size of a stride-2 3×3 convolution without padding.
 pub(crate) fn out_hw(h: usize, w: usize) -> (usize, usize) {
+    // Below 3 the subtraction would wrap, and every bound asserted below with it.
+    assert!(h >= 3 && w >= 3, "a {h}×{w} input has no 3×3 output");
     ((h - 3) / 2 + 1, (w - 3) / 2 + 1)
+}
+
+/// The furthest offset into `x` a tile reads for an `oh × ow` output, `None` if it overflows.
+fn reach(oh: usize, ow: usize, lin: Layout, offs: &[usize]) -> Option<usize> {
+    let rows = (oh - 1).checked_mul(2)?.checked_mul(lin.y)?;
+    let cols = (ow - 1).checked_mul(2)?.checked_mul(lin.x)?;
+    rows.checked_add(cols)?.checked_add(offs.last().copied().unwrap_or(0))
+}
+
+/// `n · c` values, `None` if it overflows.
+fn len_of(n: usize, c: usize) -> Option<usize> {
+    n.checked_mul(c)
 }
 
 /// Whether these kernels run here for a layer of `cout` outputs (and, when its input gradient
@@ -140,6 +160,8 @@ impl Padded {
 
     /// The `c` values at output `(oy, ox)`.
     pub fn at(&mut self, oy: usize, ox: usize) -> &mut [f32] {
+        // Past the interior is the zero border that `input_grad` reads without bounds checks.
+        assert!(oy < self.oh && ox < self.ow, "output ({oy}, {ox}) of {}×{}", self.oh, self.ow);
         let i = ((oy + 1) * (self.ow + 2) + ox + 1) * self.c;
         &mut self.data[i..i + self.c]
     }
@@ -158,18 +180,32 @@ impl Padded {
     }
 }
 
+/// How [`forward`] lays out its output: for another strided layer or for the direct kernels.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(crate) enum OutLayout {
+    /// `[oh][ow][cout]`.
+    ChannelsLast,
+    /// `[cout][oh][ow]`.
+    Planes,
+}
+
 /// One image's convolution, bias and ReLU: `x` laid out as `lin` with `k.cin` channels of
-/// `h × w`; `out` channels-last (`[oh][ow][cout]`) or, with `planes`, `[cout][oh][ow]`.
+/// `h × w`, `out` as `layout` says.
 #[allow(clippy::too_many_arguments)]
-pub(crate) fn forward(k: &Lanes, bias: &[f32], x: &[f32], lin: Layout, h: usize, w: usize, out: &mut [f32], planes: bool) {
+pub(crate) fn forward(k: &Lanes, bias: &[f32], x: &[f32], lin: Layout, h: usize, w: usize, out: &mut [f32], layout: OutLayout) {
     let (oh, ow) = out_hw(h, w);
     let cout = k.cout;
     let offs = lin.taps(k.cin);
-    let last = 2 * (oh - 1) * lin.y + 2 * (ow - 1) * lin.x + offs.last().copied().unwrap_or(0);
+    let (last, need) = (reach(oh, ow, lin, &offs), len_of(oh * ow, cout));
     assert!(
-        available(cout, None) && last < x.len() && out.len() >= oh * ow * cout && bias.len() == cout,
-        "strided forward shapes"
+        available(cout, None) && last.is_some_and(|l| l < x.len()) && need.is_some_and(|n| out.len() >= n) && bias.len() == cout,
+        "strided forward: {h}×{w}×{} in ({} values, furthest read {last:?}) to {oh}×{ow}×{cout} ({} values), {} biases",
+        k.cin,
+        x.len(),
+        out.len(),
+        bias.len()
     );
+    let planes = layout == OutLayout::Planes;
     let mut tile = [0.0f32; 3 * 32];
     for oy in 0..oh {
         for ox in (0..ow).step_by(3) {
@@ -182,7 +218,8 @@ pub(crate) fn forward(k: &Lanes, bias: &[f32], x: &[f32], lin: Layout, h: usize,
                     true => (tile.as_mut_ptr(), 32),
                 };
                 // SAFETY: AVX2 and FMA were checked (`available`). The tile reads `x` at `base +
-                // q · 2 · lin.x + offs[r]` for q < p, at most `last` (asserted inside `x`);
+                // q · 2 · lin.x + offs[r]` for q < p, at most `last` (asserted inside `x`, computed
+                // without overflow);
                 // `fwd` at `r · cout + cb + [0, 8 · nv)` and `bias` at `cb + [0, 8 · nv)`, with
                 // cb + 8 · nv ≤ cout; `dst` at `q · ps + [0, 8 · nv)`: inside `out` (position
                 // oy · ow + ox + q < oh · ow, channels up to cout) or inside `tile`.
@@ -210,26 +247,43 @@ pub(crate) fn weight_grad(k: &Lanes, x: &[f32], lin: Layout, h: usize, w: usize,
     let (oh, ow) = out_hw(h, w);
     let (cin, cout) = (k.cin, k.cout);
     let offs = lin.taps(cin);
-    let last = 2 * (oh - 1) * lin.y + 2 * (ow - 1) * lin.x + offs.last().copied().unwrap_or(0);
+    let last = reach(oh, ow, lin, &offs);
     assert!(
-        available(cout, None) && dy.fits(oh, ow, cout) && last < x.len() && dwt.len() == cin * 9 * cout,
-        "strided weight-gradient shapes"
+        available(cout, None)
+            && dy.fits(oh, ow, cout)
+            && last.is_some_and(|l| l < x.len())
+            && len_of(cin * 9, cout) == Some(dwt.len()),
+        "strided weight gradient: {h}×{w}×{cin} in ({} values, furthest read {last:?}), output gradient {}×{}×{} for \
+         {oh}×{ow}×{cout}, {} gradient values",
+        x.len(),
+        dy.oh,
+        dy.ow,
+        dy.c,
+        dwt.len()
     );
     let first = (ow + 2 + 1) * cout;
+    #[cfg(target_arch = "x86_64")]
+    let walk = avx2::Walk { oh, ow, x_row: 2 * lin.y, x_col: 2 * lin.x, dy_row: (ow + 2) * cout, cout };
+    // `cin · 9` rows, three a tile: no partial tile.
     for r0 in (0..cin * 9).step_by(3) {
-        let r = (cin * 9 - r0).min(3);
         for cb in (0..cout).step_by(32) {
             let nv = ((cout - cb) / 8).min(4);
             // SAFETY: AVX2 and FMA checked. The tile reads `x` at `2 · oy · lin.y + 2 · ox ·
-            // lin.x + offs[r0 + j]` (oy < oh, ox < ow, j < r), at most `last`; `dy.data` at
+            // lin.x + offs[r0 + j]` (oy < oh, ox < ow, j < 3), at most `last`; `dy.data` at
             // `first + oy · (ow + 2) · cout + ox · cout + cb + [0, 8 · nv)`, the interior; `dwt`
-            // at `(r0 + j) · cout + cb + [0, 8 · nv)`, j < r, inside (asserted).
+            // at `(r0 + j) · cout + cb + [0, 8 · nv)`, j < 3, inside (asserted).
             #[cfg(target_arch = "x86_64")]
             unsafe {
                 let dp = dy.data.as_ptr().add(first + cb);
-                let geo = [oh, ow, 2 * lin.y, 2 * lin.x, (ow + 2) * cout, cout];
                 let acc = dwt.as_mut_ptr().add(r0 * cout + cb);
-                dispatch!(r, nv, avx2::wgrad_tile, x.as_ptr(), &offs[r0..r0 + r], dp, geo, acc);
+                let rows = &offs[r0..r0 + 3];
+                match nv {
+                    1 => avx2::wgrad_tile::<1>(x.as_ptr(), rows, dp, walk, acc),
+                    2 => avx2::wgrad_tile::<2>(x.as_ptr(), rows, dp, walk, acc),
+                    3 => avx2::wgrad_tile::<3>(x.as_ptr(), rows, dp, walk, acc),
+                    4 => avx2::wgrad_tile::<4>(x.as_ptr(), rows, dp, walk, acc),
+                    _ => unreachable!("a tile of {nv} vectors"),
+                }
             }
         }
     }
@@ -249,7 +303,14 @@ pub(crate) fn add_weight_grad(dwt: &[f32], cout: usize, dw: &mut [f32]) {
 pub(crate) fn input_grad(k: &Lanes, dy: &Padded, h: usize, w: usize, dx: &mut [f32]) {
     let (oh, ow) = out_hw(h, w);
     let (cin, cout) = (k.cin, k.cout);
-    assert!(available(cout, Some(cin)) && dy.fits(oh, ow, cout) && dx.len() >= h * w * cin, "strided input-gradient shapes");
+    assert!(
+        available(cout, Some(cin)) && dy.fits(oh, ow, cout) && len_of(h * w, cin).is_some_and(|n| dx.len() >= n),
+        "strided input gradient: output gradient {}×{}×{} for {oh}×{ow}×{cout}, {} values for {h}×{w}×{cin}",
+        dy.oh,
+        dy.ow,
+        dy.c,
+        dx.len()
+    );
     let pitch = (ow + 2) * cout;
     let mut taps = Vec::with_capacity(4);
     for y in 0..h {
@@ -272,7 +333,8 @@ pub(crate) fn input_grad(k: &Lanes, dy: &Padded, h: usize, w: usize, dx: &mut [f
                     // 2 · (3t + q)), tap (row, col) reads `dy.data` at `row + col + (3t + q) ·
                     // cout + [0, cout)`: padded output ((y + 2 − ky) / 2, (x + 2 − kx) / 2), at
                     // most (oh + 1, ow + 1) since 2 · oh ≥ h − 2 (for y = h − 1 the taps of
-                    // its parity give at most (h + 1) / 2 ≤ oh + 1), inside the padded buffer; `bwd` at `(tap · cout + co) · cin + cb + [0, 8 · nv)`; `dx` at
+                    // its parity give at most (h + 1) / 2 ≤ oh + 1), inside the padded buffer;
+                    // `bwd` at `(tap · cout + co) · cin + cb + [0, 8 · nv)`; `dx` at
                     // `(y · w + x) · cin + cb + [0, 8 · nv)` for x < w.
                     #[cfg(target_arch = "x86_64")]
                     unsafe {
@@ -330,20 +392,29 @@ mod avx2 {
         }
     }
 
-    /// `acc[j · cout + 8k..] += Σ_{oy, ox} x[oy · ys + ox · xs + offs[j]] · dy[oy · dpitch + ox ·
-    /// dstep + 8k..]` for the R rows of `offs`; `geo = [oh, ow, ys, xs, dpitch, dstep]`.
+    /// How [`wgrad_tile`] walks the outputs: `oh × ow` positions, the input's and the output
+    /// gradient's steps a row and a column apart (the output gradient's column step is `cout`).
+    #[derive(Clone, Copy)]
+    pub(super) struct Walk {
+        pub oh: usize,
+        pub ow: usize,
+        pub x_row: usize,
+        pub x_col: usize,
+        pub dy_row: usize,
+        pub cout: usize,
+    }
+
+    /// Rows of a weight-gradient tile: (input channel, tap) pairs.
+    const R: usize = 3;
+
+    /// `acc[j · cout + 8k..] += Σ_{oy, ox} x[oy · x_row + ox · x_col + offs[j]] · dy[oy · dy_row +
+    /// ox · cout + 8k..]` for the 3 rows of `offs`.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn wgrad_tile<const R: usize, const NV: usize>(
-        x: *const f32,
-        offs: &[usize],
-        dy: *const f32,
-        geo: [usize; 6],
-        acc: *mut f32,
-    ) {
-        let [oh, ow, ys, xs, dpitch, dstep] = geo;
+    pub(super) unsafe fn wgrad_tile<const NV: usize>(x: *const f32, offs: &[usize], dy: *const f32, walk: Walk, acc: *mut f32) {
+        let Walk { oh, ow, x_row: ys, x_col: xs, dy_row: dpitch, cout } = walk;
+        let dstep = cout;
         // SAFETY (every pointer below): within the bounds `super::weight_grad` states.
         unsafe {
-            let cout = dstep;
             let mut a = [[_mm256_setzero_ps(); NV]; R];
             let mut o = [0usize; R];
             o.copy_from_slice(&offs[..R]);
@@ -450,11 +521,13 @@ mod tests {
 
     /// Forward (both output layouts, both input layouts), weight and input gradients against the
     /// definitions, at odd and even sizes and channel counts that leave partial tiles (40 = a
-    /// 32-channel block and one of 8; 3 input channels as the first layer has).
+    /// 32-channel block and one of 8; 24 = 3 vectors; 3 input channels as the first layer has).
     #[test]
     fn the_lane_kernels_match_the_definition() {
         assert!(available(8, Some(8)), "this suite runs on x86-64 with AVX2 and FMA (the project's floor)");
-        for (cin, cout, h, w) in [(3, 40, 13, 16), (8, 16, 12, 11), (40, 8, 9, 9)] {
+        // (8, 24, ..) and (24, 16, ..) run 3-vector tiles; 10 and 12 wide, the input gradient's
+        // even widths.
+        for (cin, cout, h, w) in [(3, 40, 13, 16), (8, 16, 12, 11), (40, 8, 9, 9), (8, 24, 10, 12), (24, 16, 11, 10)] {
             let (oh, ow) = out_hw(h, w);
             let wt = values(cout * cin * 9, 1);
             let x = values(cin * h * w, 2);
@@ -463,7 +536,7 @@ mod tests {
             let pre = conv_ref(&wt, cout, cin, &x, h, w);
             let want: Vec<f32> = pre.iter().enumerate().map(|(i, v)| (v + bias[i / (oh * ow)]).max(0.0)).collect();
             let mut got = vec![f32::NAN; cout * oh * ow];
-            forward(&k, &bias, &x, Layout::planes(h, w), h, w, &mut got, true);
+            forward(&k, &bias, &x, Layout::planes(h, w), h, w, &mut got, OutLayout::Planes);
             close(&got, &want, "forward to planes");
             // The same input channels-last, the output channels-last.
             let mut xl = vec![0.0; x.len()];
@@ -473,7 +546,7 @@ mod tests {
                 }
             }
             let mut got = vec![f32::NAN; cout * oh * ow];
-            forward(&k, &bias, &xl, Layout::channels_last(w, cin), h, w, &mut got, false);
+            forward(&k, &bias, &xl, Layout::channels_last(w, cin), h, w, &mut got, OutLayout::ChannelsLast);
             let want_cl: Vec<f32> = (0..oh * ow * cout).map(|i| want[(i % cout) * oh * ow + i / cout]).collect();
             close(&got, &want_cl, "forward channels-last");
 
