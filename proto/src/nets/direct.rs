@@ -528,30 +528,33 @@ mod speed {
     use super::*;
 
     /// `cargo test --release -p proto direct::speed -- --ignored --nocapture`: GFLOP/s of the
-    /// kernels at the encoder's second layer (32 → 32 channels, 31×31 in).
+    /// kernels at the encoders' stride-1 sizes, 32 → 32 channels: 31×31 in (DrQ's second layer),
+    /// 15×15 and 13×13 (the lighter encoder's third and fourth), one image at a time.
     #[test]
     #[ignore]
     fn kernels_at_the_encoders_sizes() {
-        let (c, h, w, n) = (32, 31, 31, 200);
-        let g = Grid::compact(h, w);
-        let x: Vec<f32> = (0..c * h * w).map(|i| (i % 7) as f32 * 0.1).collect();
-        let wt: Vec<f32> = (0..c * c * 9).map(|i| (i % 5) as f32 * 0.01).collect();
-        let p = Packed::forward(&wt, c, c);
-        let (oh, ow) = g.out();
-        let mut y = vec![0.0; c * oh * ow];
-        let t = std::time::Instant::now();
-        for _ in 0..n {
-            correlate(&x, g, &p, |o, oy, ox, v| y[(o * oh + oy) * ow + ox..][..v.len()].copy_from_slice(v));
+        let c = 32;
+        for (h, w, n) in [(31, 31, 200), (15, 15, 800), (13, 13, 1000)] {
+            let g = Grid::compact(h, w);
+            let x: Vec<f32> = (0..c * h * w).map(|i| (i % 7) as f32 * 0.1).collect();
+            let wt: Vec<f32> = (0..c * c * 9).map(|i| (i % 5) as f32 * 0.01).collect();
+            let p = Packed::forward(&wt, c, c);
+            let (oh, ow) = g.out();
+            let mut y = vec![0.0; c * oh * ow];
+            let t = std::time::Instant::now();
+            for _ in 0..n {
+                correlate(&x, g, &p, |o, oy, ox, v| y[(o * oh + oy) * ow + ox..][..v.len()].copy_from_slice(v));
+            }
+            let flops = 2.0 * (c * c * 9 * oh * ow) as f64 * n as f64;
+            println!("{h}×{w} correlate: {:.1} GFLOP/s", flops / t.elapsed().as_secs_f64() / 1e9);
+            let dy_plane = g.wide_len().next_multiple_of(8);
+            let dy = vec![0.5; c * dy_plane];
+            let mut acc = GradAcc::new(c, c);
+            let t = std::time::Instant::now();
+            for _ in 0..n {
+                weight_grad(&dy, dy_plane, &x, g, &mut acc);
+            }
+            println!("{h}×{w} weight_grad: {:.1} GFLOP/s", flops / t.elapsed().as_secs_f64() / 1e9);
         }
-        let flops = 2.0 * (c * c * 9 * oh * ow) as f64 * n as f64;
-        println!("correlate: {:.1} GFLOP/s", flops / t.elapsed().as_secs_f64() / 1e9);
-        let dy_plane = g.wide_len().next_multiple_of(8);
-        let dy = vec![0.5; c * dy_plane];
-        let mut acc = GradAcc::new(c, c);
-        let t = std::time::Instant::now();
-        for _ in 0..n {
-            weight_grad(&dy, dy_plane, &x, g, &mut acc);
-        }
-        println!("weight_grad: {:.1} GFLOP/s", flops / t.elapsed().as_secs_f64() / 1e9);
     }
 }
