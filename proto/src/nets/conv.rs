@@ -645,9 +645,10 @@ impl Encoder {
                                 0 => (x, Layout::planes(g.h, g.w)),
                                 _ => (&prev[l - 1][..], Layout::channels_last(g.w, conv.cin)),
                             };
+                            // The last strided layer feeds the direct kernels' planes.
+                            let layout = if l + 1 == n_strided { OutLayout::Planes } else { OutLayout::ChannelsLast };
                             for i in 0..n {
                                 let (xi, yi) = (&input[i * g.img_in..][..g.img_in], &mut rest[0][i * g.img_out..][..g.img_out]);
-                                let layout = if l + 1 == n_strided { OutLayout::Planes } else { OutLayout::ChannelsLast };
                                 strided::forward(k, &conv.bias, xi, lin, g.h, g.w, yi, layout);
                             }
                         }

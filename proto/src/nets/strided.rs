@@ -81,9 +81,9 @@ fn reach(oh: usize, ow: usize, lin: Layout, offs: &[usize]) -> Option<usize> {
     rows.checked_add(cols)?.checked_add(offs.last().copied().unwrap_or(0))
 }
 
-/// `n · c` values, `None` if it overflows.
-fn len_of(n: usize, c: usize) -> Option<usize> {
-    n.checked_mul(c)
+/// The number of values of a shape, `None` if it overflows.
+fn volume(dims: [usize; 3]) -> Option<usize> {
+    dims.into_iter().try_fold(1usize, usize::checked_mul)
 }
 
 /// Whether these kernels run here for a layer of `cout` outputs (and, when its input gradient
@@ -196,7 +196,7 @@ pub(crate) fn forward(k: &Lanes, bias: &[f32], x: &[f32], lin: Layout, h: usize,
     let (oh, ow) = out_hw(h, w);
     let cout = k.cout;
     let offs = lin.taps(k.cin);
-    let (last, need) = (reach(oh, ow, lin, &offs), len_of(oh * ow, cout));
+    let (last, need) = (reach(oh, ow, lin, &offs), volume([oh, ow, cout]));
     assert!(
         available(cout, None) && last.is_some_and(|l| l < x.len()) && need.is_some_and(|n| out.len() >= n) && bias.len() == cout,
         "strided forward: {h}×{w}×{} in ({} values, furthest read {last:?}) to {oh}×{ow}×{cout} ({} values), {} biases",
@@ -252,7 +252,7 @@ pub(crate) fn weight_grad(k: &Lanes, x: &[f32], lin: Layout, h: usize, w: usize,
         available(cout, None)
             && dy.fits(oh, ow, cout)
             && last.is_some_and(|l| l < x.len())
-            && len_of(cin * 9, cout) == Some(dwt.len()),
+            && volume([cin, 9, cout]) == Some(dwt.len()),
         "strided weight gradient: {h}×{w}×{cin} in ({} values, furthest read {last:?}), output gradient {}×{}×{} for \
          {oh}×{ow}×{cout}, {} gradient values",
         x.len(),
@@ -304,7 +304,7 @@ pub(crate) fn input_grad(k: &Lanes, dy: &Padded, h: usize, w: usize, dx: &mut [f
     let (oh, ow) = out_hw(h, w);
     let (cin, cout) = (k.cin, k.cout);
     assert!(
-        available(cout, Some(cin)) && dy.fits(oh, ow, cout) && len_of(h * w, cin).is_some_and(|n| dx.len() >= n),
+        available(cout, Some(cin)) && dy.fits(oh, ow, cout) && volume([h, w, cin]).is_some_and(|n| dx.len() >= n),
         "strided input gradient: output gradient {}×{}×{} for {oh}×{ow}×{cout}, {} values for {h}×{w}×{cin}",
         dy.oh,
         dy.ow,
@@ -411,8 +411,7 @@ mod avx2 {
     /// ox · cout + 8k..]` for the 3 rows of `offs`.
     #[target_feature(enable = "avx2,fma")]
     pub(super) unsafe fn wgrad_tile<const NV: usize>(x: *const f32, offs: &[usize], dy: *const f32, walk: Walk, acc: *mut f32) {
-        let Walk { oh, ow, x_row: ys, x_col: xs, dy_row: dpitch, cout } = walk;
-        let dstep = cout;
+        let Walk { oh, ow, x_row, x_col, dy_row, cout } = walk;
         // SAFETY (every pointer below): within the bounds `super::weight_grad` states.
         unsafe {
             let mut a = [[_mm256_setzero_ps(); NV]; R];
@@ -420,7 +419,7 @@ mod avx2 {
             o.copy_from_slice(&offs[..R]);
             for oy in 0..oh {
                 for ox in 0..ow {
-                    let (xp, dp) = (x.add(oy * ys + ox * xs), dy.add(oy * dpitch + ox * dstep));
+                    let (xp, dp) = (x.add(oy * x_row + ox * x_col), dy.add(oy * dy_row + ox * cout));
                     let mut b = [_mm256_setzero_ps(); R];
                     for (bj, &off) in b.iter_mut().zip(&o) {
                         *bj = _mm256_broadcast_ss(&*xp.add(off));
