@@ -16,7 +16,7 @@ use super::direct::{GradAcc, Grid, Packed, correlate, sum, weight_grad};
 use super::kernel::{View, matmul, serial};
 use super::layers::Linear;
 use super::pool::{buffer, recycle};
-use super::strided::{self, Lanes, Layout, OutLayout, Padded};
+use super::strided::{self, Lanes, Layout, OutLayout, Padded, Stride};
 use super::{NetError, Result};
 
 /// The shapes of an encoder.
@@ -587,24 +587,30 @@ impl Encoder {
             .collect()
     }
 
-    /// The strided layers' kernels for [`strided`]'s lane kernels, where they run: two strided
-    /// layers or more (with one, DrQ's, the first layer's output goes straight to the direct
-    /// kernels' planes, and it stays on im2col: unchanged bits), AVX2, whole vectors of filters.
-    /// The outputs of every strided layer but the last are then channels-last.
+    /// Every layer's kernel for [`strided`]'s lane kernels, where they run: AVX2 and whole
+    /// vectors of filters. They beat im2col + gemm and the direct kernels' tiles on whole update
+    /// pairs of both encoders (Zen 3, docs/benchmarks.md: −11 % the lighter one's, −9 % DrQ's),
+    /// so every layer runs on them; elsewhere the encoder stays on im2col and the direct kernels.
+    /// The outputs of every layer but the last are then channels-last, and the last one's the
+    /// channel planes the linear layer reads.
     fn lanes(&self) -> Option<Vec<Lanes>> {
-        let convs = &self.convs[..self.spec.strided];
-        let ok = convs.len() >= 2 && convs.iter().enumerate().all(|(l, c)| strided::available(c.cout, (l > 0).then_some(c.cin)));
-        ok.then(|| convs.iter().map(|c| Lanes::new(&c.weight, c.cout, c.cin)).collect())
+        let ok = self.convs.iter().enumerate().all(|(l, c)| strided::available(c.cout, (l > 0).then_some(c.cin)));
+        ok.then(|| {
+            // `EncoderSpec::validate` allows strides of 1 and 2 only.
+            let stride = |c: &Conv2d| Stride::of(c.stride).unwrap_or_else(|| unreachable!("a layer of stride {}", c.stride));
+            self.convs.iter().map(|c| Lanes::new(&c.weight, c.cout, c.cin, stride(c))).collect()
+        })
     }
 
     /// Every convolution's output after ReLU (when `keep`, else none), layer norm's normalised
     /// input and 1/σ per row, and the features.
     fn run(&self, images: &[f32], batch: usize, keep: bool) -> (Vec<Vec<f32>>, Vec<f32>, Vec<f32>, Vec<f32>) {
         let geo = self.geometry();
-        // The stride-1 layers' kernels, `packed[l - n_strided]` for layer `l`.
-        let n_strided = self.spec.strided;
-        let packed: Vec<Packed> = self.convs[n_strided..].iter().map(|c| Packed::forward(&c.weight, c.cout, c.cin)).collect();
         let lanes = self.lanes();
+        // The layers before the direct kernels' (all of them on the lane kernels), and the
+        // direct kernels' packed weights, `packed[l - n_lead]` for layer `l`.
+        let n_lead = lanes.as_ref().map_or(self.spec.strided, Vec::len);
+        let packed: Vec<Packed> = self.convs[n_lead..].iter().map(|c| Packed::forward(&c.weight, c.cout, c.cin)).collect();
         let f = self.spec.features;
         let chunks = batch.div_ceil(CHUNK);
         // The last layer's output is always held for the whole batch: the linear layer after it
@@ -645,8 +651,8 @@ impl Encoder {
                                 0 => (x, Layout::planes(g.h, g.w)),
                                 _ => (&prev[l - 1][..], Layout::channels_last(g.w, conv.cin)),
                             };
-                            // The last strided layer feeds the direct kernels' planes.
-                            let layout = if l + 1 == n_strided { OutLayout::Planes } else { OutLayout::ChannelsLast };
+                            // The last layer feeds the linear layer's planes.
+                            let layout = if l + 1 == n_lead { OutLayout::Planes } else { OutLayout::ChannelsLast };
                             for i in 0..n {
                                 let (xi, yi) = (&input[i * g.img_in..][..g.img_in], &mut rest[0][i * g.img_out..][..g.img_out]);
                                 strided::forward(k, &conv.bias, xi, lin, g.h, g.w, yi, layout);
@@ -659,8 +665,8 @@ impl Encoder {
                             self.convs[l].forward_im2col(&prev[l - 1][..], n, geo[l].h, geo[l].w, &mut s.cols, &mut rest[0][..]);
                         }
                     }
-                    for l in self.spec.strided..geo.len() {
-                        let (g, conv, k) = (geo[l], &self.convs[l], &packed[l - n_strided]);
+                    for l in n_lead..geo.len() {
+                        let (g, conv, k) = (geo[l], &self.convs[l], &packed[l - n_lead]);
                         let (prev, rest) = outs.split_at_mut(l);
                         let (prev, out) = (&prev[l - 1], &mut rest[0]);
                         for i in 0..n {
@@ -723,12 +729,12 @@ impl Encoder {
         let last = pass.acts.last().map_or(&[][..], |v| v.as_slice());
         self.fc.add_param_grads(last, &dz, b, &mut grads.fc, true);
         let geo = self.geometry();
-        // As in the forward pass: `flipped[l - n_strided]` for stride-1 layer `l`.
-        let flipped: Vec<Packed> =
-            self.convs[self.spec.strided..].iter().map(|c| Packed::flipped(&c.weight, c.cout, c.cin)).collect();
+        let lanes = self.lanes();
+        // As in the forward pass: `flipped[l - n_lead]` for layer `l` on the direct kernels.
+        let n_lead = lanes.as_ref().map_or(self.spec.strided, Vec::len);
+        let flipped: Vec<Packed> = self.convs[n_lead..].iter().map(|c| Packed::flipped(&c.weight, c.cout, c.cin)).collect();
         let mut dfc = vec![0.0; b * self.fc.inp];
         self.fc.input_grad(&dz, b, &mut dfc, false);
-        let lanes = self.lanes();
         let partials: Vec<ChunkGrads> = (0..b.div_ceil(CHUNK))
             .into_par_iter()
             .map(|c| serial(|| with_scratch(|s| self.chunk_backward(pass, &dfc, &geo, (&flipped, lanes.as_deref()), c, s))))
@@ -742,10 +748,11 @@ impl Encoder {
         }
     }
 
-    /// The convolutions' gradients from chunk `c` of the batch: image by image down the
-    /// stride-1 layers (each layer's input gradient, through the ReLU before it, written
-    /// straight into the layouts the layer below reads), then the strided layers' on the chunk,
-    /// last first. `dfc`: the gradient at the linear layer's input, for the whole batch.
+    /// The convolutions' gradients from chunk `c` of the batch: image by image down the layers
+    /// on the direct kernels, the stride-1 layers past the lane kernels' (each layer's input
+    /// gradient, through the ReLU before it, written straight into the layouts the layer below
+    /// reads), then the layers before them on the chunk, last first. `dfc`: the gradient at the
+    /// linear layer's input, for the whole batch.
     fn chunk_backward(
         &self,
         pass: &EncoderPass,
@@ -756,21 +763,23 @@ impl Encoder {
         s: &mut Scratch,
     ) -> ChunkGrads {
         let (first, n) = (c * CHUNK, CHUNK.min(pass.batch - c * CHUNK));
-        let (layers, n_strided) = (geo.len(), self.spec.strided);
+        let layers = geo.len();
+        let n_lead = lanes.map_or(self.spec.strided, <[Lanes]>::len);
         let mut out: ChunkGrads = self.convs.iter().map(|c| (vec![0.0; c.weight.len()], vec![0.0; c.cout])).collect();
         let mut accs = std::mem::take(&mut s.accs);
         accs.resize_with(layers, GradAcc::default);
-        for (acc, conv) in accs.iter_mut().zip(&self.convs) {
-            acc.reset(conv.cout, if conv.stride == 1 { conv.cin } else { 0 });
+        for (l, (acc, conv)) in accs.iter_mut().zip(&self.convs).enumerate() {
+            acc.reset(conv.cout, if l >= n_lead { conv.cin } else { 0 });
         }
         let top = geo[layers - 1];
-        // The last strided layer's output gradient; every value is written below before it is read.
-        let gs = geo[n_strided - 1];
+        // The output gradient of the last layer before the direct kernels'; every value is
+        // written below before it is read.
+        let gs = geo[n_lead - 1];
         s.dy.resize(n * gs.img_out, 0.0);
         let act = |l: usize, i: usize| &pass.acts[l][(first + i) * geo[l].img_out..][..geo[l].img_out];
         for i in 0..n {
             relu_grad(&mut s.masked, &dfc[(first + i) * top.img_out..][..top.img_out], act(layers - 1, i));
-            if layers == n_strided {
+            if layers == n_lead {
                 s.dy[i * top.img_out..][..top.img_out].copy_from_slice(&s.masked);
                 continue;
             }
@@ -784,15 +793,15 @@ impl Encoder {
                     out[layers - 1].1[ch] += sum(row);
                 }
             }
-            for l in (n_strided..layers).rev() {
+            for l in (n_lead..layers).rev() {
                 let (lower, upper) = s.forms.split_at_mut(l);
                 let (cur, below) = (&upper[0], &mut lower[l - 1]);
                 let g = geo[l];
                 weight_grad(&cur.wide, cur.wplane, act(l - 1, i), Grid::compact(g.h, g.w), &mut accs[l]);
-                let k = &flipped[l - n_strided];
+                let k = &flipped[l - n_lead];
                 let below_act = act(l - 1, i);
                 let gp = cur.padded_grid(g);
-                if l == n_strided {
+                if l == n_lead {
                     let dy = &mut s.dy[i * gs.img_out..][..gs.img_out];
                     correlate(&cur.padded, gp, k, |ch, y, x, v| {
                         let at = (ch * g.h + y) * g.w + x;
@@ -813,7 +822,7 @@ impl Encoder {
                 }
             }
         }
-        for (l, acc) in accs.iter().enumerate().skip(n_strided) {
+        for (l, acc) in accs.iter().enumerate().skip(n_lead) {
             acc.finish(&mut out[l].0);
         }
         s.accs = accs;
@@ -821,7 +830,7 @@ impl Encoder {
             self.strided_backward(pass, geo, lanes, (first, n), s, &mut out);
             return out;
         }
-        for l in (0..n_strided).rev() {
+        for l in (0..n_lead).rev() {
             let g = geo[l];
             let x = match l {
                 0 => &pass.input[first * g.img_in..(first + n) * g.img_in],
@@ -840,8 +849,8 @@ impl Encoder {
         out
     }
 
-    /// The strided layers' gradients on [`strided`]'s lane kernels, image by image from the top
-    /// strided layer's output gradient in `s.dy` (channel planes), into `out`.
+    /// Every layer's gradients on [`strided`]'s lane kernels, image by image from the top
+    /// layer's output gradient in `s.dy` (channel planes), into `out`.
     fn strided_backward(
         &self,
         pass: &EncoderPass,
@@ -860,7 +869,7 @@ impl Encoder {
         }
         for i in 0..n {
             let g = geo[top];
-            s.pads[top].reset(g.oh, g.ow, self.convs[top].cout);
+            s.pads[top].reset(g.oh, g.ow, self.convs[top].cout, lanes[top].stride);
             s.pads[top].fill_from_planes(&s.dy[i * g.img_out..][..g.img_out], &mut out[top].1);
             for l in (0..=top).rev() {
                 let (g, conv) = (geo[l], &self.convs[l]);
@@ -877,7 +886,7 @@ impl Encoder {
                 // Through the ReLU of the layer below (its channels-last output is `x`) into its
                 // padded output gradient, summing its bias gradient on the way.
                 let (below, db) = (&mut s.pads[l - 1], &mut out[l - 1].1);
-                below.reset(g.h, g.w, conv.cin);
+                below.reset(g.h, g.w, conv.cin, lanes[l - 1].stride);
                 for (p, (dx, a)) in s.dx.chunks_exact(conv.cin).zip(x.chunks_exact(conv.cin)).enumerate() {
                     let dst = below.at(p / g.w, p % g.w);
                     for (((d, &v), &a), b) in dst.iter_mut().zip(dx).zip(a).zip(db.iter_mut()) {
@@ -971,7 +980,8 @@ mod speed {
     }
 
     /// `cargo test --release -p proto conv::speed -- --ignored --nocapture`: GFLOP/s of each
-    /// strided layer and of the whole encoder at issue 30's pick (the lighter encoder, 64×64,
+    /// strided layer on im2col, of every layer on the lane kernels, and of the whole encoder at
+    /// issue 30's pick (the lighter encoder, 64×64,
     /// batch 128), one thread.
     #[test]
     #[ignore]
@@ -1006,9 +1016,10 @@ mod speed {
             let passes = if l > 0 { 2.0 } else { 1.0 };
             println!("layer {l} backward: {:.1} GFLOP/s", gflops(passes * macs, reps, t));
         }
-        // The same layers on the lane kernels (layer 0 writes channels-last, layer 1 reads it).
+        // Every layer on the lane kernels (each writes channels-last but the last, and the next
+        // one reads it).
         let lanes = enc.lanes().expect("this suite's CPUs have AVX2");
-        for l in 0..spec.strided {
+        for l in 0..spec.layers {
             let (g, c) = (geo[l], &enc.convs[l]);
             let lin = if l == 0 { Layout::planes(g.h, g.w) } else { Layout::channels_last(g.w, c.cin) };
             let x: Vec<f32> = (0..g.img_in).map(|i| (i % 13) as f32 * 0.05).collect();
@@ -1016,12 +1027,12 @@ mod speed {
             let macs = (CHUNK * g.oh * g.ow * c.cout * c.patch()) as f64;
             let t = Instant::now();
             for _ in 0..reps * CHUNK {
-                let layout = if l + 1 == spec.strided { OutLayout::Planes } else { OutLayout::ChannelsLast };
+                let layout = if l + 1 == spec.layers { OutLayout::Planes } else { OutLayout::ChannelsLast };
                 strided::forward(&lanes[l], &c.bias, &x, lin, g.h, g.w, &mut y, layout);
             }
             println!("layer {l} forward, lanes: {:.1} GFLOP/s", gflops(macs, reps, t));
             let mut pad = Padded::default();
-            pad.reset(g.oh, g.ow, c.cout);
+            pad.reset(g.oh, g.ow, c.cout, lanes[l].stride);
             let mut db = vec![0.0; c.cout];
             pad.fill_from_planes(&y, &mut db);
             let (mut dwt, mut dx) = (vec![0.0; c.weight.len()], vec![0.0; g.img_in]);

@@ -525,36 +525,74 @@ mod tests {
 
 #[cfg(test)]
 mod speed {
+    use super::super::strided::{self, Lanes, Layout, OutLayout, Padded, Stride};
     use super::*;
 
-    /// `cargo test --release -p proto direct::speed -- --ignored --nocapture`: GFLOP/s of the
-    /// kernels at the encoders' stride-1 sizes, 32 → 32 channels: 31×31 in (DrQ's second layer),
-    /// 15×15 and 13×13 (the lighter encoder's third and fourth), one image at a time.
+    fn gflops(flops: f64, t: std::time::Instant) -> f64 {
+        flops / t.elapsed().as_secs_f64() / 1e9
+    }
+
+    /// `cargo test --release -p proto direct::speed -- --ignored --nocapture`: GFLOP/s of these
+    /// kernels and of the lane kernels (`strided.rs`, stride 1, channels-last) at the encoders'
+    /// stride-1 sizes, 32 → 32 channels: 31×31 in (DrQ's second layer), 15×15 and 13×13 (the
+    /// lighter encoder's third and fourth), one image at a time; three interleaved rounds, since
+    /// the host is noisy. The input gradient is the same correlation as the forward pass here.
     #[test]
     #[ignore]
     fn kernels_at_the_encoders_sizes() {
         let c = 32;
-        for (h, w, n) in [(31, 31, 200), (15, 15, 800), (13, 13, 1000)] {
-            let g = Grid::compact(h, w);
-            let x: Vec<f32> = (0..c * h * w).map(|i| (i % 7) as f32 * 0.1).collect();
-            let wt: Vec<f32> = (0..c * c * 9).map(|i| (i % 5) as f32 * 0.01).collect();
-            let p = Packed::forward(&wt, c, c);
-            let (oh, ow) = g.out();
-            let mut y = vec![0.0; c * oh * ow];
-            let t = std::time::Instant::now();
-            for _ in 0..n {
-                correlate(&x, g, &p, |o, oy, ox, v| y[(o * oh + oy) * ow + ox..][..v.len()].copy_from_slice(v));
+        for round in 1..=3 {
+            for (h, w, n) in [(31, 31, 200), (15, 15, 800), (13, 13, 1000)] {
+                let g = Grid::compact(h, w);
+                let x: Vec<f32> = (0..c * h * w).map(|i| (i % 7) as f32 * 0.1).collect();
+                let wt: Vec<f32> = (0..c * c * 9).map(|i| (i % 5) as f32 * 0.01).collect();
+                let p = Packed::forward(&wt, c, c);
+                let (oh, ow) = g.out();
+                let mut y = vec![0.0; c * oh * ow];
+                let flops = 2.0 * (c * c * 9 * oh * ow) as f64 * n as f64;
+                let t = std::time::Instant::now();
+                for _ in 0..n {
+                    correlate(&x, g, &p, |o, oy, ox, v| y[(o * oh + oy) * ow + ox..][..v.len()].copy_from_slice(v));
+                }
+                let fwd = gflops(flops, t);
+                let dy_plane = g.wide_len().next_multiple_of(8);
+                let dy = vec![0.5; c * dy_plane];
+                let mut acc = GradAcc::new(c, c);
+                let t = std::time::Instant::now();
+                for _ in 0..n {
+                    weight_grad(&dy, dy_plane, &x, g, &mut acc);
+                }
+                let wg = gflops(flops, t);
+                println!("round {round}, {h}×{w} direct: forward {fwd:.1}, weight gradient {wg:.1} GFLOP/s");
+
+                let k = Lanes::new(&wt, c, c, Stride::One);
+                let (bias, lin) = (vec![0.1; c], Layout::channels_last(w, c));
+                let mut yl = vec![0.0; c * oh * ow];
+                let t = std::time::Instant::now();
+                for _ in 0..n {
+                    strided::forward(&k, &bias, &x, lin, h, w, &mut yl, OutLayout::ChannelsLast);
+                }
+                let fwd = gflops(flops, t);
+                let mut pad = Padded::default();
+                pad.reset(oh, ow, c, Stride::One);
+                let mut db = vec![0.0; c];
+                pad.fill_from_planes(&y, &mut db);
+                let mut dwt = vec![0.0; c * c * 9];
+                let t = std::time::Instant::now();
+                for _ in 0..n {
+                    strided::weight_grad(&k, &x, lin, h, w, &pad, &mut dwt);
+                }
+                let wg = gflops(flops, t);
+                let mut dx = vec![0.0; c * h * w];
+                let t = std::time::Instant::now();
+                for _ in 0..n {
+                    strided::input_grad(&k, &pad, h, w, &mut dx);
+                }
+                let ig = gflops(flops, t);
+                println!(
+                    "round {round}, {h}×{w} lanes: forward {fwd:.1}, weight gradient {wg:.1}, input gradient {ig:.1} GFLOP/s"
+                );
             }
-            let flops = 2.0 * (c * c * 9 * oh * ow) as f64 * n as f64;
-            println!("{h}×{w} correlate: {:.1} GFLOP/s", flops / t.elapsed().as_secs_f64() / 1e9);
-            let dy_plane = g.wide_len().next_multiple_of(8);
-            let dy = vec![0.5; c * dy_plane];
-            let mut acc = GradAcc::new(c, c);
-            let t = std::time::Instant::now();
-            for _ in 0..n {
-                weight_grad(&dy, dy_plane, &x, g, &mut acc);
-            }
-            println!("{h}×{w} weight_grad: {:.1} GFLOP/s", flops / t.elapsed().as_secs_f64() / 1e9);
         }
     }
 }

@@ -318,7 +318,8 @@ fn weights_survive_safetensors_and_bad_files_are_named() {
 /// tile. Ten images: two parallel chunks, the second partial.
 #[test]
 fn encoder_forward_and_gradients_match_candle_autograd() {
-    for (h, w, filters) in [(15, 13, 4), (40, 34, 6)] {
+    // 4 and 6 filters run on im2col and the direct kernels; 8, every layer on the lane kernels.
+    for (h, w, filters) in [(15, 13, 4), (40, 34, 6), (40, 34, 8)] {
         encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters, layers: 3, strided: 1, features: 6 });
     }
 }
@@ -328,7 +329,8 @@ fn encoder_forward_and_gradients_match_candle_autograd() {
 /// odd here: candle 0.11's conv2d backward mis-sizes the input gradient of one that is not.
 #[test]
 fn a_strided_encoder_matches_candle_autograd() {
-    // 5 filters run the strided layers on im2col; 8, on the lane kernels (`strided.rs`).
+    // 5 filters run the strided layers on im2col and the rest on the direct kernels; 8, every
+    // layer on the lane kernels (`strided.rs`).
     for (h, w, layers, strided, filters) in [(31, 27, 4, 2, 5), (23, 31, 3, 3, 5), (31, 27, 4, 2, 8), (23, 31, 3, 3, 8)] {
         encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters, layers, strided, features: 6 });
     }
