@@ -15,7 +15,7 @@ strided=${STRIDED:-1}
 batch=${BATCH:-256}
 learner="${LEARNER:-$root/target/release/learner}"
 [ -x "$learner" ] || { echo "build first: scripts/build.sh" >&2; exit 1; }
-echo "cpu: $(lscpu | sed -n 's/^Model name: *//p'), $(nproc) cores; torch $("$BENCH_PY" -c 'import torch; print(torch.__version__)'); threads $threads; strided $strided; batch $batch"
+echo "cpu: $(lscpu | sed -n 's/^Model name: *//p') (family $(lscpu | sed -n 's/^CPU family: *//p') model $(lscpu | sed -n 's/^Model: *//p')), $(nproc) cores; torch $("$BENCH_PY" -c 'import torch; print(torch.__version__)'); threads $threads; strided $strided; batch $batch"
 echo "| round | ours ms | ours GFLOP/s | ours vs own 1024³ ceiling | torch ms | torch / ours |"
 echo "|---|---|---|---|---|---|"
 ours_all=() torch_all=()

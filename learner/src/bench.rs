@@ -14,6 +14,8 @@ use crate::sac::Sac;
 
 #[derive(Debug, Serialize)]
 pub struct UpdateBench {
+    /// The machine ([`crate::host::describe`]): a figure is only comparable on the same one.
+    pub cpu: String,
     pub env: String,
     pub hidden: Vec<usize>,
     pub batch_size: usize,
@@ -197,6 +199,7 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
     let update_pair_ms = critic_ms + actor_ms + target_ms;
     let matmul_peak_gflops = matmul_peak(&mut rng, &time)?;
     let mut result = UpdateBench {
+        cpu: crate::host::describe(),
         env: cfg.env.clone(),
         hidden: cfg.hidden.clone(),
         batch_size: cfg.batch_size,

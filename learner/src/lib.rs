@@ -30,6 +30,7 @@ pub mod config;
 pub mod diagnostics;
 pub mod frames;
 pub mod grid;
+pub mod host;
 pub mod lock;
 pub mod metrics;
 pub mod progress;

@@ -197,7 +197,7 @@ fn train(args: TrainArgs, given: &[String]) -> anyhow::Result<()> {
     if !resume && out.join("checkpoint").exists() {
         anyhow::bail!("{} already holds a run; pass --resume to continue it or choose another --out", out.display());
     }
-    tracing::info!(env = %cfg.env, steps = cfg.steps, seed = cfg.seed, preset = ?cfg.preset, out = %out.display(), "training");
+    tracing::info!(env = %cfg.env, steps = cfg.steps, seed = cfg.seed, preset = ?cfg.preset, out = %out.display(), cpu = %learner::host::describe(), "training");
     let stop = stop_on_signals()?;
     let link = match (args.net.listen.is_empty(), args.net.connect.is_empty()) {
         (false, _) => Some(proto::bus::Link::Listen(args.net.listen.clone())),
