@@ -1,10 +1,9 @@
 //! The image encoder of pixel observations (SAC-AE / DrQ's architecture): 3×3 convolutions, the
 //! first with stride 2 (or the first few: a lighter encoder), ReLU after each, then a linear
 //! layer, layer norm and tanh. Layouts are PyTorch's (`[batch, channels, height, width]` inputs,
-//! `[out, in, k, k]` kernels), so weight files load there too. The stride-1 convolutions run on
-//! the direct kernels of [`super::direct`]; the strided ones on [`super::strided`]'s lane kernels
-//! where those apply (two strided layers or more, filters a multiple of 8, AVX2), else im2col +
-//! gemm.
+//! `[out, in, k, k]` kernels), so weight files load there too. Every convolution runs on
+//! [`super::lanes`]'s kernels where those apply (filters a multiple of 8, AVX2); elsewhere the
+//! stride-1 ones on the direct kernels of [`super::direct`] and the strided ones on im2col + gemm.
 
 use rand::Rng;
 use serde::{Deserialize, Serialize};
@@ -14,9 +13,9 @@ use rayon::prelude::*;
 
 use super::direct::{GradAcc, Grid, Packed, correlate, sum, weight_grad};
 use super::kernel::{View, matmul, serial};
+use super::lanes::{self, Lanes, Layout, OutLayout, Padded, Stride};
 use super::layers::Linear;
 use super::pool::{buffer, recycle};
-use super::strided::{self, Lanes, Layout, OutLayout, Padded, Stride};
 use super::{NetError, Result};
 
 /// The shapes of an encoder.
@@ -587,14 +586,14 @@ impl Encoder {
             .collect()
     }
 
-    /// Every layer's kernel for [`strided`]'s lane kernels, where they run: AVX2 and whole
+    /// Every layer's kernel for [`lanes`]'s lane kernels, where they run: AVX2 and whole
     /// vectors of filters. They beat im2col + gemm and the direct kernels' tiles on whole update
     /// pairs of both encoders (Zen 3, docs/benchmarks.md: −11 % the lighter one's, −9 % DrQ's),
     /// so every layer runs on them; elsewhere the encoder stays on im2col and the direct kernels.
     /// The outputs of every layer but the last are then channels-last, and the last one's the
     /// channel planes the linear layer reads.
     fn lanes(&self) -> Option<Vec<Lanes>> {
-        let ok = self.convs.iter().enumerate().all(|(l, c)| strided::available(c.cout, (l > 0).then_some(c.cin)));
+        let ok = self.convs.iter().enumerate().all(|(l, c)| lanes::available(c.cout, (l > 0).then_some(c.cin)));
         ok.then(|| {
             // `EncoderSpec::validate` allows strides of 1 and 2 only.
             let stride = |c: &Conv2d| Stride::of(c.stride).unwrap_or_else(|| unreachable!("a layer of stride {}", c.stride));
@@ -655,7 +654,7 @@ impl Encoder {
                             let layout = if l + 1 == n_lead { OutLayout::Planes } else { OutLayout::ChannelsLast };
                             for i in 0..n {
                                 let (xi, yi) = (&input[i * g.img_in..][..g.img_in], &mut rest[0][i * g.img_out..][..g.img_out]);
-                                strided::forward(k, &conv.bias, xi, lin, g.h, g.w, yi, layout);
+                                lanes::forward(k, &conv.bias, xi, lin, g.h, g.w, yi, layout);
                             }
                         }
                     } else {
@@ -827,7 +826,7 @@ impl Encoder {
         }
         s.accs = accs;
         if let Some(lanes) = lanes {
-            self.strided_backward(pass, geo, lanes, (first, n), s, &mut out);
+            self.lanes_backward(pass, geo, lanes, (first, n), s, &mut out);
             return out;
         }
         for l in (0..n_lead).rev() {
@@ -849,9 +848,9 @@ impl Encoder {
         out
     }
 
-    /// Every layer's gradients on [`strided`]'s lane kernels, image by image from the top
+    /// Every layer's gradients on [`lanes`]'s lane kernels, image by image from the top
     /// layer's output gradient in `s.dy` (channel planes), into `out`.
-    fn strided_backward(
+    fn lanes_backward(
         &self,
         pass: &EncoderPass,
         geo: &[Geo],
@@ -877,12 +876,12 @@ impl Encoder {
                     0 => (&pass.input[(first + i) * g.img_in..][..g.img_in], Layout::planes(g.h, g.w)),
                     _ => (&pass.acts[l - 1][(first + i) * g.img_in..][..g.img_in], Layout::channels_last(g.w, conv.cin)),
                 };
-                strided::weight_grad(&lanes[l], x, lin, g.h, g.w, &s.pads[l], &mut s.dwt[l]);
+                lanes::weight_grad(&lanes[l], x, lin, g.h, g.w, &s.pads[l], &mut s.dwt[l]);
                 if l == 0 {
                     break;
                 }
                 s.dx.resize(g.img_in, 0.0);
-                strided::input_grad(&lanes[l], &s.pads[l], g.h, g.w, &mut s.dx);
+                lanes::input_grad(&lanes[l], &s.pads[l], g.h, g.w, &mut s.dx);
                 // Through the ReLU of the layer below (its channels-last output is `x`) into its
                 // padded output gradient, summing its bias gradient on the way.
                 let (below, db) = (&mut s.pads[l - 1], &mut out[l - 1].1);
@@ -897,7 +896,7 @@ impl Encoder {
             }
         }
         for (l, d) in s.dwt.iter().enumerate() {
-            strided::add_weight_grad(d, self.convs[l].cout, &mut out[l].0);
+            lanes::add_weight_grad(d, self.convs[l].cout, &mut out[l].0);
         }
     }
 
@@ -1028,7 +1027,7 @@ mod speed {
             let t = Instant::now();
             for _ in 0..reps * CHUNK {
                 let layout = if l + 1 == spec.layers { OutLayout::Planes } else { OutLayout::ChannelsLast };
-                strided::forward(&lanes[l], &c.bias, &x, lin, g.h, g.w, &mut y, layout);
+                lanes::forward(&lanes[l], &c.bias, &x, lin, g.h, g.w, &mut y, layout);
             }
             println!("layer {l} forward, lanes: {:.1} GFLOP/s", gflops(macs, reps, t));
             let mut pad = Padded::default();
@@ -1038,13 +1037,13 @@ mod speed {
             let (mut dwt, mut dx) = (vec![0.0; c.weight.len()], vec![0.0; g.img_in]);
             let t = Instant::now();
             for _ in 0..reps * CHUNK {
-                strided::weight_grad(&lanes[l], &x, lin, g.h, g.w, &pad, &mut dwt);
+                lanes::weight_grad(&lanes[l], &x, lin, g.h, g.w, &pad, &mut dwt);
             }
             println!("layer {l} weight gradient, lanes: {:.1} GFLOP/s", gflops(macs, reps, t));
             if l > 0 {
                 let t = Instant::now();
                 for _ in 0..reps * CHUNK {
-                    strided::input_grad(&lanes[l], &pad, g.h, g.w, &mut dx);
+                    lanes::input_grad(&lanes[l], &pad, g.h, g.w, &mut dx);
                 }
                 println!("layer {l} input gradient, lanes: {:.1} GFLOP/s", gflops(macs, reps, t));
             }

@@ -525,7 +525,7 @@ mod tests {
 
 #[cfg(test)]
 mod speed {
-    use super::super::strided::{self, Lanes, Layout, OutLayout, Padded, Stride};
+    use super::super::lanes::{self, Lanes, Layout, OutLayout, Padded, Stride};
     use super::*;
 
     fn gflops(flops: f64, t: std::time::Instant) -> f64 {
@@ -533,7 +533,7 @@ mod speed {
     }
 
     /// `cargo test --release -p proto direct::speed -- --ignored --nocapture`: GFLOP/s of these
-    /// kernels and of the lane kernels (`strided.rs`, stride 1, channels-last) at the encoders'
+    /// kernels and of the lane kernels (`lanes.rs`, stride 1, channels-last) at the encoders'
     /// stride-1 sizes, 32 → 32 channels: 31×31 in (DrQ's second layer), 15×15 and 13×13 (the
     /// lighter encoder's third and fourth), one image at a time; three interleaved rounds, since
     /// the host is noisy. The input gradient is the same correlation as the forward pass here.
@@ -570,7 +570,7 @@ mod speed {
                 let mut yl = vec![0.0; c * oh * ow];
                 let t = std::time::Instant::now();
                 for _ in 0..n {
-                    strided::forward(&k, &bias, &x, lin, h, w, &mut yl, OutLayout::ChannelsLast);
+                    lanes::forward(&k, &bias, &x, lin, h, w, &mut yl, OutLayout::ChannelsLast);
                 }
                 let fwd = gflops(flops, t);
                 let mut pad = Padded::default();
@@ -580,13 +580,13 @@ mod speed {
                 let mut dwt = vec![0.0; c * c * 9];
                 let t = std::time::Instant::now();
                 for _ in 0..n {
-                    strided::weight_grad(&k, &x, lin, h, w, &pad, &mut dwt);
+                    lanes::weight_grad(&k, &x, lin, h, w, &pad, &mut dwt);
                 }
                 let wg = gflops(flops, t);
                 let mut dx = vec![0.0; c * h * w];
                 let t = std::time::Instant::now();
                 for _ in 0..n {
-                    strided::input_grad(&k, &pad, h, w, &mut dx);
+                    lanes::input_grad(&k, &pad, h, w, &mut dx);
                 }
                 let ig = gflops(flops, t);
                 println!(

@@ -30,12 +30,12 @@ mod critic;
 mod direct;
 pub mod io;
 pub mod kernel;
+mod lanes;
 mod layers;
 #[cfg(any(test, feature = "oracle"))]
 pub mod oracle;
 mod policy;
 pub mod pool;
-mod strided;
 
 pub use conv::{Encoder, EncoderPass, EncoderSpec, is_pixel, pixels_to_input};
 pub use critic::{Critics, QPass, QRole, value_of as critic_value};

@@ -330,7 +330,7 @@ fn encoder_forward_and_gradients_match_candle_autograd() {
 #[test]
 fn a_strided_encoder_matches_candle_autograd() {
     // 5 filters run the strided layers on im2col and the rest on the direct kernels; 8, every
-    // layer on the lane kernels (`strided.rs`).
+    // layer on the lane kernels (`lanes.rs`).
     for (h, w, layers, strided, filters) in [(31, 27, 4, 2, 5), (23, 31, 3, 3, 5), (31, 27, 4, 2, 8), (23, 31, 3, 3, 8)] {
         encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters, layers, strided, features: 6 });
     }
