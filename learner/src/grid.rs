@@ -136,11 +136,35 @@ fn start(bin: &Path, job: &Job) -> anyhow::Result<Child> {
     cmd.spawn().with_context(|| format!("cannot start {}", bin.display()))
 }
 
-pub fn run(file: &Path) -> anyhow::Result<String> {
+/// Keeps only the configs named in `only` (all when it is empty): a long grid's key rows can
+/// run first (Fig. 7's SAC and SS-112 seeds before its other rows) without a second file whose
+/// copies of the configs could drift from the first's.
+fn keep(configs: &mut BTreeMap<String, toml::Table>, only: &[String]) -> anyhow::Result<()> {
+    if only.is_empty() {
+        return Ok(());
+    }
+    let unknown: Vec<&String> = only.iter().filter(|c| !configs.contains_key(*c)).collect();
+    if !unknown.is_empty() {
+        let known: Vec<&String> = configs.keys().collect();
+        bail!("--configs names {unknown:?}, which the grid does not have (it has {known:?})");
+    }
+    configs.retain(|label, _| only.contains(label));
+    Ok(())
+}
+
+/// `only`: the configs to run (empty: all); `parallel`: runs at a time instead of the file's.
+pub fn run(file: &Path, only: &[String], parallel: Option<usize>) -> anyhow::Result<String> {
     let text = std::fs::read_to_string(file).with_context(|| format!("cannot read {}", file.display()))?;
-    let grid: Grid = toml::from_str(&text).with_context(|| format!("{} is not a valid grid", file.display()))?;
+    let mut grid: Grid = toml::from_str(&text).with_context(|| format!("{} is not a valid grid", file.display()))?;
     if grid.configs.is_empty() || grid.envs.is_empty() || grid.seeds.is_empty() {
         bail!("{}: configs, envs and seeds must each list at least one entry", file.display());
+    }
+    // The summary at the end still covers every config of the file that has runs.
+    let all_configs: Vec<String> = grid.configs.keys().cloned().collect();
+    keep(&mut grid.configs, only).with_context(|| format!("{}", file.display()))?;
+    if let Some(p) = parallel {
+        anyhow::ensure!(p >= 1, "--parallel must be at least 1, got {p}");
+        grid.parallel = p;
     }
     let bin = std::env::current_exe().context("locating the learner binary")?;
     let mut configs = Vec::new();
@@ -228,7 +252,7 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
     }
     // A grid stopped early may not have reached every configuration yet.
     let configs: Vec<(String, PathBuf)> =
-        grid.configs.keys().map(|l| (l.clone(), grid.out.join(l))).filter(|(_, d)| d.is_dir()).collect();
+        all_configs.iter().map(|l| (l.clone(), grid.out.join(l))).filter(|(_, d)| d.is_dir()).collect();
     let budgets = if grid.budgets.is_empty() { vec![grid.steps as f64] } else { grid.budgets.clone() };
     let md = crate::aggregate::aggregate(&grid.out, &configs, &budgets, &grid.thresholds, &grid.envs)?;
     if forwarded {
@@ -238,4 +262,25 @@ pub fn run(file: &Path) -> anyhow::Result<String> {
         bail!("{} of {total} runs failed: {:?}\n{md}", failed.len(), failed);
     }
     Ok(md)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn configs() -> BTreeMap<String, toml::Table> {
+        ["sac", "ss-112", "rlpd"].iter().map(|c| (c.to_string(), toml::Table::new())).collect()
+    }
+
+    #[test]
+    fn configs_can_be_picked_and_an_unknown_one_is_named() {
+        let mut all = configs();
+        keep(&mut all, &[]).unwrap();
+        assert_eq!(all.len(), 3);
+        let mut some = configs();
+        keep(&mut some, &["ss-112".into(), "sac".into()]).unwrap();
+        assert_eq!(some.keys().collect::<Vec<_>>(), ["sac", "ss-112"]);
+        let err = keep(&mut configs(), &["sac".into(), "ss-11".into()]).unwrap_err().to_string();
+        assert!(err.contains("\"ss-11\"") && err.contains("\"rlpd\""), "{err}");
+    }
 }

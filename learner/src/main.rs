@@ -23,7 +23,16 @@ enum Command {
     Train(TrainArgs),
     /// Run a grid of envs × configs × seeds from a TOML file, two at a time, resumable, then
     /// aggregate it (summary.md, summary.csv, one PNG per env in the grid's out folder).
-    Grid { file: PathBuf },
+    Grid {
+        file: PathBuf,
+        /// Run only these configs of the file (comma-separated labels); the summary still
+        /// covers every config that has runs.
+        #[arg(long, value_delimiter = ',')]
+        configs: Vec<String>,
+        /// Runs at a time, instead of the file's `parallel`.
+        #[arg(long)]
+        parallel: Option<usize>,
+    },
     /// Roll a trained policy (or a task's scripted expert) out deterministically into a Minari
     /// dataset (expert data).
     Record {
@@ -323,8 +332,8 @@ fn main() -> anyhow::Result<()> {
             let given = matches.subcommand_matches("train").map(proto::settings::given::<TrainConfig>).unwrap_or_default();
             train(args, &given)
         }
-        Command::Grid { file } => {
-            print!("{}", learner::grid::run(&file)?);
+        Command::Grid { file, configs, parallel } => {
+            print!("{}", learner::grid::run(&file, &configs, parallel)?);
             Ok(())
         }
         Command::Record { run, scripted, episodes, seed, out, dataset_id, env_config } => {
