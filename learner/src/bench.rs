@@ -47,6 +47,8 @@ pub struct UpdateBench {
     /// observations only.
     pub update_matmul_gflops: Option<f64>,
     /// The update pair's useful FLOPs (forward + backward as in `proto::nets`) per second.
+    /// The convolutions count as a direct convolution does them: where the Winograd kernels
+    /// run, fewer multiplies are done, so this can pass the ceiling.
     pub update_gflops: Option<f64>,
     /// Pictures: the image encoder's GFLOP per update pair (see [`encoder_flops`]), and the
     /// update pair's GFLOP/s counting the encoder and the MLPs.

@@ -16,6 +16,7 @@ use super::kernel::{View, matmul, serial};
 use super::lanes::{self, Lanes, Layout, OutLayout, Padded, Stride};
 use super::layers::Linear;
 use super::pool::{buffer, recycle};
+use super::winograd::{self, Then, Wino};
 use super::{NetError, Result};
 
 /// The shapes of an encoder.
@@ -424,6 +425,8 @@ struct Scratch {
     /// The lane kernels' output gradients and weight-gradient sums, per strided layer.
     pads: Vec<Padded>,
     dwt: Vec<Vec<f32>>,
+    /// The Winograd layers' weight-gradient sums, in its transform domain.
+    du: Vec<Vec<f32>>,
 }
 
 thread_local! {
@@ -601,11 +604,35 @@ impl Encoder {
         })
     }
 
+    /// Per layer, its kernel for [`winograd`]'s F(2×2, 3×3) where that runs: the stride-1
+    /// layers on the lane kernels past the first (their inputs and output gradients are
+    /// channels-last), their weight gradients too. With 16 multiplies for every 36 they beat
+    /// the lane kernels on whole update pairs (docs/benchmarks.md "Winograd"). `grad`: the
+    /// input gradient's kernel, else the forward's.
+    fn winograd(&self, lanes: Option<&[Lanes]>, grad: bool) -> Vec<Option<Wino>> {
+        #[cfg(test)]
+        let lanes = lanes.filter(|_| !tests::LANES_ONLY.get());
+        let on = |l: usize, c: &Conv2d| {
+            lanes.is_some() && l > 0 && c.stride == 1 && winograd::available(c.cin, c.cout) && winograd::available(c.cout, c.cin)
+        };
+        self.convs
+            .iter()
+            .enumerate()
+            .map(|(l, c)| {
+                on(l, c).then(|| match grad {
+                    false => Wino::forward(&c.weight, c.cout, c.cin),
+                    true => Wino::input_grad(&c.weight, c.cout, c.cin),
+                })
+            })
+            .collect()
+    }
+
     /// Every convolution's output after ReLU (when `keep`, else none), layer norm's normalised
     /// input and 1/σ per row, and the features.
     fn run(&self, images: &[f32], batch: usize, keep: bool) -> (Vec<Vec<f32>>, Vec<f32>, Vec<f32>, Vec<f32>) {
         let geo = self.geometry();
         let lanes = self.lanes();
+        let winos = self.winograd(lanes.as_deref(), false);
         // The layers before the direct kernels' (all of them on the lane kernels), and the
         // direct kernels' packed weights, `packed[l - n_lead]` for layer `l`.
         let n_lead = lanes.as_ref().map_or(self.spec.strided, Vec::len);
@@ -654,7 +681,12 @@ impl Encoder {
                             let layout = if l + 1 == n_lead { OutLayout::Planes } else { OutLayout::ChannelsLast };
                             for i in 0..n {
                                 let (xi, yi) = (&input[i * g.img_in..][..g.img_in], &mut rest[0][i * g.img_out..][..g.img_out]);
-                                lanes::forward(k, &conv.bias, xi, lin, g.h, g.w, yi, layout);
+                                match &winos[l] {
+                                    Some(wk) => {
+                                        winograd::correlate(wk, xi, lin.y, g.oh, g.ow, Then::BiasRelu(&conv.bias), yi, layout)
+                                    }
+                                    None => lanes::forward(k, &conv.bias, xi, lin, g.h, g.w, yi, layout),
+                                }
                             }
                         }
                     } else {
@@ -729,6 +761,7 @@ impl Encoder {
         self.fc.add_param_grads(last, &dz, b, &mut grads.fc, true);
         let geo = self.geometry();
         let lanes = self.lanes();
+        let winos = self.winograd(lanes.as_deref(), true);
         // As in the forward pass: `flipped[l - n_lead]` for layer `l` on the direct kernels.
         let n_lead = lanes.as_ref().map_or(self.spec.strided, Vec::len);
         let flipped: Vec<Packed> = self.convs[n_lead..].iter().map(|c| Packed::flipped(&c.weight, c.cout, c.cin)).collect();
@@ -736,7 +769,9 @@ impl Encoder {
         self.fc.input_grad(&dz, b, &mut dfc, false);
         let partials: Vec<ChunkGrads> = (0..b.div_ceil(CHUNK))
             .into_par_iter()
-            .map(|c| serial(|| with_scratch(|s| self.chunk_backward(pass, &dfc, &geo, (&flipped, lanes.as_deref()), c, s))))
+            .map(|c| {
+                serial(|| with_scratch(|s| self.chunk_backward(pass, &dfc, &geo, (&flipped, lanes.as_deref(), &winos), c, s)))
+            })
             .collect();
         // In chunk order: the same bits whatever the thread count.
         for chunk in &partials {
@@ -757,7 +792,7 @@ impl Encoder {
         pass: &EncoderPass,
         dfc: &[f32],
         geo: &[Geo],
-        (flipped, lanes): (&[Packed], Option<&[Lanes]>),
+        (flipped, lanes, winos): (&[Packed], Option<&[Lanes]>, &[Option<Wino>]),
         c: usize,
         s: &mut Scratch,
     ) -> ChunkGrads {
@@ -826,7 +861,7 @@ impl Encoder {
         }
         s.accs = accs;
         if let Some(lanes) = lanes {
-            self.lanes_backward(pass, geo, lanes, (first, n), s, &mut out);
+            self.lanes_backward(pass, geo, (lanes, winos), (first, n), s, &mut out);
             return out;
         }
         for l in (0..n_lead).rev() {
@@ -854,7 +889,7 @@ impl Encoder {
         &self,
         pass: &EncoderPass,
         geo: &[Geo],
-        lanes: &[Lanes],
+        (lanes, winos): (&[Lanes], &[Option<Wino>]),
         (first, n): (usize, usize),
         s: &mut Scratch,
         out: &mut ChunkGrads,
@@ -862,9 +897,16 @@ impl Encoder {
         let top = lanes.len() - 1;
         s.pads.resize_with(lanes.len(), Padded::default);
         s.dwt.resize_with(lanes.len(), Vec::new);
-        for (d, c) in s.dwt.iter_mut().zip(&self.convs) {
-            d.clear();
-            d.resize(c.weight.len(), 0.0);
+        s.du.resize_with(lanes.len(), Vec::new);
+        for (l, c) in self.convs.iter().enumerate() {
+            // The Winograd layers sum theirs in its transform domain.
+            let (on, off) = match winos[l] {
+                None => (&mut s.dwt[l], &mut s.du[l]),
+                Some(_) => (&mut s.du[l], &mut s.dwt[l]),
+            };
+            on.clear();
+            on.resize(if winos[l].is_some() { 16 * c.cin * c.cout } else { c.weight.len() }, 0.0);
+            off.clear();
         }
         for i in 0..n {
             let g = geo[top];
@@ -876,12 +918,25 @@ impl Encoder {
                     0 => (&pass.input[(first + i) * g.img_in..][..g.img_in], Layout::planes(g.h, g.w)),
                     _ => (&pass.acts[l - 1][(first + i) * g.img_in..][..g.img_in], Layout::channels_last(g.w, conv.cin)),
                 };
-                lanes::weight_grad(&lanes[l], x, lin, g.h, g.w, &s.pads[l], &mut s.dwt[l]);
+                match winos[l] {
+                    Some(_) => {
+                        let (dy, pitch) = s.pads[l].raw();
+                        let first = s.pads[l].origin();
+                        winograd::weight_grad((conv.cin, conv.cout), x, lin.y, (g.oh, g.ow), dy, (first, pitch), &mut s.du[l]);
+                    }
+                    None => lanes::weight_grad(&lanes[l], x, lin, g.h, g.w, &s.pads[l], &mut s.dwt[l]),
+                }
                 if l == 0 {
                     break;
                 }
                 s.dx.resize(g.img_in, 0.0);
-                lanes::input_grad(&lanes[l], &s.pads[l], g.h, g.w, &mut s.dx);
+                match &winos[l] {
+                    Some(wk) => {
+                        let (dy, pitch) = s.pads[l].raw();
+                        winograd::correlate(wk, dy, pitch, g.h, g.w, Then::Store, &mut s.dx, OutLayout::ChannelsLast);
+                    }
+                    None => lanes::input_grad(&lanes[l], &s.pads[l], g.h, g.w, &mut s.dx),
+                }
                 // Through the ReLU of the layer below (its channels-last output is `x`) into its
                 // padded output gradient, summing its bias gradient on the way.
                 let (below, db) = (&mut s.pads[l - 1], &mut out[l - 1].1);
@@ -895,8 +950,11 @@ impl Encoder {
                 }
             }
         }
-        for (l, d) in s.dwt.iter().enumerate() {
-            lanes::add_weight_grad(d, self.convs[l].cout, &mut out[l].0);
+        for (l, c) in self.convs.iter().enumerate() {
+            match winos[l] {
+                Some(_) => winograd::add_weight_grad(&s.du[l], c.cin, c.cout, &mut out[l].0),
+                None => lanes::add_weight_grad(&s.dwt[l], c.cout, &mut out[l].0),
+            }
         }
     }
 
@@ -918,6 +976,85 @@ impl Encoder {
 mod tests {
     use super::*;
     use rand::SeedableRng;
+
+    thread_local! {
+        /// Set, the encoder runs no layer on Winograd's kernels: the lane kernels' results to
+        /// hold them to, and their speed beside them.
+        pub(super) static LANES_ONLY: std::cell::Cell<bool> = const { std::cell::Cell::new(false) };
+    }
+
+    /// A forward and backward pass of `enc` on `batch` images: the features and every gradient.
+    fn pass(enc: &Encoder, batch: usize) -> (Vec<f32>, Vec<f32>) {
+        let spec = &enc.spec;
+        let obs: Vec<f32> = (0..batch * spec.input_len()).map(|i| ((i * 37) % 256) as f32).collect();
+        let d: Vec<f32> = (0..batch * spec.features).map(|i| ((i % 7) as f32 - 3.0) / 10.0).collect();
+        let pass = enc.forward(pixels_to_input(spec, &obs, batch), batch);
+        let mut grads = enc.zeros_like();
+        enc.backward(&pass, &d, &mut grads);
+        let features = pass.features.clone();
+        (features, grads.tensors().flatten().copied().collect())
+    }
+
+    /// DrQ's encoder at its size (64×64, 32 filters: 29×29, 27×27 and 25×25 stride-1 layers,
+    /// odd sides) and the lighter one (13×13, 11×11), on Winograd's kernels against the lane
+    /// kernels alone: the same features and gradients to rounding (the candle tests hold the
+    /// lane kernels, and Winograd's at 8 filters, to autograd).
+    #[test]
+    fn winograd_layers_give_the_lane_kernels_results() {
+        for strided in [1, 2] {
+            let spec = EncoderSpec { channels: 3, height: 64, width: 64, filters: 32, layers: 4, strided, features: 50 };
+            let enc = Encoder::init(&spec, &mut rand_pcg::Pcg64::seed_from_u64(3)).expect("spec");
+            assert!(
+                enc.winograd(enc.lanes().as_deref(), false).iter().skip(strided).all(Option::is_some),
+                "stride-1 layers on Winograd"
+            );
+            let wino = pass(&enc, 10);
+            LANES_ONLY.set(true);
+            let lanes = pass(&enc, 10);
+            LANES_ONLY.set(false);
+            for (what, a, b) in [("features", &wino.0, &lanes.0), ("gradients", &wino.1, &lanes.1)] {
+                let scale = b.iter().fold(0.0f32, |m, v| m.max(v.abs()));
+                for (i, (x, y)) in a.iter().zip(b.iter()).enumerate() {
+                    assert!(
+                        (x - y).abs() <= 1e-4 * scale,
+                        "strided {strided}, {what}[{i}]: {x} on Winograd, {y} on the lanes (largest {scale})"
+                    );
+                }
+            }
+        }
+    }
+
+    /// `cargo test --release -p proto conv::tests::encoder_speed -- --ignored --nocapture`: a
+    /// forward and backward pass of 32 images on Winograd's kernels and on the lane kernels
+    /// alone, interleaved in one process (a noisy host hits both alike), for both encoders.
+    #[test]
+    #[ignore]
+    fn encoder_speed() {
+        for strided in [1, 2] {
+            let spec = EncoderSpec { channels: 3, height: 64, width: 64, filters: 32, layers: 4, strided, features: 50 };
+            let enc = Encoder::init(&spec, &mut rand_pcg::Pcg64::seed_from_u64(3)).expect("spec");
+            let (mut on, mut off) = (Vec::new(), Vec::new());
+            for round in 0..6 {
+                for lanes_only in [round % 2 == 0, round % 2 == 1] {
+                    LANES_ONLY.set(lanes_only);
+                    let t = std::time::Instant::now();
+                    std::hint::black_box(pass(&enc, 32));
+                    let ms = t.elapsed().as_secs_f64() * 1e3;
+                    if lanes_only { off.push(ms) } else { on.push(ms) }
+                }
+            }
+            LANES_ONLY.set(false);
+            let med = |v: &mut Vec<f64>| {
+                v.sort_by(f64::total_cmp);
+                v[v.len() / 2]
+            };
+            println!(
+                "strided {strided}: Winograd {on:.1?} ms, lanes {off:.1?} ms; medians {:.1} / {:.1}",
+                med(&mut on),
+                med(&mut off)
+            );
+        }
+    }
 
     /// Pooled buffers keep whatever the last pass left in them: a pass after the pool's buffers
     /// (one of every size a pass asks for among them) were filled with NaN gives the same bits

@@ -526,6 +526,7 @@ mod tests {
 #[cfg(test)]
 mod speed {
     use super::super::lanes::{self, Lanes, Layout, OutLayout, Padded, Stride};
+    use super::super::winograd::{self, Then, Wino};
     use super::*;
 
     fn gflops(flops: f64, t: std::time::Instant) -> f64 {
@@ -591,6 +592,30 @@ mod speed {
                 let ig = gflops(flops, t);
                 println!(
                     "round {round}, {h}×{w} lanes: forward {fwd:.1}, weight gradient {wg:.1}, input gradient {ig:.1} GFLOP/s"
+                );
+
+                // Counted as the direct convolution's FLOPs: Winograd does 16 multiplies for 36.
+                let kf = Wino::forward(&wt, c, c);
+                let t = std::time::Instant::now();
+                for _ in 0..n {
+                    winograd::correlate(&kf, &x, w * c, oh, ow, Then::BiasRelu(&bias), &mut yl, OutLayout::ChannelsLast);
+                }
+                let fwd = gflops(flops, t);
+                let kg = Wino::input_grad(&wt, c, c);
+                let (dyp, pitch) = pad.raw();
+                let t = std::time::Instant::now();
+                for _ in 0..n {
+                    winograd::correlate(&kg, dyp, pitch, h, w, Then::Store, &mut dx, OutLayout::ChannelsLast);
+                }
+                let ig = gflops(flops, t);
+                let mut du = vec![0.0; 16 * c * c];
+                let t = std::time::Instant::now();
+                for _ in 0..n {
+                    winograd::weight_grad((c, c), &x, w * c, (oh, ow), dyp, (pad.origin(), pitch), &mut du);
+                }
+                let wg = gflops(flops, t);
+                println!(
+                    "round {round}, {h}×{w} winograd: forward {fwd:.1}, weight gradient {wg:.1}, input gradient {ig:.1} GFLOP/s"
                 );
             }
         }

@@ -195,6 +195,17 @@ impl Padded {
         (self.oh, self.ow, self.c, self.b) == (oh, ow, c, b) && self.data.len() == (oh + 2 * b) * (ow + 2 * b) * c
     }
 
+    /// The padded gradient and its row pitch, for a reader that bounds its own reads (the
+    /// [`super::winograd`] input gradient reads the whole buffer, border included).
+    pub fn raw(&self) -> (&[f32], usize) {
+        (&self.data, self.pitch())
+    }
+
+    /// Where output (0, 0)'s values start in [`Padded::raw`].
+    pub fn origin(&self) -> usize {
+        self.index(0, 0)
+    }
+
     /// Values a padded row apart.
     fn pitch(&self) -> usize {
         (self.ow + 2 * self.b) * self.c

@@ -36,6 +36,7 @@ mod layers;
 pub mod oracle;
 mod policy;
 pub mod pool;
+mod winograd;
 
 pub use conv::{Encoder, EncoderPass, EncoderSpec, is_pixel, pixels_to_input};
 pub use critic::{Critics, QPass, QRole, value_of as critic_value};

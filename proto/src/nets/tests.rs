@@ -318,7 +318,9 @@ fn weights_survive_safetensors_and_bad_files_are_named() {
 /// tile. Ten images: two parallel chunks, the second partial.
 #[test]
 fn encoder_forward_and_gradients_match_candle_autograd() {
-    // 4 and 6 filters run on im2col and the direct kernels; 8, every layer on the lane kernels.
+    // 4 and 6 filters run on im2col and the direct kernels; 8, every layer on the lane kernels,
+    // the stride-1 ones' forward and input gradient on Winograd's (`winograd.rs`; 17×14 and
+    // 15×12 outputs: an odd side's last tiles read past the edge).
     for (h, w, filters) in [(15, 13, 4), (40, 34, 6), (40, 34, 8)] {
         encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters, layers: 3, strided: 1, features: 6 });
     }
@@ -330,7 +332,7 @@ fn encoder_forward_and_gradients_match_candle_autograd() {
 #[test]
 fn a_strided_encoder_matches_candle_autograd() {
     // 5 filters run the strided layers on im2col and the rest on the direct kernels; 8, every
-    // layer on the lane kernels (`lanes.rs`).
+    // layer on the lane kernels (`lanes.rs`), the stride-1 ones partly on Winograd's.
     for (h, w, layers, strided, filters) in [(31, 27, 4, 2, 5), (23, 31, 3, 3, 5), (31, 27, 4, 2, 8), (23, 31, 3, 3, 8)] {
         encoder_matches_candle(EncoderSpec { channels: 3, height: h, width: w, filters, layers, strided, features: 6 });
     }
