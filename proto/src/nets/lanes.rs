@@ -17,28 +17,6 @@
 //! parities of its row and column), over the output gradient zero-padded by one on every side,
 //! so that no tap needs a bounds check.
 
-/// Calls `$f::<P, NV>` for the runtime `$p` ∈ 1..=3 positions (or rows) and `$nv` ∈ 1..=4 vectors.
-macro_rules! dispatch {
-    ($p:expr, $nv:expr, $($f:ident)::+, $($arg:expr),*) => {
-        match ($p, $nv) {
-            (1, 1) => $($f)::+::<1, 1>($($arg),*),
-            (1, 2) => $($f)::+::<1, 2>($($arg),*),
-            (1, 3) => $($f)::+::<1, 3>($($arg),*),
-            (1, 4) => $($f)::+::<1, 4>($($arg),*),
-            (2, 1) => $($f)::+::<2, 1>($($arg),*),
-            (2, 2) => $($f)::+::<2, 2>($($arg),*),
-            (2, 3) => $($f)::+::<2, 3>($($arg),*),
-            (2, 4) => $($f)::+::<2, 4>($($arg),*),
-            (3, 1) => $($f)::+::<3, 1>($($arg),*),
-            (3, 2) => $($f)::+::<3, 2>($($arg),*),
-            (3, 3) => $($f)::+::<3, 3>($($arg),*),
-            (3, 4) => $($f)::+::<3, 4>($($arg),*),
-            // A tile wider than its registers would read and write past the bounds asserted.
-            (p, nv) => unreachable!("a tile of {p} positions × {nv} vectors"),
-        }
-    };
-}
-
 /// Where value `(c, y, x)` of one image is: `c · c + y · y + x · x` (the fields are strides).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub(crate) struct Layout {

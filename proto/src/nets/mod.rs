@@ -25,6 +25,29 @@
 use rand::Rng;
 use serde::{Deserialize, Serialize};
 
+/// Calls `$f::<P, NV>` for the runtime `$p` ∈ 1..=3 positions (or rows) and `$nv` ∈ 1..=4 vectors:
+/// the AVX2 tiles' shapes (`lanes`, `winograd`).
+macro_rules! dispatch {
+    ($p:expr, $nv:expr, $($f:ident)::+, $($arg:expr),*) => {
+        match ($p, $nv) {
+            (1, 1) => $($f)::+::<1, 1>($($arg),*),
+            (1, 2) => $($f)::+::<1, 2>($($arg),*),
+            (1, 3) => $($f)::+::<1, 3>($($arg),*),
+            (1, 4) => $($f)::+::<1, 4>($($arg),*),
+            (2, 1) => $($f)::+::<2, 1>($($arg),*),
+            (2, 2) => $($f)::+::<2, 2>($($arg),*),
+            (2, 3) => $($f)::+::<2, 3>($($arg),*),
+            (2, 4) => $($f)::+::<2, 4>($($arg),*),
+            (3, 1) => $($f)::+::<3, 1>($($arg),*),
+            (3, 2) => $($f)::+::<3, 2>($($arg),*),
+            (3, 3) => $($f)::+::<3, 3>($($arg),*),
+            (3, 4) => $($f)::+::<3, 4>($($arg),*),
+            // A tile wider than its registers would read and write past the bounds asserted.
+            (p, nv) => unreachable!("a tile of {p} positions × {nv} vectors"),
+        }
+    };
+}
+
 pub mod conv;
 mod critic;
 mod direct;

@@ -148,7 +148,7 @@ pub(crate) fn correlate(k: &Wino, x: &[f32], row: usize, oh: usize, ow: usize, t
                             let a = v.as_ptr().add((xi * TILES + r) * cin);
                             let bm = k.u.as_ptr().add(xi * cin * cout + cb);
                             let c = m.as_mut_ptr().add((xi * TILES + r) * cout + cb);
-                            avx2::gemm(p, nv, a, cin, bm, cout, c);
+                            dispatch!(p, nv, avx2::tile, a, cin, bm, cout, c);
                         }
                     }
                 }
@@ -299,7 +299,7 @@ pub(crate) fn weight_grad(
                             let a = v.as_ptr().add(xi * TILES * cin + c0);
                             let g = m.as_ptr().add(xi * TILES * cout + cb);
                             let acc = du.as_mut_ptr().add((xi * cin + c0) * cout + cb);
-                            avx2::gemm_t(p, nv, n, (a, cin), (g, cout), acc);
+                            dispatch!(p, nv, avx2::tile_t, n, a, cin, g, cout, acc);
                         }
                     }
                 }
@@ -440,39 +440,10 @@ mod avx2 {
         }
     }
 
-    /// `acc[q · ldg + 8j..] += Σ_{t < k} a[t · lda + q] · g[t · ldg + 8j..]` for q < p ≤ 3,
-    /// j < nv ≤ 4: a block of `Aᵀ G`.
+    /// `acc[q · ldg + 8j..] += Σ_{t < k} a[t · lda + q] · g[t · ldg + 8j..]` for q < P, j < NV:
+    /// a block of `Aᵀ G`.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn gemm_t(
-        p: usize,
-        nv: usize,
-        k: usize,
-        (a, lda): (*const f32, usize),
-        (g, ldg): (*const f32, usize),
-        acc: *mut f32,
-    ) {
-        // SAFETY: within the bounds `super::weight_grad` states.
-        unsafe {
-            match (p, nv) {
-                (3, 4) => tile_t::<3, 4>(k, a, lda, g, ldg, acc),
-                (2, 4) => tile_t::<2, 4>(k, a, lda, g, ldg, acc),
-                (1, 4) => tile_t::<1, 4>(k, a, lda, g, ldg, acc),
-                (3, 3) => tile_t::<3, 3>(k, a, lda, g, ldg, acc),
-                (2, 3) => tile_t::<2, 3>(k, a, lda, g, ldg, acc),
-                (1, 3) => tile_t::<1, 3>(k, a, lda, g, ldg, acc),
-                (3, 2) => tile_t::<3, 2>(k, a, lda, g, ldg, acc),
-                (2, 2) => tile_t::<2, 2>(k, a, lda, g, ldg, acc),
-                (1, 2) => tile_t::<1, 2>(k, a, lda, g, ldg, acc),
-                (3, 1) => tile_t::<3, 1>(k, a, lda, g, ldg, acc),
-                (2, 1) => tile_t::<2, 1>(k, a, lda, g, ldg, acc),
-                (1, 1) => tile_t::<1, 1>(k, a, lda, g, ldg, acc),
-                (p, nv) => unreachable!("a tile of {p} rows × {nv} vectors"),
-            }
-        }
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn tile_t<const P: usize, const NV: usize>(
+    pub(super) unsafe fn tile_t<const P: usize, const NV: usize>(
         k: usize,
         a: *const f32,
         lda: usize,
@@ -505,33 +476,15 @@ mod avx2 {
         }
     }
 
-    /// `c[q · ldb + 8j..] = Σ_r a[q · lda + r] · b[r · ldb + 8j..]` for q < p ≤ 3, j < nv ≤ 4,
-    /// r < lda.
+    /// `c[q · ldb + 8j..] = Σ_r a[q · lda + r] · b[r · ldb + 8j..]` for q < P, j < NV, r < lda.
     #[target_feature(enable = "avx2,fma")]
-    pub(super) unsafe fn gemm(p: usize, nv: usize, a: *const f32, lda: usize, b: *const f32, ldb: usize, c: *mut f32) {
-        // SAFETY: within the bounds `super::correlate` states.
-        unsafe {
-            match (p, nv) {
-                (3, 4) => tile::<3, 4>(a, lda, b, ldb, c),
-                (2, 4) => tile::<2, 4>(a, lda, b, ldb, c),
-                (1, 4) => tile::<1, 4>(a, lda, b, ldb, c),
-                (3, 3) => tile::<3, 3>(a, lda, b, ldb, c),
-                (2, 3) => tile::<2, 3>(a, lda, b, ldb, c),
-                (1, 3) => tile::<1, 3>(a, lda, b, ldb, c),
-                (3, 2) => tile::<3, 2>(a, lda, b, ldb, c),
-                (2, 2) => tile::<2, 2>(a, lda, b, ldb, c),
-                (1, 2) => tile::<1, 2>(a, lda, b, ldb, c),
-                (3, 1) => tile::<3, 1>(a, lda, b, ldb, c),
-                (2, 1) => tile::<2, 1>(a, lda, b, ldb, c),
-                (1, 1) => tile::<1, 1>(a, lda, b, ldb, c),
-                // A tile wider than its registers would read and write past the bounds asserted.
-                (p, nv) => unreachable!("a tile of {p} rows × {nv} vectors"),
-            }
-        }
-    }
-
-    #[target_feature(enable = "avx2,fma")]
-    unsafe fn tile<const P: usize, const NV: usize>(a: *const f32, lda: usize, b: *const f32, ldb: usize, c: *mut f32) {
+    pub(super) unsafe fn tile<const P: usize, const NV: usize>(
+        a: *const f32,
+        lda: usize,
+        b: *const f32,
+        ldb: usize,
+        c: *mut f32,
+    ) {
         // SAFETY: within the bounds `super::correlate` states (`c`'s rows are `ldb` apart: both
         // are `cout`).
         unsafe {
@@ -729,9 +682,7 @@ mod speed {
                         for r in (0..TILES).step_by(3) {
                             // SAFETY: as in `correlate`, for a whole block.
                             unsafe {
-                                avx2::gemm(
-                                    3,
-                                    4,
+                                avx2::tile::<3, 4>(
                                     v.as_ptr().add((xi * TILES + r) * c),
                                     c,
                                     k.u.as_ptr().add(xi * c * c),
