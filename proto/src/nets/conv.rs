@@ -612,9 +612,7 @@ impl Encoder {
     fn winograd(&self, lanes: Option<&[Lanes]>, grad: bool) -> Vec<Option<Wino>> {
         #[cfg(test)]
         let lanes = lanes.filter(|_| !tests::LANES_ONLY.get());
-        let on = |l: usize, c: &Conv2d| {
-            lanes.is_some() && l > 0 && c.stride == 1 && winograd::available(c.cin, c.cout) && winograd::available(c.cout, c.cin)
-        };
+        let on = |l: usize, c: &Conv2d| lanes.is_some() && l > 0 && c.stride == 1 && winograd::available(c.cin, c.cout);
         self.convs
             .iter()
             .enumerate()

@@ -71,7 +71,8 @@ impl Wino {
     }
 }
 
-/// Whether these kernels run here for `cin` → `cout` channels: AVX2 and FMA, whole vectors.
+/// Whether these kernels run here for `cin` → `cout` channels (and so for the input gradient
+/// from `cout` to `cin`): AVX2 and FMA, whole vectors of both.
 pub(crate) fn available(cin: usize, cout: usize) -> bool {
     super::lanes::available(cout, Some(cin))
 }
