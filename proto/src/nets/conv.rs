@@ -918,8 +918,7 @@ impl Encoder {
                 };
                 match winos[l] {
                     Some(_) => {
-                        let (dy, pitch) = s.pads[l].raw();
-                        let first = s.pads[l].origin();
+                        let (dy, pitch, first) = s.pads[l].bordered(g.oh, g.ow, conv.cout);
                         winograd::weight_grad((conv.cin, conv.cout), x, lin.y, (g.oh, g.ow), dy, (first, pitch), &mut s.du[l]);
                     }
                     None => lanes::weight_grad(&lanes[l], x, lin, g.h, g.w, &s.pads[l], &mut s.dwt[l]),
@@ -930,7 +929,7 @@ impl Encoder {
                 s.dx.resize(g.img_in, 0.0);
                 match &winos[l] {
                     Some(wk) => {
-                        let (dy, pitch) = s.pads[l].raw();
+                        let (dy, pitch, _) = s.pads[l].bordered(g.oh, g.ow, conv.cout);
                         winograd::correlate(wk, dy, pitch, g.h, g.w, Then::Store, &mut s.dx, OutLayout::ChannelsLast);
                     }
                     None => lanes::input_grad(&lanes[l], &s.pads[l], g.h, g.w, &mut s.dx),

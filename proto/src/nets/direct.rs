@@ -602,7 +602,7 @@ mod speed {
                 }
                 let fwd = gflops(flops, t);
                 let kg = Wino::input_grad(&wt, c, c);
-                let (dyp, pitch) = pad.raw();
+                let (dyp, pitch, origin) = pad.bordered(oh, ow, c);
                 let t = std::time::Instant::now();
                 for _ in 0..n {
                     winograd::correlate(&kg, dyp, pitch, h, w, Then::Store, &mut dx, OutLayout::ChannelsLast);
@@ -611,7 +611,7 @@ mod speed {
                 let mut du = vec![0.0; 16 * c * c];
                 let t = std::time::Instant::now();
                 for _ in 0..n {
-                    winograd::weight_grad((c, c), &x, w * c, (oh, ow), dyp, (pad.origin(), pitch), &mut du);
+                    winograd::weight_grad((c, c), &x, w * c, (oh, ow), dyp, (origin, pitch), &mut du);
                 }
                 let wg = gflops(flops, t);
                 println!(

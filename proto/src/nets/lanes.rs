@@ -92,7 +92,7 @@ fn reach(oh: usize, ow: usize, s: Stride, lin: Layout, offs: &[usize]) -> Option
 }
 
 /// The number of values of a shape, `None` if it overflows.
-fn volume(dims: [usize; 3]) -> Option<usize> {
+pub(crate) fn volume(dims: [usize; 3]) -> Option<usize> {
     dims.into_iter().try_fold(1usize, usize::checked_mul)
 }
 
@@ -173,15 +173,20 @@ impl Padded {
         (self.oh, self.ow, self.c, self.b) == (oh, ow, c, b) && self.data.len() == (oh + 2 * b) * (ow + 2 * b) * c
     }
 
-    /// The padded gradient and its row pitch, for a reader that bounds its own reads (the
-    /// [`super::winograd`] input gradient reads the whole buffer, border included).
-    pub fn raw(&self) -> (&[f32], usize) {
-        (&self.data, self.pitch())
-    }
-
-    /// Where output (0, 0)'s values start in [`Padded::raw`].
-    pub fn origin(&self) -> usize {
-        self.index(0, 0)
+    /// A stride-1 layer's `oh × ow × c` gradient inside its zero border of 2, for
+    /// [`super::winograd`]'s readers, which read the border too: the whole buffer, its row
+    /// pitch and where output (0, 0)'s values start. Panics on any other shape, since a buffer
+    /// of the right length but another shape would give wrong gradients, not a fault.
+    pub fn bordered(&self, oh: usize, ow: usize, c: usize) -> (&[f32], usize, usize) {
+        assert!(
+            self.fits(oh, ow, c, Stride::One),
+            "padded gradient {}×{}×{} (border {}) read as {oh}×{ow}×{c} of a stride-1 layer",
+            self.oh,
+            self.ow,
+            self.c,
+            self.b
+        );
+        (&self.data, self.pitch(), self.index(0, 0))
     }
 
     /// Values a padded row apart.

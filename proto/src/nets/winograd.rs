@@ -22,7 +22,7 @@
 
 use std::cell::RefCell;
 
-use super::lanes::OutLayout;
+use super::lanes::{OutLayout, volume};
 
 /// Tiles transformed and multiplied together: their transforms (`16 × TILES × channels`) stay
 /// in L2 between the three steps.
@@ -110,12 +110,14 @@ thread_local! {
 pub(crate) fn correlate(k: &Wino, x: &[f32], row: usize, oh: usize, ow: usize, then: Then, out: &mut [f32], layout: OutLayout) {
     let (cin, cout) = (k.cin, k.cout);
     let (ih, iw) = (oh + 2, ow + 2);
-    let last = (ih - 1).checked_mul(row).and_then(|r| r.checked_add(iw * cin));
+    // Checked: a product that wrapped in a release build would let the kernels past the bounds.
+    let iw_c = iw.checked_mul(cin);
+    let last = iw_c.and_then(|w| (ih - 1).checked_mul(row)?.checked_add(w));
     assert!(
         available(cin, cout)
-            && row >= iw * cin
+            && iw_c.is_some_and(|w| row >= w)
             && last.is_some_and(|l| l <= x.len())
-            && out.len() >= oh * ow * cout
+            && volume([oh, ow, cout]).is_some_and(|n| out.len() >= n)
             && matches!(then, Then::Store) | matches!(then, Then::BiasRelu(b) if b.len() == cout),
         "winograd correlation: {ih}×{iw}×{cin} in ({} values, rows {row} apart) to {oh}×{ow}×{cout} ({} values)",
         x.len(),
@@ -197,12 +199,13 @@ fn transform_inputs(
     let inner: [usize; 16] = std::array::from_fn(|p| (p / 4) * row + (p % 4) * cin);
     let packed: [usize; 16] = std::array::from_fn(|p| p * cin);
     patch.resize(16 * cin, 0.0);
-    let last = (ih - 1).checked_mul(row).and_then(|r| r.checked_add(iw * cin));
+    let iw_c = iw.checked_mul(cin);
+    let last = iw_c.and_then(|w| (ih - 1).checked_mul(row)?.checked_add(w));
     assert!(
         super::lanes::available(cin, None)
             && v.len() >= 16 * TILES * cin
             && n <= TILES
-            && row >= iw * cin
+            && iw_c.is_some_and(|w| row >= w)
             && last.is_some_and(|l| l <= x.len()),
         "winograd input transform: {ih}×{iw}×{cin} in ({} values, rows {row} apart), {n} tiles",
         x.len()
@@ -251,14 +254,18 @@ pub(crate) fn weight_grad(
     du: &mut [f32],
 ) {
     let (ih, iw) = (oh + 2, ow + 2);
-    let last = (ih - 1).checked_mul(row).and_then(|r| r.checked_add(iw * cin));
+    // Checked, as in `correlate`.
+    let iw_c = iw.checked_mul(cin);
+    let last = iw_c.and_then(|w| (ih - 1).checked_mul(row)?.checked_add(w));
     // The end of the furthest output gradient read: (oh, ow) rounded up to odd.
-    let dy_last = (oh.next_multiple_of(2) - 1).checked_mul(dy_row).and_then(|r| r.checked_add(ow.next_multiple_of(2) * cout));
+    let dy_last = oh
+        .checked_next_multiple_of(2)
+        .and_then(|h| h.checked_sub(1)?.checked_mul(dy_row)?.checked_add(ow.checked_next_multiple_of(2)?.checked_mul(cout)?));
     assert!(
         available(cin, cout)
-            && row >= iw * cin
+            && iw_c.is_some_and(|w| row >= w)
             && last.is_some_and(|l| l <= x.len())
-            && dy_row >= (ow + 1) * cout
+            && (ow + 1).checked_mul(cout).is_some_and(|w| dy_row >= w)
             && dy_last.and_then(|l| l.checked_add(first)).is_some_and(|l| l <= dy.len())
             && du.len() == 16 * cin * cout,
         "winograd weight gradient: {ih}×{iw}×{cin} in ({} values, rows {row} apart), {oh}×{ow}×{cout} output gradient \
@@ -643,8 +650,10 @@ mod speed {
     #[test]
     #[ignore]
     fn where_the_time_goes() {
-        let (c, oh, n) = (32, 29, 300);
-        let h = oh + 2;
+        let (c, oh, n) = (32, 29usize, 300);
+        // The tiles below are all whole (the last row and column of 29 outputs is half a
+        // tile's), so the input is one row and column more than `correlate`'s.
+        let h = 2 * oh.div_ceil(2) + 2;
         let x: Vec<f32> = (0..c * h * h).map(|i| (i % 7) as f32 * 0.1).collect();
         let wt: Vec<f32> = (0..c * c * 9).map(|i| (i % 5) as f32 * 0.01).collect();
         let k = Wino::forward(&wt, c, c);
