@@ -103,6 +103,14 @@ thread_local! {
     static BUFS: RefCell<Bufs> = RefCell::default();
 }
 
+/// The end of the furthest read of `ih` rows of `iw` positions of `cin` channels, `row` values
+/// apart, when rows do not overlap; checked, since a product that wrapped in a release build
+/// would let the kernels past the bounds their callers assert.
+fn input_end(ih: usize, iw: usize, cin: usize, row: usize) -> Option<usize> {
+    let width = iw.checked_mul(cin).filter(|&w| row >= w)?;
+    ih.checked_sub(1)?.checked_mul(row)?.checked_add(width)
+}
+
 /// One image's `y[oy][ox][co] = Σ_{ci, ky, kx} x[(oy + ky) · row + (ox + kx) · cin + ci] ·
 /// g[co][ci][ky][kx]` for `oy < oh`, `ox < ow`, then `then`: `x` holds `oh + 2` rows of
 /// `ow + 2` channels-last positions, `row` values apart; `out` is laid out as `layout` says.
@@ -110,13 +118,9 @@ thread_local! {
 pub(crate) fn correlate(k: &Wino, x: &[f32], row: usize, oh: usize, ow: usize, then: Then, out: &mut [f32], layout: OutLayout) {
     let (cin, cout) = (k.cin, k.cout);
     let (ih, iw) = (oh + 2, ow + 2);
-    // Checked: a product that wrapped in a release build would let the kernels past the bounds.
-    let iw_c = iw.checked_mul(cin);
-    let last = iw_c.and_then(|w| (ih - 1).checked_mul(row)?.checked_add(w));
     assert!(
         available(cin, cout)
-            && iw_c.is_some_and(|w| row >= w)
-            && last.is_some_and(|l| l <= x.len())
+            && input_end(ih, iw, cin, row).is_some_and(|l| l <= x.len())
             && volume([oh, ow, cout]).is_some_and(|n| out.len() >= n)
             && matches!(then, Then::Store) | matches!(then, Then::BiasRelu(b) if b.len() == cout),
         "winograd correlation: {ih}×{iw}×{cin} in ({} values, rows {row} apart) to {oh}×{ow}×{cout} ({} values)",
@@ -199,14 +203,11 @@ fn transform_inputs(
     let inner: [usize; 16] = std::array::from_fn(|p| (p / 4) * row + (p % 4) * cin);
     let packed: [usize; 16] = std::array::from_fn(|p| p * cin);
     patch.resize(16 * cin, 0.0);
-    let iw_c = iw.checked_mul(cin);
-    let last = iw_c.and_then(|w| (ih - 1).checked_mul(row)?.checked_add(w));
     assert!(
         super::lanes::available(cin, None)
             && v.len() >= 16 * TILES * cin
             && n <= TILES
-            && iw_c.is_some_and(|w| row >= w)
-            && last.is_some_and(|l| l <= x.len()),
+            && input_end(ih, iw, cin, row).is_some_and(|l| l <= x.len()),
         "winograd input transform: {ih}×{iw}×{cin} in ({} values, rows {row} apart), {n} tiles",
         x.len()
     );
@@ -227,7 +228,7 @@ fn transform_inputs(
             (patch.as_ptr(), &packed)
         };
         // SAFETY: AVX2 checked (`available`); `base + offs[p] + [0, cin)` is
-        // inside `x` (an inner block ends at (y0 + 3) · row + (x0 + 3) · cin + cin ≤ `last`)
+        // inside `x` (an inner block ends at (y0 + 3) · row + (x0 + 3) · cin + cin ≤ `input_end`)
         // or inside `patch`; `v` written at `(ξ · TILES + t) · cin +
         // [0, cin)` with t < TILES (asserted).
         #[cfg(target_arch = "x86_64")]
@@ -254,17 +255,13 @@ pub(crate) fn weight_grad(
     du: &mut [f32],
 ) {
     let (ih, iw) = (oh + 2, ow + 2);
-    // Checked, as in `correlate`.
-    let iw_c = iw.checked_mul(cin);
-    let last = iw_c.and_then(|w| (ih - 1).checked_mul(row)?.checked_add(w));
     // The end of the furthest output gradient read: (oh, ow) rounded up to odd.
     let dy_last = oh
         .checked_next_multiple_of(2)
         .and_then(|h| h.checked_sub(1)?.checked_mul(dy_row)?.checked_add(ow.checked_next_multiple_of(2)?.checked_mul(cout)?));
     assert!(
         available(cin, cout)
-            && iw_c.is_some_and(|w| row >= w)
-            && last.is_some_and(|l| l <= x.len())
+            && input_end(ih, iw, cin, row).is_some_and(|l| l <= x.len())
             && (ow + 1).checked_mul(cout).is_some_and(|w| dy_row >= w)
             && dy_last.and_then(|l| l.checked_add(first)).is_some_and(|l| l <= dy.len())
             && du.len() == 16 * cin * cout,
