@@ -88,7 +88,7 @@ impl Collector {
         let next_obs: Vec<f32> = step.obs.iter().map(|&v| v as f32).collect();
         let (reward, terminated, truncated) = (step.reward, step.terminated, step.truncated);
         self.episode_return += reward;
-        self.episode_len += 1;
+        self.episode_len = self.episode_len.saturating_add(1);
         let obs = std::mem::replace(&mut self.obs, next_obs.clone());
         let transition = Transition { obs, action: action.to_vec(), reward: reward as f32, next_obs, terminated, truncated };
         let end = if terminated || truncated {

@@ -10,7 +10,7 @@ use crate::env::Env;
 pub fn evaluate(env: &mut dyn Env, policy: &TanhGaussian, episodes: u32, seed: u64) -> anyhow::Result<Vec<f64>> {
     let mut returns = Vec::with_capacity(episodes as usize);
     for i in 0..episodes {
-        let mut obs: Vec<f32> = env.reset(Some(seed + i as u64))?.iter().map(|&v| v as f32).collect();
+        let mut obs: Vec<f32> = env.reset(Some(seed.wrapping_add(u64::from(i))))?.iter().map(|&v| v as f32).collect();
         let mut total = 0.0;
         loop {
             let action: Vec<f64> = policy.mode(&obs, 1).into_iter().map(f64::from).collect();
@@ -42,7 +42,7 @@ pub fn record(env: &mut dyn Env, driver: Driver, episodes: u32, seed: u64) -> an
     let (obs_dim, act_dim) = (env.spec().observation.dim(), env.spec().action.dim());
     let mut out = Vec::with_capacity(episodes as usize);
     for i in 0..episodes {
-        let s = seed + i as u64;
+        let s = seed.wrapping_add(u64::from(i));
         let mut ep = crate::dataset::Episode {
             observations: env.reset(Some(s))?.to_vec(),
             actions: Vec::new(),

@@ -90,7 +90,7 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
     actor::env::check(&env, &env_config)?;
     let finite = |v: f64, flag: &str| -> anyhow::Result<std::time::Duration> {
         anyhow::ensure!(v.is_finite() && v > 0.0, "{flag} must be a positive number of seconds, got {v}");
-        Ok(std::time::Duration::from_secs_f64(v))
+        std::time::Duration::try_from_secs_f64(v).map_err(|e| anyhow::anyhow!("{flag} {v}: {e}"))
     };
     let opts = actor::remote::ActorOptions {
         env,

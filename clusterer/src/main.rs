@@ -92,8 +92,8 @@ fn main() -> anyhow::Result<()> {
             let p: Points =
                 serde_json::from_str(&text).with_context(|| format!("{} is not {{dim, points}}", points.display()))?;
             anyhow::ensure!(
-                p.dim > 0 && p.points.len() % p.dim == 0,
-                "{}: points do not divide into rows of {}",
+                p.dim > 0 && !p.points.is_empty() && p.points.len() % p.dim == 0,
+                "{}: points are empty or do not divide into rows of {}",
                 points.display(),
                 p.dim
             );

@@ -27,7 +27,7 @@ impl FromStr for Ratio {
             s.chars().map(|c| c.to_digit(10).ok_or_else(|| RatioError(s.into()))).collect::<Result<_, _>>()?
         };
         match parts[..] {
-            [on, off, expert] if on + off + expert > 0 => Ok(Ratio { on, off, expert }),
+            [on, off, expert] if u64::from(on) + u64::from(off) + u64::from(expert) > 0 => Ok(Ratio { on, off, expert }),
             _ => Err(RatioError(s.into())),
         }
     }
@@ -60,9 +60,11 @@ impl Ratio {
     /// Members per source for a buffer of `total`: floors, with the remainder going to the last
     /// non-zero source so the parts add up to `total`.
     pub fn split(&self, total: usize) -> (usize, usize, usize) {
-        let w = [self.on as usize, self.off as usize, self.expert as usize];
-        let sum: usize = w.iter().sum();
-        let mut parts = w.map(|x| total * x / sum);
+        // In u128 so that no flag's size overflows: each floor is at most `total`, so the casts
+        // back are exact and the remainder cannot go below zero.
+        let w = [self.on, self.off, self.expert].map(u128::from);
+        let sum: u128 = w.iter().sum();
+        let mut parts = w.map(|x| (total as u128 * x / sum) as usize);
         let rest = total - parts.iter().sum::<usize>();
         if let Some(i) = (0..3).rev().find(|&i| w[i] > 0) {
             parts[i] += rest;
@@ -89,5 +91,10 @@ mod tests {
         assert!("1a2".parse::<Ratio>().is_err());
         let (on, off, ex) = "116".parse::<Ratio>().unwrap().split(2048);
         assert_eq!(on + off + ex, 2048);
+        // The largest parts a flag can give, on a large buffer: exact, no overflow.
+        let big: Ratio = "4294967295:4294967295:1".parse().unwrap();
+        let (on, off, ex) = big.split(usize::MAX / 2);
+        assert_eq!(on + off + ex, usize::MAX / 2);
+        assert_eq!(on, off);
     }
 }

@@ -95,7 +95,7 @@ impl<R: Rng> Rebuilder<R> {
         let values = eta(&mut members, &mut self.rng).map_err(RebuildError::Eta)?;
         let features = members.dim.saturating_sub(act_dim);
         let (model, stats) = build::build(&self.cfg, &members, &values, features, self.version + 1, step, &mut self.rng)?;
-        self.version += 1;
+        self.version = self.version.saturating_add(1);
         self.next = self.schedule.next_at_or_after(step + 1);
         Ok(Rebuilt { model, stats })
     }

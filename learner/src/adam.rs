@@ -68,7 +68,8 @@ impl Adam {
 
     fn kernel(&self) -> Kernel {
         let c = &self.config;
-        let t = self.step as i32;
+        // Past i32 (a restored count no run reaches) β^t is 0 in f64 either way: saturate.
+        let t = i32::try_from(self.step).unwrap_or(i32::MAX);
         let bias1 = 1.0 - c.beta1.powi(t);
         let bias2 = 1.0 - c.beta2.powi(t);
         Kernel {

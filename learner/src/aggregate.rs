@@ -50,8 +50,9 @@ fn load_runs(dir: &Path) -> anyhow::Result<BTreeMap<String, Vec<Run>>> {
             if !f.is_file() {
                 continue;
             }
-            let (_, rows) = csv::read(&f)?;
-            let rows: Vec<_> = rows.iter().map(|r| (r[0], r[1], r[2])).collect();
+            let (header, rows) = csv::read(&f)?;
+            let c = csv::columns(&f, &header, &["step", "wall_s", "return_mean"])?;
+            let rows: Vec<_> = rows.iter().map(|r| (r[c[0]], r[c[1]], r[c[2]])).collect();
             runs.push(Run { ended: ended(&seed, rows.last()), rows });
         }
         if !runs.is_empty() {
@@ -71,8 +72,9 @@ fn selection_runs(env_dir: &Path) -> anyhow::Result<Vec<Run>> {
     for seed in seeds {
         let f = seed.join("selection.csv");
         if f.is_file() {
-            let (_, rows) = csv::read(&f)?;
-            let rows = rows.iter().filter(|r| r[8] > 0.0).map(|r| (r[0], r[1], r[6])).collect();
+            let (header, rows) = csv::read(&f)?;
+            let c = csv::columns(&f, &header, &["step", "wall_s", "expert_fraction_top5", "model_version"])?;
+            let rows = rows.iter().filter(|r| r[c[3]] > 0.0).map(|r| (r[c[0]], r[c[1]], r[c[2]])).collect();
             // Drawn as far as each seed got (`mean_curve`); whether it ended does not matter there.
             runs.push(Run { rows, ended: false });
         }

@@ -446,6 +446,11 @@ impl TrainConfig {
                 bail!("{name} must be in ({lo}, {hi}], got {v}");
             }
         }
+        // Far past any picture's side (a shift past it only repeats the edge), and far inside
+        // the isize arithmetic of the shift's draws.
+        if self.shift > 4096 {
+            bail!("shift must be at most 4096 pixels, got {}", self.shift);
+        }
         if !(self.alpha > 0.0 && self.alpha.is_finite()) {
             bail!("alpha must be positive and finite, got {}", self.alpha);
         }
@@ -599,6 +604,10 @@ mod tests {
         flags.insert("gamma".into(), toml::Value::Float(1.5));
         let err = TrainConfig::resolve(Preset::Cleanrl, "pendulum-v1", None, flags).unwrap_err();
         assert!(err.to_string().contains("gamma"), "{err}");
+        let mut flags = toml::Table::new();
+        flags.insert("shift".into(), toml::Value::Integer(1 << 62));
+        let err = TrainConfig::resolve(Preset::Cleanrl, "pendulum-v1", None, flags).unwrap_err();
+        assert!(err.to_string().contains("shift must be at most"), "{err}");
         let err = TrainConfig::resolve(Preset::Cleanrl, "pendulum-v0", None, toml::Table::new()).unwrap_err();
         assert!(err.to_string().contains("pendulum-v1"), "lists valid names: {err}");
         // Typed where it is read, not at the first rebuild.

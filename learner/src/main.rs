@@ -380,6 +380,7 @@ fn main() -> anyhow::Result<()> {
             cfg.critics = critics.unwrap_or(cfg.critics);
             cfg.critic_norm = critic_norm.unwrap_or(cfg.critic_norm);
             cfg.critic_hidden = critic_hidden.unwrap_or(cfg.critic_hidden);
+            cfg.validate()?;
             let result = learner::bench::bench_update(&cfg, iters)?;
             println!("{}", serde_json::to_string(&result)?);
             Ok(())

@@ -198,7 +198,17 @@ impl Zenoh {
 
     /// Why a batch that decoded cannot be used, if it cannot.
     fn check(&self, b: &TransitionBatch) -> Option<&'static str> {
-        b.validate(self.spec.obs_dim, &self.spec.action_low, &self.spec.action_high).err().map(|e| e.reason())
+        check(&self.spec, b).err().map(|e| e.reason())
+    }
+}
+
+/// Checks a peer's batch against the run: its spaces, and pictures where the networks read
+/// pictures (the replay would refuse a non-byte frame with an error that ends the run).
+fn check(spec: &NetSpec, b: &TransitionBatch) -> Result<(), wire::BatchError> {
+    b.validate(spec.obs_dim, &spec.action_low, &spec.action_high)?;
+    match spec.encoder {
+        Some(_) => b.validate_pictures(),
+        None => Ok(()),
     }
 }
 
@@ -229,7 +239,8 @@ impl Driver for Zenoh {
         }
         self.count_live(Some(batch.actor_id));
         let episodes =
-            batch.episodes.iter().map(|e| EpisodeEnd { episode_return: e.episode_return, length: e.length as u32 }).collect();
+            // A peer's u64 length past u32 saturates: it is only logged, and no episode is that long.
+            batch.episodes.iter().map(|e| EpisodeEnd { episode_return: e.episode_return, length: u32::try_from(e.length).unwrap_or(u32::MAX) }).collect();
         Ok(Some(Incoming { actor_id: batch.actor_id, seq: batch.seq, transitions: batch.transitions, episodes }))
     }
 
@@ -260,6 +271,46 @@ impl Driver for Zenoh {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use proto::nets::{EncoderSpec, LogStdMode};
+    use proto::transition::Transition;
+
+    /// A batch of 2×2×1 frames with one value that is finite but no byte: a vector run takes
+    /// it, a picture run refuses it by name instead of failing in the replay.
+    #[test]
+    fn a_picture_run_refuses_observations_that_are_not_pictures() {
+        let enc = EncoderSpec { channels: 1, height: 2, width: 2, filters: 4, layers: 1, strided: 1, features: 3 };
+        let vector = NetSpec {
+            obs_dim: 4,
+            act_dim: 1,
+            hidden: vec![8],
+            log_std: LogStdMode::TanhRescale,
+            action_low: vec![-1.0],
+            action_high: vec![1.0],
+            encoder: None,
+            critic: Default::default(),
+        };
+        let picture = NetSpec { encoder: Some(enc), ..vector.clone() };
+        let t = |obs: Vec<f32>| Transition {
+            obs: obs.clone(),
+            action: vec![0.0],
+            reward: 0.0,
+            next_obs: obs,
+            terminated: false,
+            truncated: false,
+        };
+        let batch = |obs: Vec<f32>| TransitionBatch {
+            actor_id: 1,
+            seq: 1,
+            policy_version: 0,
+            env_steps: 1,
+            transitions: vec![t(vec![0.0, 1.0, 2.0, 255.0]), t(obs)],
+            episodes: vec![],
+        };
+        assert_eq!(check(&picture, &batch(vec![3.0; 4])), Ok(()));
+        let odd = batch(vec![3.0, 0.5, 3.0, 3.0]);
+        assert_eq!(check(&vector, &odd), Ok(()));
+        assert_eq!(check(&picture, &odd), Err(wire::BatchError::NotPicture { index: 1, value: 0.5 }));
+    }
 
     /// Rounds of 1, 2 and 3 critic updates: one publication per `publish_every` updates either
     /// way, the first at once.

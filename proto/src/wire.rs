@@ -74,6 +74,8 @@ pub enum BatchError {
     NotFinite { index: usize },
     #[error("transition {index}: action[{dim}] = {value} is outside the env's bounds [{low}, {high}]")]
     OutOfBounds { index: usize, dim: usize, value: f32, low: f64, high: f64 },
+    #[error("transition {index} holds {value} where the run's observation is a picture (whole numbers 0-255)")]
+    NotPicture { index: usize, value: f32 },
 }
 
 impl BatchError {
@@ -83,6 +85,7 @@ impl BatchError {
             BatchError::Shape { .. } => "shape",
             BatchError::NotFinite { .. } => "non_finite",
             BatchError::OutOfBounds { .. } => "out_of_bounds",
+            BatchError::NotPicture { .. } => "not_picture",
         }
     }
 }
@@ -116,6 +119,18 @@ impl TransitionBatch {
                 if !((lo - slack)..=(hi + slack)).contains(&(value as f64)) {
                     return Err(BatchError::OutOfBounds { index, dim, value, low: lo, high: hi });
                 }
+            }
+        }
+        Ok(())
+    }
+
+    /// Checks that every observation is a picture's bytes, as a run with an image encoder
+    /// stores them: its replay keeps frames as bytes and refuses anything else, so a batch that
+    /// passed [`Self::validate`] alone could still end the learner.
+    pub fn validate_pictures(&self) -> Result<(), BatchError> {
+        for (index, t) in self.transitions.iter().enumerate() {
+            if let Some(&value) = t.obs.iter().chain(&t.next_obs).find(|&&v| !crate::nets::is_pixel(v)) {
+                return Err(BatchError::NotPicture { index, value });
             }
         }
         Ok(())

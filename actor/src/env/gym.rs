@@ -185,6 +185,18 @@ impl GymEnv {
             _ => BoxSpace::unbounded(hello.obs_dim),
         };
         let action = bounds(hello.act_low, hello.act_high, "action")?;
+        // The warm-up draws uniformly inside the box and the policy maps tanh onto it: both need
+        // a width that is a finite number.
+        if let Some(i) = (0..action.dim()).find(|&i| !(action.high()[i] - action.low()[i]).is_finite()) {
+            return Err(err(
+                &env.name,
+                format!(
+                    "the action space: dimension {i} spans [{}, {}], wider than an f64 holds",
+                    action.low()[i],
+                    action.high()[i]
+                ),
+            ));
+        }
         env.spec =
             EnvSpec { id: env.name.clone(), observation, action, max_episode_steps: hello.max_episode_steps.unwrap_or(NO_LIMIT) };
         env.has_state = hello.has_state;
@@ -354,7 +366,7 @@ impl Env for GymEnv {
         let reward = f64::from_le_bytes(reply[..8].try_into().expect("8 bytes"));
         let (terminated, truncated) = (reply[8] != 0, reply[9] != 0);
         self.take_obs(&reply[10..])?;
-        self.elapsed += 1;
+        self.elapsed = self.elapsed.saturating_add(1);
         let truncated = !terminated && (truncated || self.elapsed >= self.spec.max_episode_steps);
         Ok(Step { obs: &self.obs, reward, terminated, truncated, info: &[] })
     }

@@ -304,7 +304,7 @@ impl Env for LaneChange {
         w.speed = (w.speed + a * DT).clamp(0.0, MAX_SPEED);
         w.lead_s += w.lead_speed * DT;
         let travelled = (w.x - x0).hypot(w.y - y0);
-        self.elapsed += 1;
+        self.elapsed = self.elapsed.saturating_add(1);
 
         let (s, d, _) = project(self.w.x, self.w.y);
         let goal = self.goal_distance();

@@ -200,7 +200,7 @@ impl<T: Task> Env for MujocoEnv<T> {
         self.info.clear();
         let (reward, terminated) = self.task.step(&mut self.sim, action, &mut self.info);
         self.task.observe(&self.sim, &mut self.obs);
-        self.elapsed += 1;
+        self.elapsed = self.elapsed.saturating_add(1);
         Ok(Step { obs: &self.obs, reward, terminated, truncated: self.elapsed >= self.spec.max_episode_steps, info: &self.info })
     }
 

@@ -80,7 +80,7 @@ impl Env for Pendulum {
         let new_thdot = new_thdot.clamp(-MAX_SPEED, MAX_SPEED);
         self.theta = th + new_thdot * DT;
         self.theta_dot = new_thdot;
-        self.elapsed += 1;
+        self.elapsed = self.elapsed.saturating_add(1);
         self.info[0].1 = u;
         self.observe();
         Ok(Step {

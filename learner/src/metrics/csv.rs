@@ -94,6 +94,16 @@ pub fn read(path: &Path) -> anyhow::Result<(Vec<String>, Vec<Vec<f64>>)> {
     Ok((header, rows))
 }
 
+/// The positions of `names` in `header` (as [`read`] returns it), in that order, or an error
+/// that names the file and the first column it lacks: a CSV of an older format or of another
+/// tool is refused by name rather than read by position.
+pub fn columns(path: &Path, header: &[String], names: &[&str]) -> anyhow::Result<Vec<usize>> {
+    names
+        .iter()
+        .map(|name| header.iter().position(|h| h == name).with_context(|| format!("{}: no column `{name}`", path.display())))
+        .collect()
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -140,5 +150,15 @@ mod tests {
         assert!(err.contains("line 2"), "{err}");
         std::fs::write(&p, "").unwrap();
         assert!(read(&p).is_err());
+    }
+
+    /// Columns are found by name in any order; a missing one is named with the file.
+    #[test]
+    fn columns_are_found_by_name_or_named_missing() {
+        let p = Path::new("runs/x/eval.csv");
+        let header: Vec<String> = ["wall_s", "step", "return_mean"].map(String::from).into();
+        assert_eq!(columns(p, &header, &["step", "return_mean", "wall_s"]).unwrap(), vec![1, 2, 0]);
+        let err = columns(p, &header[..2], &["step", "return_mean"]).unwrap_err().to_string();
+        assert!(err.contains("runs/x/eval.csv") && err.contains("`return_mean`"), "{err}");
     }
 }

@@ -49,7 +49,11 @@ pub struct KMeans {
 
 /// Clusters `points` (`n × dim`) into `k` groups (fewer if there are fewer distinct points).
 pub fn kmeans(points: &[f32], dim: usize, k: usize, max_iter: usize, rng: &mut impl Rng) -> KMeans {
-    let n = points.len() / dim;
+    let n = points.len().checked_div(dim).unwrap_or(0);
+    if n == 0 {
+        // No rows (or rows of no values): no centre can be drawn, and none is needed.
+        return KMeans { centroids: Vec::new(), labels: Vec::new(), inertia: 0.0, iterations: 0 };
+    }
     let k = k.min(n).max(1);
     let row = |i: usize| &points[i * dim..(i + 1) * dim];
     // k-means++: each next centre drawn with probability ∝ squared distance to the nearest one.

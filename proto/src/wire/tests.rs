@@ -172,7 +172,26 @@ fn batches_of_another_shape_or_with_a_nan_are_named() {
     // The bound itself, and a rounding step past it, are inside.
     let mut edge = t;
     edge.action[0] = 1.0 + f32::EPSILON;
-    assert_eq!(batch(vec![edge]).validate(3, &low, &high), Ok(()));
+    assert_eq!(batch(vec![edge.clone()]).validate(3, &low, &high), Ok(()));
+    // A finite value that is no picture byte passes `validate` but not `validate_pictures`,
+    // in either observation.
+    let mut pictures = edge;
+    pictures.obs = vec![0.0, 17.0, 255.0];
+    pictures.next_obs = pictures.obs.clone();
+    assert_eq!(batch(vec![pictures.clone()]).validate_pictures(), Ok(()));
+    for (field, bad) in [(0, 0.5f32), (1, 256.0), (1, -1.0)] {
+        let mut t = pictures.clone();
+        if field == 0 {
+            t.obs[2] = bad
+        } else {
+            t.next_obs[0] = bad
+        }
+        let b = batch(vec![pictures.clone(), t]);
+        assert_eq!(b.validate(3, &low, &high), Ok(()), "{bad}");
+        let err = b.validate_pictures().unwrap_err();
+        assert_eq!(err, BatchError::NotPicture { index: 1, value: bad });
+        assert_eq!(err.reason(), "not_picture");
+    }
 }
 
 /// A picture batch crosses the wire as bytes: a quarter of the f32 frame, values and bits

@@ -47,3 +47,12 @@ fn labels_belong_to_the_returned_centres_even_when_iterations_run_out() {
         assert!((km.inertia - inertia).abs() < 1e-6 * inertia.max(1.0));
     }
 }
+
+/// Nothing to cluster is an empty answer, not a panic.
+#[test]
+fn no_points_give_no_clusters() {
+    for (pts, dim) in [(&[][..], 2), (&[1.0f32, 2.0][..], 0)] {
+        let km = kmeans(pts, dim, 3, 10, &mut rand_pcg::Pcg64::seed_from_u64(1));
+        assert!(km.centroids.is_empty() && km.labels.is_empty(), "dim {dim}");
+    }
+}
