@@ -14,7 +14,8 @@ if [ "${1:-}" = "--from" ]; then from=$2; shift 2; fi
 [ $# -gt 0 ] || { echo "usage: $0 [--from STEP] DIR..." >&2; exit 2; }
 echo "| run | rows | one_cluster_frac | value_spread | return_corr | margin_corr | proposed_frac | select µs | last eval |"
 echo "|---|---|---|---|---|---|---|---|---|"
-find "$@" -name selection.csv | sort | while read -r f; do
+# -L: a grid may link runs of another grid (issue 32's confirmation does).
+find -L "$@" -name selection.csv | sort | while read -r f; do
   run=$(dirname "$f")
   eval_last=$(tail -n 1 "$run/eval.csv" | cut -d, -f3)
   awk -F, -v from="$from" -v run="$run" -v ev="$eval_last" '
