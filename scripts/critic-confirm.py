@@ -12,7 +12,6 @@ above +0.1. A seed still running is left out and counted.
 """
 
 import csv
-import glob
 import os
 import statistics
 
@@ -21,6 +20,7 @@ STEPS = 100000
 ENVS = ["hopper-v3", "halfcheetah-v3", "walker2d-v3"]
 CONFIGS = ["sac", "rlpd", "ibrl-knn-rlpd", "crossq-512", "crossq-512-rlpd", "ibrl-knn-crossq-512-rlpd"]
 WINNER = "ibrl-knn-crossq-512-rlpd"
+SEEDS = [3, 4, 5]
 # Issue 32's table: the best no-demonstration result at 100k (SimbaV2 UTD 8, BRO, CrossQ).
 TARGET = {"hopper-v3": 2927, "halfcheetah-v3": 8330, "walker2d-v3": 3914}
 MARGIN_TARGET = 0.1
@@ -70,13 +70,14 @@ def main():
         print("| config | seeds done | return @ 100k (per seed) | mean, last 20 % | wall s | margin_corr |")
         print("|---|---|---|---|---|---|")
         for config in CONFIGS:
-            runs = sorted(glob.glob(os.path.join(GRID, config, env, "seed-*")))
+            runs = [os.path.join(GRID, config, env, f"seed-{k}") for k in SEEDS]
+            runs = [r for r in runs if os.path.exists(os.path.join(r, "eval.csv"))]
             done = [(os.path.basename(r), x) for r in runs if (x := seed_result(r)) is not None]
             at = [x["at"] for _, x in done]
             per = ", ".join(f"{s[5:]}: {x['at']:.0f}" for s, x in done)
             margins = [x["margin"] for _, x in done if "margin" in x]
             print(
-                f"| {config} | {len(done)} of {len(runs)} | {fmt(at)} ({per}) | {late.get((env, config), '–')} "
+                f"| {config} | {len(done)} of {len(SEEDS)} | {fmt(at)} ({per}) | {late.get((env, config), '–')} "
                 f"| {fmt([x['wall'] for _, x in done])} | {fmt(margins, 3) if margins else ''} |"
             )
             if config == WINNER and at:
