@@ -27,12 +27,15 @@ MARGIN_TARGET = 0.1
 
 
 def rows(path):
+    """The complete lines of a CSV a run may still be writing (as `learner aggregate` reads it)."""
     with open(path) as f:
-        return list(csv.DictReader(f))
+        text = f.read()
+    return list(csv.DictReader(text[: text.rfind("\n") + 1].splitlines()))
 
 
 def seed_result(run):
     ev = [(int(r["step"]), float(r["return_mean"]), float(r["wall_s"])) for r in rows(os.path.join(run, "eval.csv"))]
+    ev = [e for e in ev if e[0] <= STEPS]
     if not ev or ev[-1][0] < STEPS:
         return None
     out = {"at": ev[-1][1], "wall": ev[-1][2]}

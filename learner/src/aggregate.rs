@@ -381,6 +381,27 @@ pub fn aggregate(
 mod tests {
     use super::*;
 
+    /// eval.csv and selection.csv are read by their header's names, in any column order; a file
+    /// without a needed column is named, not indexed past.
+    #[test]
+    fn runs_are_read_by_column_name() {
+        let dir = std::env::temp_dir().join(format!("agg-cols-{}", std::process::id()));
+        let seed = dir.join("hopper-v3/seed-1");
+        std::fs::create_dir_all(&seed).unwrap();
+        std::fs::write(seed.join("eval.csv"), "return_mean,step,wall_s\n10.5,1000,2\n20.5,2000,4\n").unwrap();
+        let runs = load_runs(&dir).unwrap();
+        assert_eq!(runs["hopper-v3"][0].rows, vec![(1000.0, 2.0, 10.5), (2000.0, 4.0, 20.5)]);
+        let sel = "model_version,expert_fraction_top5,step,wall_s\n0,0.9,1000,2\n3,0.25,2000,4\n";
+        std::fs::write(seed.join("selection.csv"), sel).unwrap();
+        let sel = selection_runs(&dir.join("hopper-v3")).unwrap();
+        assert_eq!(sel[0].rows, vec![(2000.0, 4.0, 0.25)], "rows before the first model are left out");
+        std::fs::write(seed.join("eval.csv"), "step,wall_s\n1000,2\n").unwrap();
+        let Err(err) = load_runs(&dir) else { panic!("an eval.csv without return_mean was read") };
+        let err = err.to_string();
+        assert!(err.contains("eval.csv") && err.contains("`return_mean`"), "{err}");
+        std::fs::remove_dir_all(&dir).unwrap();
+    }
+
     /// A run that has not ended: stopped, or still going.
     fn unended(rows: Vec<(f64, f64, f64)>) -> Run {
         Run { rows, ended: false }

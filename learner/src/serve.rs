@@ -195,11 +195,6 @@ impl Zenoh {
             ::metrics::gauge!(tm::LEARNER_ACTORS).set(live.len() as f64);
         }
     }
-
-    /// Why a batch that decoded cannot be used, if it cannot.
-    fn check(&self, b: &TransitionBatch) -> Option<&'static str> {
-        check(&self.spec, b).err().map(|e| e.reason())
-    }
 }
 
 /// Checks a peer's batch against the run: its spaces, and pictures where the networks read
@@ -229,8 +224,8 @@ impl Driver for Zenoh {
         let Some(Body::Transitions(batch)) = bus::accept("transitions", &bus::payload(&sample), self.run) else {
             return Ok(None);
         };
-        if let Some(reason) = self.check(&batch) {
-            tm::rejected("transitions", reason, &format!("batch {} of actor {}", batch.seq, batch.actor_id));
+        if let Err(e) = check(&self.spec, &batch) {
+            tm::rejected("transitions", e.reason(), &format!("batch {} of actor {}: {e}", batch.seq, batch.actor_id));
             return Ok(None);
         }
         ::metrics::counter!(tm::LEARNER_INGESTED).increment(batch.transitions.len() as u64);
@@ -309,7 +304,7 @@ mod tests {
         assert_eq!(check(&picture, &batch(vec![3.0; 4])), Ok(()));
         let odd = batch(vec![3.0, 0.5, 3.0, 3.0]);
         assert_eq!(check(&vector, &odd), Ok(()));
-        assert_eq!(check(&picture, &odd), Err(wire::BatchError::NotPicture { index: 1, value: 0.5 }));
+        assert_eq!(check(&picture, &odd), Err(wire::BatchError::NotPicture { index: 1, field: "obs", value: 0.5 }));
     }
 
     /// Rounds of 1, 2 and 3 critic updates: one publication per `publish_every` updates either

@@ -74,8 +74,8 @@ pub enum BatchError {
     NotFinite { index: usize },
     #[error("transition {index}: action[{dim}] = {value} is outside the env's bounds [{low}, {high}]")]
     OutOfBounds { index: usize, dim: usize, value: f32, low: f64, high: f64 },
-    #[error("transition {index} holds {value} where the run's observation is a picture (whole numbers 0-255)")]
-    NotPicture { index: usize, value: f32 },
+    #[error("transition {index}: {field} holds {value} where the run's observation is a picture (whole numbers 0-255)")]
+    NotPicture { index: usize, field: &'static str, value: f32 },
 }
 
 impl BatchError {
@@ -129,8 +129,10 @@ impl TransitionBatch {
     /// passed [`Self::validate`] alone could still end the learner.
     pub fn validate_pictures(&self) -> Result<(), BatchError> {
         for (index, t) in self.transitions.iter().enumerate() {
-            if let Some(&value) = t.obs.iter().chain(&t.next_obs).find(|&&v| !crate::nets::is_pixel(v)) {
-                return Err(BatchError::NotPicture { index, value });
+            for (field, values) in [("obs", &t.obs), ("next_obs", &t.next_obs)] {
+                if let Some(&value) = values.iter().find(|&&v| !crate::nets::is_pixel(v)) {
+                    return Err(BatchError::NotPicture { index, field, value });
+                }
             }
         }
         Ok(())

@@ -179,18 +179,18 @@ fn batches_of_another_shape_or_with_a_nan_are_named() {
     pictures.obs = vec![0.0, 17.0, 255.0];
     pictures.next_obs = pictures.obs.clone();
     assert_eq!(batch(vec![pictures.clone()]).validate_pictures(), Ok(()));
-    for (field, bad) in [(0, 0.5f32), (1, 256.0), (1, -1.0)] {
+    for (field, bad) in [("obs", 0.5f32), ("next_obs", 256.0), ("next_obs", -1.0)] {
         let mut t = pictures.clone();
-        if field == 0 {
-            t.obs[2] = bad
-        } else {
-            t.next_obs[0] = bad
+        match field {
+            "obs" => t.obs[2] = bad,
+            _ => t.next_obs[0] = bad,
         }
         let b = batch(vec![pictures.clone(), t]);
         assert_eq!(b.validate(3, &low, &high), Ok(()), "{bad}");
         let err = b.validate_pictures().unwrap_err();
-        assert_eq!(err, BatchError::NotPicture { index: 1, value: bad });
+        assert_eq!(err, BatchError::NotPicture { index: 1, field, value: bad });
         assert_eq!(err.reason(), "not_picture");
+        assert!(err.to_string().contains(&format!("transition 1: {field} holds")), "{err}");
     }
 }
 
