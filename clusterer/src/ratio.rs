@@ -27,7 +27,7 @@ impl FromStr for Ratio {
             s.chars().map(|c| c.to_digit(10).ok_or_else(|| RatioError(s.into()))).collect::<Result<_, _>>()?
         };
         match parts[..] {
-            [on, off, expert] if u64::from(on) + u64::from(off) + u64::from(expert) > 0 => Ok(Ratio { on, off, expert }),
+            [on, off, expert] if on > 0 || off > 0 || expert > 0 => Ok(Ratio { on, off, expert }),
             _ => Err(RatioError(s.into())),
         }
     }

@@ -153,7 +153,7 @@ impl ReplayBuffer {
             }
         }
         if let Observations::Frames { .. } = self.obs {
-            if !t.obs.iter().chain(&t.next_obs).all(|&x| proto::nets::is_pixel(x)) {
+            if t.not_picture().is_some() {
                 return Err(ReplayError::NotPicture);
             }
         }

@@ -233,9 +233,12 @@ impl Driver for Zenoh {
             ::metrics::histogram!(tm::LEARNER_POLICY_LAG).record(self.version.saturating_sub(batch.policy_version) as f64);
         }
         self.count_live(Some(batch.actor_id));
-        let episodes =
-            // A peer's u64 length past u32 saturates: it is only logged, and no episode is that long.
-            batch.episodes.iter().map(|e| EpisodeEnd { episode_return: e.episode_return, length: u32::try_from(e.length).unwrap_or(u32::MAX) }).collect();
+        // A peer's u64 length past u32 saturates: it is only logged, and no episode is that long.
+        let episodes = batch
+            .episodes
+            .iter()
+            .map(|e| EpisodeEnd { episode_return: e.episode_return, length: u32::try_from(e.length).unwrap_or(u32::MAX) })
+            .collect();
         Ok(Some(Incoming { actor_id: batch.actor_id, seq: batch.seq, transitions: batch.transitions, episodes }))
     }
 

@@ -18,6 +18,17 @@ pub struct Transition {
     pub truncated: bool,
 }
 
+impl Transition {
+    /// The first value of `obs` or `next_obs` that is not a picture's byte (`nets::is_pixel`),
+    /// with the field's name: the one test that both the picture replay and the learner's
+    /// check of a peer's batch apply, so the second rejects exactly what the first would refuse.
+    pub fn not_picture(&self) -> Option<(&'static str, f32)> {
+        [("obs", &self.obs), ("next_obs", &self.next_obs)]
+            .into_iter()
+            .find_map(|(field, values)| values.iter().find(|&&v| !crate::nets::is_pixel(v)).map(|&v| (field, v)))
+    }
+}
+
 /// An observation on the wire: a picture's whole numbers 0–255 as one byte each, a quarter of
 /// their f32s (a 64×64×3 picture: 12 KiB, not 48), anything else as f32. Lossless either way,
 /// and decided per observation, so no side needs to know which env it is.

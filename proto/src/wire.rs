@@ -128,14 +128,10 @@ impl TransitionBatch {
     /// stores them: its replay keeps frames as bytes and refuses anything else, so a batch that
     /// passed [`Self::validate`] alone could still end the learner.
     pub fn validate_pictures(&self) -> Result<(), BatchError> {
-        for (index, t) in self.transitions.iter().enumerate() {
-            for (field, values) in [("obs", &t.obs), ("next_obs", &t.next_obs)] {
-                if let Some(&value) = values.iter().find(|&&v| !crate::nets::is_pixel(v)) {
-                    return Err(BatchError::NotPicture { index, field, value });
-                }
-            }
+        match self.transitions.iter().enumerate().find_map(|(i, t)| t.not_picture().map(|fault| (i, fault))) {
+            Some((index, (field, value))) => Err(BatchError::NotPicture { index, field, value }),
+            None => Ok(()),
         }
-        Ok(())
     }
 }
 
