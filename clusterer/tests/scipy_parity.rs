@@ -36,11 +36,16 @@ fn check(n: usize, dim: usize, seed: u64) {
         let got = merge_heights(&points, pts.dim, linkage);
         let want = &want[name];
         assert_eq!(got.len(), want.len());
-        let worst = got.iter().zip(want).map(|(g, w)| (g - w).abs() / w.abs().max(1e-300)).fold(0.0f64, f64::max);
+        let worst = got.iter().zip(want).map(|(g, w)| (g - w).abs() / w.abs().max(1e-300)).fold(0.0f64, nan_max);
         assert!(worst <= 1e-9, "{name} (n={n}, d={dim}): max relative difference {worst:e}");
         println!("{name} n={n} d={dim}: max relative difference {worst:.2e}");
     }
     let _ = std::fs::remove_dir_all(&dir);
+}
+
+/// `f64::max` would drop a NaN height and report 0; this one keeps it, so the check fails.
+fn nan_max(m: f64, e: f64) -> f64 {
+    if m.is_nan() || e.is_nan() { f64::NAN } else { m.max(e) }
 }
 
 #[test]

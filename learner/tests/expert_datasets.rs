@@ -26,6 +26,11 @@ fn as_in_readme(mean: f64, std: f64) -> String {
     s.replace('-', "−")
 }
 
+/// `f32::max` would drop a NaN action and report 0; this one keeps it, so the check fails.
+fn nan_max(m: f32, e: f32) -> f32 {
+    if m.is_nan() || e.is_nan() { f32::NAN } else { m.max(e) }
+}
+
 fn check(dir: &Path, readme: &str) {
     let name = dir.display().to_string();
     let summary = read_json(&dir.join("returns.json"));
@@ -113,10 +118,10 @@ fn check(dir: &Path, readme: &str) {
     let policy = proto::nets::TanhGaussian::from_weights(&spec, &weights, true).unwrap();
     let obs: Vec<f32> = first.observations[..first.len() * d].iter().map(|&v| v as f32).collect();
     let chosen = policy.mode(&obs, first.len());
-    let worst = chosen.iter().zip(&first.actions).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    let worst = chosen.iter().zip(&first.actions).map(|(x, y)| (x - y).abs()).fold(0.0f32, nan_max);
     assert!(worst <= 1e-4, "{name}: the policy in policy/ is up to {worst} away from the recorded actions");
     let k = 10.min(first.len()) * a;
-    let early = replayed.actions[..k].iter().zip(&first.actions[..k]).map(|(x, y)| (x - y).abs()).fold(0.0f32, f32::max);
+    let early = replayed.actions[..k].iter().zip(&first.actions[..k]).map(|(x, y)| (x - y).abs()).fold(0.0f32, nan_max);
     assert!(early <= 1e-4, "{name}: `learner record` chose actions up to {early} away over the first 10 steps");
 }
 

@@ -323,19 +323,28 @@ fn selective_runs_resume_exactly_too() {
     // The diagnostics too: N_c, the expert share of the top 5, the model version and the return
     // correlation's window, row by row (the first row after the resume describes the restored
     // model, not an empty one).
-    let diagnostics = |dir: &Path| -> Vec<String> {
-        let text = std::fs::read_to_string(dir.join("selection.csv")).unwrap();
-        text.lines()
-            .filter(|l| !l.starts_with("700,"))
-            .map(|l| {
-                let c: Vec<&str> = l.split(',').collect();
-                [c[0], c[2], c[6], c[8], c[11], c[12]].join(",")
-            })
-            .collect()
-    };
-    let (a, b) = (diagnostics(&whole), diagnostics(&parts));
+    let (a, b) = (diagnostics(&whole, "700"), diagnostics(&parts, "700"));
     assert!(a.len() > 3, "{a:?}");
     assert_eq!(a, b);
+}
+
+/// selection.csv's step, N_c, expert share of the top 5, model version and the return and margin
+/// correlations, row by row, less the row of the stop at `stop` that a stopped run adds.
+fn diagnostics(dir: &Path, stop: &str) -> Vec<String> {
+    let text = std::fs::read_to_string(dir.join("selection.csv")).unwrap();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().expect("selection.csv has a header").split(',').collect();
+    let keep: Vec<usize> = ["step", "n_clusters", "expert_fraction_top5", "model_version", "return_corr", "margin_corr"]
+        .iter()
+        .map(|name| header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no {name} in {header:?}")))
+        .collect();
+    lines
+        .filter(|l| !l.starts_with(&format!("{stop},")))
+        .map(|l| {
+            let c: Vec<&str> = l.split(',').collect();
+            keep.iter().map(|&i| c[i]).collect::<Vec<_>>().join(",")
+        })
+        .collect()
 }
 
 /// Trains `args` for 1000 steps, and again stopped at 700 and resumed to 1000: the two must
@@ -948,14 +957,16 @@ fn picture_runs_select_by_the_encoders_embedding_and_resume_exactly() {
     ok(Command::new(BIN).args(["train", "--resume", "--steps", "600", "--out"]).arg(&parts).output().unwrap());
     let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("350,")).collect();
     assert_eq!(resumed, returns(&whole));
+    let (a, b) = (diagnostics(&whole, "350"), diagnostics(&parts, "350"));
+    assert!(a.len() > 3, "{a:?}");
+    assert_eq!(a, b, "the resumed picture run chose otherwise");
     // Models of the embedding (16 features + 2 actions), used without falling back.
-    let text = std::fs::read_to_string(whole.join("selection.csv")).unwrap();
-    let rows: Vec<Vec<f64>> =
-        text.lines().skip(1).map(|l| l.split(',').map(|v| v.parse().unwrap_or(f64::NAN)).collect()).collect();
+    let (header, rows) = learner::metrics::csv::read(&whole.join("selection.csv")).unwrap();
+    let col = |name: &str| header.iter().position(|h| h == name).unwrap_or_else(|| panic!("no column {name}: {header:?}"));
     let last = rows.last().unwrap();
-    assert!(last[8] >= 3.0, "model_version {}", last[8]);
-    assert!(rows.iter().all(|r| r[7] == 0.0), "fallbacks: {text}");
-    assert!(rows.iter().any(|r| r[9] < 1.0), "every choice fell in one cluster: {text}");
+    assert!(last[col("model_version")] >= 3.0, "model_version {}", last[col("model_version")]);
+    assert!(rows.iter().all(|r| r[col("fallbacks")] == 0.0), "fallbacks: {rows:?}");
+    assert!(rows.iter().any(|r| r[col("one_cluster_frac")] < 1.0), "every choice fell in one cluster: {rows:?}");
     let state: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(whole.join("checkpoint/state.json")).unwrap()).unwrap();
     assert_eq!(state["cluster_model"]["obs_dim"].as_u64(), Some(16));

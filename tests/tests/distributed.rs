@@ -107,7 +107,7 @@ fn learner_clusterer_and_two_actors_learn_pendulum() {
 }
 
 #[test]
-fn an_actor_killed_mid_run_does_not_stop_training_and_a_new_one_has_weights_within_a_second() {
+fn an_actor_killed_mid_run_does_not_stop_training_and_a_new_one_acts_on_current_weights() {
     let _t = turn();
     let dir = scratch("kill-actor");
     let net = Net::new();
@@ -128,9 +128,11 @@ fn an_actor_killed_mid_run_does_not_stop_training_and_a_new_one_has_weights_with
         fail("the new actor did not finish its 200 steps", &[&l, &a3]);
     }
     let s: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&stats).unwrap_or_default()).unwrap_or_default();
+    // A liveness bound, not a speed target (a loaded CI core must not fail it): the broadcast's
+    // latency is measured by scripts/bench-distributed.sh.
     let first = s["first_weights_after_s"].as_f64();
-    if !first.is_some_and(|t| t < 1.0) {
-        fail(&format!("the new actor's first weights came after {first:?} s (want < 1 s): {s}"), &[&l, &a3]);
+    if !first.is_some_and(|t| t < 10.0) {
+        fail(&format!("the new actor's first weights came after {first:?} s (want < 10 s): {s}"), &[&l, &a3]);
     }
     assert!(s["policy_version"].as_u64().unwrap_or(0) >= 3, "the new actor acted with an old policy: {s}");
 }
@@ -457,10 +459,24 @@ fn tls_and_credentials_from_the_deploy_configs_admit_the_right_user_only() {
     if !ok {
         fail("an actor with the right certificate authority and password could not train", &[&l, &good]);
     }
+    // A refused actor retries its connection rather than exiting, so not finishing alone could be
+    // a slow admitted one: the evidence is that none of its transitions reach the learner.
+    std::thread::sleep(Duration::from_secs(2));
+    let ingested = || metric(&scrape(&m), proto::telemetry::LEARNER_INGESTED);
+    let before = ingested();
+    assert!(before >= 300.0, "the admitted actor's 300 steps are not in the learner's count ({before})");
     let (joined, wrong) = join("wrong-password", format!("tls/localhost:{port}"), Some("bad.json5"), 8);
     assert!(!joined, "an actor with a wrong password was admitted\n{}", wrong.tail());
     let (joined, plain) = join("plain-tcp", format!("tcp/127.0.0.1:{port}"), None, 8);
     assert!(!joined, "an actor without TLS was admitted\n{}", plain.tail());
+    let after = ingested();
+    assert_eq!(
+        after,
+        before,
+        "the learner ingested transitions while only refused actors ran\n{}\n{}",
+        wrong.tail(),
+        plain.tail()
+    );
 
     // The clusterer, logged in as itself, reads transitions and serves a model that an actor uses.
     let tls = format!("tls/localhost:{port}");

@@ -353,7 +353,9 @@ mod tests {
     fn every_env_has_paper_dimensions() {
         // SPEC Table 1, plus pendulum and the driving task's vector observation.
         let dims = [(11, 3), (17, 6), (17, 6), (111, 8), (11, 2), (3, 1), (13, 2)];
-        for (name, (obs, act)) in ENV_NAMES.iter().zip(dims) {
+        // A zip would quietly leave out an env added to the registry without its dimensions here.
+        assert_eq!(native().count(), dims.len(), "every native env needs its dimensions here");
+        for (name, (obs, act)) in native().zip(dims) {
             let mut env = make(name).expect(name);
             assert_eq!(env.spec().observation.dim(), obs, "{name}");
             assert_eq!(env.spec().action.dim(), act, "{name}");

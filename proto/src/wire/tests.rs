@@ -118,13 +118,22 @@ fn random_bytes_and_huge_length_claims_never_panic() {
         frame.extend((0..n).map(|_| rng.random::<u8>()));
         let _ = decode(&frame, Some(RUN));
     }
-    // A transitions body claiming 2^60 entries must be refused, not allocated.
-    let mut frame = header.clone();
-    frame.push(0); // variant 0: Transitions
-    frame.extend_from_slice(&[3, 17, 251, 0, 16]); // actor id, version, env steps (varints)
-    frame.push(253); // varint marker: a u64 follows
-    frame.extend_from_slice(&(1u64 << 60).to_le_bytes());
-    assert!(matches!(decode(&frame, Some(RUN)), Err(WireError::Malformed(_))));
+    // A transitions body claiming 2^60 entries must be refused, not allocated. The prefix is
+    // the encoder's own, so a field added to the batch cannot make the claim land elsewhere.
+    let empty =
+        TransitionBatch { actor_id: 3, seq: 11, policy_version: 17, env_steps: 4096, transitions: vec![], episodes: vec![] };
+    let mut frame = encode(RUN, &Body::Transitions(empty.clone())).unwrap();
+    // The body ends with the two empty lengths, transitions' then episodes', one byte each.
+    assert_eq!(frame[frame.len() - 2..], [0, 0]);
+    frame.truncate(frame.len() - 2);
+    let mut claim = frame.clone();
+    claim.push(253); // varint marker: a u64 follows
+    claim.extend_from_slice(&(1u64 << 60).to_le_bytes());
+    claim.push(0);
+    assert!(matches!(decode(&claim, Some(RUN)), Err(WireError::Malformed(_))));
+    // The same prefix with honest lengths is the batch again: the claim sat where the count goes.
+    frame.extend_from_slice(&[0, 0]);
+    assert_eq!(decode(&frame, Some(RUN)), Ok((RUN, Body::Transitions(empty))));
     let big = vec![0u8; MAX_FRAME + 1];
     assert_eq!(decode(&big, None), Err(WireError::Oversized { len: MAX_FRAME + 1 }));
 }

@@ -111,6 +111,10 @@ fn every_target_accepts_its_seeds_and_survives_its_corpus_and_mutations_of_the_s
         }
         // What cargo fuzz kept (scripts/fuzz.sh), and the inputs of the bugs its long runs found
         // (`regressions/`, which `cargo fuzz cmin` cannot drop): each once, accepted or not.
+        // Only some targets have regressions; every one has a corpus, and a renamed folder must
+        // not pass as an empty one.
+        let corpus = files(&dir("corpus", name));
+        assert!(!corpus.is_empty(), "{name}: no corpus in {}", dir("corpus", name).display());
         for kind in ["corpus", "regressions"] {
             for file in files(&dir(kind, name)) {
                 let input = std::fs::read(&file).unwrap();
@@ -330,6 +334,16 @@ fn files_that_crash_libhdf5_are_errors_that_name_the_file() {
 /// The inputs that once took the fuzzer past its memory limit (regressions/README): each is now
 /// refused before libhdf5 reads an array, naming the field and what is wrong with its shape or
 /// chunks, or (the superblock) fails to open under the cap.
+/// The inputs whose superblock makes H5Fopen itself allocate gigabytes (regressions/README):
+/// under the cap the open fails, before any of our code reads an array.
+const SUPERBLOCKS: [&str; 5] = [
+    "oom-08af185a116dcd8e00e05abe4b5650970681dcbf",
+    "oom-344db673d4b1ef481d0138a86cbb0233a0de5a62",
+    "oom-48d2acdece85947382cc72b405898797f35728cf",
+    "oom-71695ff415cf5abdec21fdc2df32015b600301d4",
+    "oom-bc527a4c9f6795eaab08c7568e55d893bdd859ca",
+];
+
 #[test]
 fn files_that_asked_for_gigabytes_are_refused_by_what_is_wrong() {
     actor::dataset::cap_memory(1 << 30).unwrap();
@@ -337,6 +351,10 @@ fn files_that_asked_for_gigabytes_are_refused_by_what_is_wrong() {
     let scratch = std::env::temp_dir().join(format!("ss-rss-regression-{}", std::process::id()));
     std::fs::create_dir_all(&scratch).unwrap();
     let mut seen = 0;
+    // Any libhdf5 error says "H5", so only the superblocks may be refused by libhdf5, and only in
+    // its open: were check_array to let another input through, its read would fail under the cap
+    // with "H5" too.
+    let mut refused_by_libhdf5 = Vec::new();
     for input in files(&dir) {
         let name = input.file_name().unwrap().to_string_lossy().to_string();
         if !(name.starts_with("oom-") || name.starts_with("timeout-")) {
@@ -345,10 +363,14 @@ fn files_that_asked_for_gigabytes_are_refused_by_what_is_wrong() {
         let file = scratch.join("main_data.hdf5");
         std::fs::copy(&input, &file).unwrap();
         let err = actor::dataset::Dataset::load_in_process(&file).expect_err(&name).to_string();
-        let named = ["expected 1-D or 2-D", "-D chunks", "chunks of", "stores only", "H5"].iter().any(|w| err.contains(w));
-        assert!(named, "{name}: {err}");
+        let named = ["expected 1-D or 2-D", "-D chunks", "chunks of", "stores only"].iter().any(|w| err.contains(w));
+        if !named {
+            assert!(err.contains("H5Fopen()"), "{name}: {err}");
+            refused_by_libhdf5.push(name);
+        }
         seen += 1;
     }
     assert!(seen >= 24, "{seen} oom-/timeout- inputs in {}", dir.display());
+    assert_eq!(refused_by_libhdf5, SUPERBLOCKS, "the inputs that only libhdf5's open refuses");
     let _ = std::fs::remove_dir_all(&scratch);
 }
