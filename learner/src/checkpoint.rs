@@ -8,7 +8,8 @@
 //! in progress). Picture checkpoints older than the frame store (issue 30 item 2) stay at
 //! format 1 and are refused by the missing `frames` tensor, which the error names: bumping the
 //! format would also refuse every vector checkpoint, which did not change. A new checkpoint is written beside the
-//! old one and swapped in by rename, so a crash mid-write leaves the previous one intact.
+//! old one, synced, and swapped in by rename, so a crash or a power cut mid-write leaves the
+//! previous one intact.
 
 use std::path::{Path, PathBuf};
 
@@ -16,6 +17,7 @@ use anyhow::{Context, bail};
 use proto::nets::{Weights, io};
 use serde::{Deserialize, Serialize};
 
+use crate::durable::sync;
 use crate::replay::ReplayBuffer;
 use crate::rng::Rng64;
 use crate::sac::{Sac, SacScalars};
@@ -81,6 +83,17 @@ pub fn dir(run: &Path) -> PathBuf {
     run.join("checkpoint")
 }
 
+/// The previous checkpoint while a new one is swapped in; `load` falls back to it.
+fn old_dir(run: &Path) -> PathBuf {
+    run.join("checkpoint.old")
+}
+
+/// Whether `run` holds a checkpoint to resume from, counting one a crash left mid-swap (only
+/// `checkpoint.old`), so that nothing mistakes such a run for a new one and writes over it.
+pub fn exists(run: &Path) -> bool {
+    dir(run).exists() || old_dir(run).exists()
+}
+
 fn check_finite(map: &Weights, file: &str) -> anyhow::Result<()> {
     if let Some((name, _)) = map.iter().find(|(_, t)| !t.all_finite()) {
         bail!("refusing to write {file}: tensor '{name}' is not finite (the previous checkpoint is kept)");
@@ -98,21 +111,32 @@ pub fn save(run: &Path, sac: &Sac, replay: &ReplayBuffer, state: &LoopState) -> 
 
     let final_dir = dir(run);
     let tmp = run.join("checkpoint.tmp");
-    let old = run.join("checkpoint.old");
+    let old = old_dir(run);
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    io::save(&weights, &tmp.join("weights.safetensors"))?;
-    io::save(&opt, &tmp.join("optimizer.safetensors"))?;
-    io::save_mixed(&rep, &rep_bytes, &tmp.join("replay.safetensors"))?;
-    std::fs::write(tmp.join("state.json"), serde_json::to_vec_pretty(state)?)?;
+    let mut files = vec!["weights.safetensors", "optimizer.safetensors", "replay.safetensors", "state.json"];
+    io::save(&weights, &tmp.join(files[0]))?;
+    io::save(&opt, &tmp.join(files[1]))?;
+    io::save_mixed(&rep, &rep_bytes, &tmp.join(files[2]))?;
+    std::fs::write(tmp.join(files[3]), serde_json::to_vec_pretty(state)?)?;
     if let Some(e) = &state.cluster_encoder {
+        files.push("cluster_encoder.safetensors");
         io::save(e, &tmp.join("cluster_encoder.safetensors"))?;
     }
-    let _ = std::fs::remove_dir_all(&old);
+    // On disk before the renames, or a power cut could leave renamed but empty files and no
+    // previous checkpoint.
+    for f in files {
+        sync(&tmp.join(f))?;
+    }
+    sync(&tmp)?;
     if final_dir.exists() {
+        // `old` only ever goes while a complete `final_dir` exists: after a crash mid-swap it
+        // is the one checkpoint left (and what `load` resumed from).
+        let _ = std::fs::remove_dir_all(&old);
         std::fs::rename(&final_dir, &old)?;
     }
     std::fs::rename(&tmp, &final_dir)?;
+    sync(run)?;
     let _ = std::fs::remove_dir_all(&old);
     Ok(())
 }
@@ -120,8 +144,8 @@ pub fn save(run: &Path, sac: &Sac, replay: &ReplayBuffer, state: &LoopState) -> 
 /// Restores `sac` and `replay` in place from `run/checkpoint` and returns the loop state.
 pub fn load(run: &Path, sac: &mut Sac, replay: &mut ReplayBuffer) -> anyhow::Result<LoopState> {
     let mut d = dir(run);
-    if !d.exists() && run.join("checkpoint.old").exists() {
-        d = run.join("checkpoint.old");
+    if !d.exists() && old_dir(run).exists() {
+        d = old_dir(run);
     }
     if !d.exists() {
         bail!("{} has no checkpoint to resume from", run.display());

@@ -96,7 +96,9 @@ fn check(config: &toml::Table) -> anyhow::Result<()> {
 /// `wall_limit` seconds (its second column) when it has one.
 fn finished(dir: &Path, steps: u64, wall_limit: u64) -> bool {
     let Ok(text) = std::fs::read_to_string(dir.join("eval.csv")) else { return false };
-    let Some(last) = text.lines().last() else { return false };
+    // A last line without its newline was cut off by a crash: the run resumes and rewrites it.
+    let complete = text.rfind('\n').map_or("", |end| &text[..end]);
+    let Some(last) = complete.lines().last() else { return false };
     let mut cells = last.split(',');
     let step = cells.next().and_then(|c| c.parse::<u64>().ok());
     let wall = cells.next().and_then(|c| c.parse::<f64>().ok());
@@ -121,7 +123,7 @@ fn start(bin: &Path, job: &Job) -> anyhow::Result<Child> {
     let log = std::fs::OpenOptions::new().create(true).append(true).open(job.dir.join("log.txt"))?;
     let mut cmd = Command::new(bin);
     cmd.arg("train");
-    if job.dir.join("checkpoint").exists() {
+    if crate::checkpoint::exists(&job.dir) {
         // The run's own config.toml applies; only the target and the wall limit may have grown
         // (`finished` judges the run by the grid's, so the run must stop by the same one).
         let steps = job.config.get("steps").and_then(|v| v.as_integer()).unwrap_or(0);
@@ -282,5 +284,22 @@ mod tests {
         assert_eq!(some.keys().collect::<Vec<_>>(), ["sac", "ss-112"]);
         let err = keep(&mut configs(), &["sac".into(), "ss-11".into()]).unwrap_err().to_string();
         assert!(err.contains("\"ss-11\"") && err.contains("\"rlpd\""), "{err}");
+    }
+
+    #[test]
+    fn a_run_is_finished_by_its_last_complete_evaluation_only() {
+        let dir = std::env::temp_dir().join(format!("ss-grid-finished-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let eval = |text: &str| std::fs::write(dir.join("eval.csv"), text).unwrap();
+        let head = "step,wall_s,return_mean,return_std,return_min,return_max\n";
+        eval(&format!("{head}500,1.0,1,0,1,1\n1000,2.0,1,0,1,1\n"));
+        assert!(finished(&dir, 1000, 0));
+        // The final row without its newline: cut off by a crash, so the run must resume.
+        eval(&format!("{head}500,1.0,1,0,1,1\n1000,2.0,1,0,1,1"));
+        assert!(!finished(&dir, 1000, 0));
+        // Past its wall limit by the second column.
+        eval(&format!("{head}500,7300.5,1,0,1,1\n"));
+        assert!(finished(&dir, 1000, 7200) && !finished(&dir, 1000, 0));
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 }

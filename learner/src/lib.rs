@@ -28,6 +28,7 @@ pub mod bench;
 pub mod checkpoint;
 pub mod config;
 pub mod diagnostics;
+pub mod durable;
 pub mod frames;
 pub mod grid;
 pub mod host;

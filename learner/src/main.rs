@@ -203,7 +203,7 @@ fn train(args: TrainArgs, given: &[String]) -> anyhow::Result<()> {
         TrainConfig::refuse_foreign(&flags, config_file.as_deref())?;
     }
     let cfg = TrainConfig::resolve(preset, &env, config_file.as_deref(), flags)?;
-    if !resume && out.join("checkpoint").exists() {
+    if !resume && learner::checkpoint::exists(&out) {
         anyhow::bail!("{} already holds a run; pass --resume to continue it or choose another --out", out.display());
     }
     tracing::info!(env = %cfg.env, steps = cfg.steps, seed = cfg.seed, preset = ?cfg.preset, out = %out.display(), cpu = %learner::host::describe(), "training");
@@ -251,6 +251,8 @@ fn record(
     out: &std::path::Path,
     id: &str,
 ) -> anyhow::Result<()> {
+    // Before the episodes are recorded, which can take hours, not after.
+    anyhow::ensure!(!out.exists(), "{} already exists; not overwriting (choose another --out)", out.display());
     let (env_name, env_config, policy, source) = match (run, scripted) {
         (_, Some(env)) => (env.to_string(), options.clone(), None, "scripted".to_string()),
         (Some(run), None) => {

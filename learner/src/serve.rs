@@ -47,7 +47,7 @@ fn run_id(out: &Path, resume: bool) -> anyhow::Result<RunId> {
     }
     let id = RunId(rand::random::<u128>());
     std::fs::create_dir_all(out)?;
-    std::fs::write(&path, format!("{id}\n")).with_context(|| format!("cannot write {}", path.display()))?;
+    crate::durable::write(&path, format!("{id}\n"))?;
     Ok(id)
 }
 
@@ -73,11 +73,12 @@ pub fn serve(cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions, st
         !cfg.bootstrap_proposals,
         "bootstrap_proposals needs the cluster model in the learner, and a distributed run's is the clusterer's"
     );
+    // The run's lock first: a second learner on `out` must be refused before it writes a run id.
+    let core = Core::for_actors(cfg.clone(), out, resume)?;
     let run = run_id(out, resume)?;
     let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
     let _span = tracing::info_span!("learner", run = %run).entered();
     tracing::info!(link = ?opts.link, "learner session open");
-    let core = Core::for_actors(cfg.clone(), out, resume)?;
     let mut zenoh = Zenoh::new(&session, run, &cfg, core.sac().spec().clone(), opts.publish_every)?;
     if resume {
         tracing::info!(

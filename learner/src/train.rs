@@ -321,8 +321,9 @@ impl Core {
             true => cfg.to_toml_learner_only()?,
             false => cfg.to_toml()?,
         };
-        std::fs::write(out.join("config.toml"), saved)?;
-        std::fs::write(out.join("net_spec.json"), serde_json::to_vec_pretty(&spec)?)?;
+        // Rewritten on every resume, which needs config.toml whole.
+        crate::durable::write(&out.join("config.toml"), saved)?;
+        crate::durable::write(&out.join("net_spec.json"), serde_json::to_vec_pretty(&spec)?)?;
         let (expert, expert_replay) = load_expert(&cfg, &spec, &mut replay, state.is_none())?;
         let selective = match cfg.select.mode {
             Exploration::Sac => None,
@@ -464,7 +465,8 @@ impl Core {
         self.log.row(Table::Selection, self.step, wall_s, &cells)
     }
 
-    fn checkpoint(&self, driver: &impl Driver, wall_s: f64) -> anyhow::Result<()> {
+    fn checkpoint(&mut self, driver: &impl Driver, wall_s: f64) -> anyhow::Result<()> {
+        self.log.sync().with_context(|| format!("syncing the metrics in {}", self.out.display()))?;
         let mut state = self.loop_state(wall_s);
         driver.save(&mut state, self.selective.is_some());
         checkpoint::save(&self.out, &self.sac, &self.replay, &state)
@@ -592,7 +594,7 @@ impl<D: Driver> Trainer<D> {
         &self.core
     }
 
-    pub fn checkpoint(&self, wall_s: f64) -> anyhow::Result<()> {
+    pub fn checkpoint(&mut self, wall_s: f64) -> anyhow::Result<()> {
         self.core.checkpoint(&self.driver, wall_s)
     }
 

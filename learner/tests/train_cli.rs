@@ -161,6 +161,23 @@ fn bad_flags_and_configs_are_named_in_the_error() {
     let space = |n: usize, b: f64| proto::BoxSpace::new(vec![-b; n], vec![b; n]).unwrap();
     let dir = d.join("empty-expert");
     empty.write_minari(&dir, "pendulum/empty-v0", &space(3, 8.0), &space(1, 2.0), "none").unwrap();
+    // A NaN reward (a gym env's, say) is refused on writing, by field, and nothing is written.
+    let nan = actor::dataset::Dataset {
+        obs_dim: 3,
+        act_dim: 1,
+        episodes: vec![actor::dataset::Episode {
+            observations: vec![0.0; 6],
+            actions: vec![0.5],
+            rewards: vec![f64::NAN],
+            terminations: vec![false],
+            truncations: vec![true],
+            seed: Some(0),
+        }],
+        env_id: Some("pendulum-v1".into()),
+    };
+    let err = nan.write_minari(&d.join("nan-expert"), "pendulum/nan-v0", &space(3, 8.0), &space(1, 2.0), "none").unwrap_err();
+    assert!(err.to_string().contains("episode_0/rewards"), "{err}");
+    assert!(!d.join("nan-expert").exists(), "a refused dataset leaves no folder");
     let out = train(&d.join("mix"), &["--expert-dataset", dir.to_str().unwrap(), "--expert-mix", "0.5", "--steps", "400"]);
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("holds no transitions") && err.contains("empty-expert"), "{err}");
@@ -347,6 +364,24 @@ fn diagnostics(dir: &Path, stop: &str) -> Vec<String> {
         .collect()
 }
 
+/// A crash between the checkpoint's two renames leaves only `checkpoint.old`: the run is still a
+/// run (a fresh start is refused rather than truncating its CSVs), it resumes from that copy to
+/// the uninterrupted run's returns, and the copy goes only once a new checkpoint is in place.
+#[test]
+fn a_crash_mid_swap_leaves_a_run_that_resumes_from_the_old_checkpoint() {
+    let (whole, parts) = (tempdir("swap-whole"), tempdir("swap-parts"));
+    ok(train(&whole, &["--steps", "1000"]));
+    ok(train(&parts, &["--steps", "700"]));
+    std::fs::rename(parts.join("checkpoint"), parts.join("checkpoint.old")).unwrap();
+    let fresh = train(&parts, &["--steps", "1000"]);
+    assert!(!fresh.status.success(), "a fresh start over a run with only checkpoint.old");
+    assert!(String::from_utf8_lossy(&fresh.stderr).contains("--resume"), "{}", String::from_utf8_lossy(&fresh.stderr));
+    ok(Command::new(BIN).args(["train", "--resume", "--steps", "1000", "--out"]).arg(&parts).output().unwrap());
+    let resumed: Vec<String> = returns(&parts).into_iter().filter(|r| !r.starts_with("700,")).collect();
+    assert_eq!(resumed, returns(&whole));
+    assert!(parts.join("checkpoint/state.json").is_file() && !parts.join("checkpoint.old").exists());
+}
+
 /// Trains `args` for 1000 steps, and again stopped at 700 and resumed to 1000: the two must
 /// give the same evaluations. Returns the uninterrupted run's folder.
 fn stopped_at_700_replays_1000(name: &str, args: &[&str]) -> PathBuf {
@@ -513,6 +548,17 @@ fn recorded_datasets_load_in_minari_and_d4rl_files_load_here() {
     assert_eq!(ours.env_id.as_deref(), Some("pendulum-v1"));
     let summary: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(data.join("returns.json")).unwrap()).unwrap();
     assert_eq!(summary["episodes"], 3);
+    // Recording again into it is refused before any episode runs, and the dataset is kept.
+    let again = Command::new(BIN)
+        .args(["record", "--episodes", "3", "--dataset-id", "pendulum/test-v0", "--run"])
+        .arg(&run)
+        .arg("--out")
+        .arg(&data)
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&again.stderr);
+    assert!(!again.status.success() && err.contains("already exists"), "{err}");
+    assert_eq!(Dataset::load(&data).unwrap().returns(), ours.returns());
 
     let d4rl = Dataset::load(&check.join("d4rl.hdf5")).unwrap();
     assert_eq!(d4rl.returns(), ours.returns(), "the D4RL copy splits into the same episodes");

@@ -182,6 +182,8 @@ impl Dataset {
         if dir.exists() {
             return Err(DatasetError::Format { file: dir.to_path_buf(), what: "already exists; not overwriting".into() });
         }
+        // What the reader would refuse is not written: a NaN reward from a gym env, say.
+        self.check_finite(&file)?;
         std::fs::create_dir_all(&data).map_err(|source| DatasetError::Io { file: data.clone(), source })?;
         let h5err = |source| DatasetError::Hdf5 { file: file.clone(), source };
         let h5 = hdf5::File::create(&file).map_err(h5err)?;

@@ -51,7 +51,8 @@ impl CsvLog {
                 text.push_str(&l);
                 text.push('\n');
             }
-            std::fs::write(path, text).with_context(|| format!("cannot rewrite {}", path.display()))?;
+            // Replaced whole: a crash mid-rewrite must not leave the run's history truncated.
+            crate::durable::write(path, text)?;
         } else {
             std::fs::write(path, head + "\n").with_context(|| format!("cannot create {}", path.display()))?;
         }
@@ -61,9 +62,16 @@ impl CsvLog {
 
     pub fn row(&mut self, values: &[String]) -> anyhow::Result<()> {
         debug_assert_eq!(values.len(), self.columns);
-        writeln!(self.file, "{}", values.join(",")).with_context(|| format!("cannot write {}", self.path.display()))?;
-        self.file.flush()?;
+        // One write of the whole line: `writeln!` makes two, and a crash between them would leave
+        // a complete row without its newline, which readers cannot tell from a finished one.
+        let line = values.join(",") + "\n";
+        self.file.write_all(line.as_bytes()).with_context(|| format!("cannot write {}", self.path.display()))?;
         Ok(())
+    }
+
+    /// Puts the rows written so far on disk (before a checkpoint that covers them).
+    pub fn sync(&self) -> anyhow::Result<()> {
+        self.file.sync_data().with_context(|| format!("cannot sync {}", self.path.display()))
     }
 }
 

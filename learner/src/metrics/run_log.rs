@@ -160,4 +160,11 @@ impl RunLog {
     pub fn flush(&mut self) -> anyhow::Result<()> {
         self.tb.flush()
     }
+
+    /// Every table's rows and TensorBoard's events on disk: a checkpoint is written after the
+    /// rows it covers, and must not outlive them through a power cut.
+    pub fn sync(&mut self) -> anyhow::Result<()> {
+        self.tb.sync()?;
+        self.tables.iter().try_for_each(|(_, csv)| csv.sync())
+    }
 }

@@ -93,6 +93,11 @@ impl EventWriter {
     pub fn flush(&mut self) -> anyhow::Result<()> {
         Ok(self.out.flush()?)
     }
+
+    pub fn sync(&mut self) -> anyhow::Result<()> {
+        self.out.flush()?;
+        Ok(self.out.get_ref().sync_data()?)
+    }
 }
 
 #[cfg(test)]
