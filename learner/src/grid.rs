@@ -22,7 +22,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::Ordering;
-use std::time::Duration;
+use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use serde::Deserialize;
@@ -212,15 +212,18 @@ pub fn run(file: &Path, only: &[String], parallel: Option<usize>) -> anyhow::Res
     let mut queue: Vec<Job> = jobs.into_iter().filter(|j| !finished(&j.dir, grid.steps, wall_limit(&j.config))).collect();
     queue.reverse();
     eprintln!("grid: {total} runs, {} to do, {} at a time", queue.len(), grid.parallel);
-    let mut running: Vec<(Job, Child)> = Vec::new();
+    let mut running: Vec<(Job, Child, Instant)> = Vec::new();
     let mut failed = Vec::new();
+    let mut done = total - queue.len();
+    // Wall seconds of the runs this command finished: the ETA's rate (resumed runs make it low).
+    let mut took = Vec::new();
     // A stop (SIGINT, SIGTERM) goes on to the runs, which checkpoint; nothing new starts, and the
     // same command later resumes them. Without this, `kill` on the grid would orphan its runs.
     let stop = crate::train::stop_on_signals()?;
     let mut forwarded = false;
     while !queue.is_empty() || !running.is_empty() {
         if stop.load(Ordering::Relaxed) && !forwarded {
-            for (job, child) in &running {
+            for (job, child, _) in &running {
                 eprintln!("grid: stopping {}", job.dir.display());
                 terminate(child);
             }
@@ -231,15 +234,26 @@ pub fn run(file: &Path, only: &[String], parallel: Option<usize>) -> anyhow::Res
             let Some(job) = queue.pop() else { break };
             eprintln!("grid: start {}", job.dir.display());
             let child = start(&bin, &job)?;
-            running.push((job, child));
+            running.push((job, child, Instant::now()));
         }
         std::thread::sleep(Duration::from_millis(500));
         let mut i = 0;
         while i < running.len() {
             if let Some(status) = running[i].1.try_wait()? {
-                let (job, _) = running.swap_remove(i);
+                let (job, _, started) = running.swap_remove(i);
                 if status.success() && finished(&job.dir, grid.steps, wall_limit(&job.config)) {
-                    eprintln!("grid: done {}", job.dir.display());
+                    done += 1;
+                    took.push(started.elapsed().as_secs_f64());
+                    let left = queue.len() + running.len();
+                    let eta = took.iter().sum::<f64>() / took.len() as f64 * left as f64 / grid.parallel.max(1) as f64;
+                    eprintln!(
+                        "grid: done {} in {:.0} s; {done} of {total} done, {} running, {} queued, ETA ~{:.1} h",
+                        job.dir.display(),
+                        took[took.len() - 1],
+                        running.len(),
+                        queue.len(),
+                        eta / 3600.0
+                    );
                 } else if (forwarded || stop.load(Ordering::Relaxed)) && status.success() {
                     // Ctrl-C reaches the whole process group: a run may stop before the grid does.
                     eprintln!("grid: stopped {} (resumes from its checkpoint)", job.dir.display());

@@ -85,11 +85,35 @@ impl BatchWriter {
         if self.transitions.len() < self.batch_size {
             return Ok(());
         }
+        self.send(env_steps);
+        self.wait_for_window(stop)
+    }
+
+    /// Sends what is left of a batch, which an actor stopping mid-batch (`--max-steps`, a
+    /// signal) would otherwise lose, and waits up to `grace` for the learner to acknowledge
+    /// everything sent, so that the session does not close on batches still in flight.
+    pub fn finish(&mut self, env_steps: u64, grace: Duration) -> anyhow::Result<()> {
+        if !self.transitions.is_empty() || !self.episodes.is_empty() {
+            self.send(env_steps);
+        }
+        let waited = Instant::now();
+        while self.acked < self.seq && waited.elapsed() < grace {
+            match self.acks.recv_timeout(Duration::from_millis(50)) {
+                Ok(Some(sample)) => self.note_ack(&sample),
+                Ok(None) => {}
+                Err(e) => anyhow::bail!("ack subscriber closed: {e}"),
+            }
+        }
+        Ok(())
+    }
+
+    fn send(&mut self, env_steps: u64) {
         self.seq += 1;
         let body = Body::Transitions(TransitionBatch {
             actor_id: self.actor_id,
             seq: self.seq,
-            policy_version: self.version.take().unwrap_or(version),
+            // Always set here: the push that filled the batch set it.
+            policy_version: self.version.take().unwrap_or(0),
             env_steps,
             transitions: std::mem::take(&mut self.transitions),
             episodes: std::mem::take(&mut self.episodes),
@@ -98,7 +122,6 @@ impl BatchWriter {
             tracing::warn!("cannot send a batch: {e}");
         }
         metrics::counter!(tm::ACTOR_BATCHES).increment(1);
-        self.wait_for_window(stop)
     }
 
     fn note_ack(&mut self, sample: &zenoh::sample::Sample) {

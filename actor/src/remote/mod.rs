@@ -161,6 +161,8 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             (report, report_steps) = (Instant::now(), steps);
         }
     }
+    // Briefly: a learner that is gone must not hold up a stop (compose's grace is 10 s).
+    writer.finish(steps, opts.ack_timeout.min(Duration::from_secs(2)))?;
     if let Some(path) = &opts.stats_out {
         let s = client.shared.lock().map_err(|_| anyhow::anyhow!("actor state poisoned"))?;
         let mut lat = s.latencies_s.clone();
