@@ -9,6 +9,8 @@ scripts/setup-deps.sh
 echo "train.sh: building (the suite's build, shared with scripts/test.sh: scripts/build.sh)"
 scripts/build.sh
 args=("$@")
-[[ " ${args[*]} " == *" --env "* ]] || args=(--env hopper-v3 "${args[@]}")
-[[ " ${args[*]} " == *" --out "* ]] || args+=(--out "runs/$(date +%Y%m%d-%H%M%S)")
+has() { for a in "${args[@]}"; do [[ $a == "$1" || $a == "$1="* ]] && return 0; done; return 1; }
+# hopper-v3 only when nothing else names the env: a --config file's env, or a resumed run's, wins.
+has --env || has --config || has --resume || args=(--env hopper-v3 "${args[@]}")
+has --out || has --resume || args+=(--out "runs/$(date +%Y%m%d-%H%M%S)")
 exec target/release/learner train "${args[@]}"

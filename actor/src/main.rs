@@ -66,12 +66,14 @@ struct ServeArgs {
     stats_out: Option<PathBuf>,
 }
 
-/// `--env-config KEY=VALUE`, repeatable: options of the env. lgsvl-shalun-v0 takes url
-/// (ws://HOST:8181/), scene, scene_seed, vehicle, spawn, goal (FORWARD,LEFT metres from the
-/// spawn point), observation (vector|camera), camera, camera_folder, sim_camera_folder,
-/// image_size, time_step, max_steps, timeout and reconnect; the other envs take none.
 #[derive(clap::Args, Clone)]
 struct EnvConfigArg {
+    /// An option of the env, KEY=VALUE, repeatable. lane-change-v0 takes observation
+    /// (vector|image), image_size and traffic; with a picture, frame_stack (1 to 16) on any env.
+    /// lgsvl-shalun-v0 takes url (ws://HOST:8181/), scene, scene_seed, vehicle, spawn, goal
+    /// (FORWARD,LEFT metres from the spawn point), observation (vector|camera), camera,
+    /// camera_folder, sim_camera_folder, image_size, time_step, max_steps, timeout and
+    /// reconnect. The MuJoCo envs take none.
     #[arg(long = "env-config", value_name = "KEY=VALUE")]
     env_config: Vec<actor::env::EnvOption>,
 }
@@ -101,8 +103,9 @@ fn serve(a: ServeArgs) -> anyhow::Result<()> {
         id: a.id.unwrap_or_else(|| rand::random::<u32>() % 1_000_000),
         seed: a.seed,
         run: a.run_id,
-        batch: a.batch,
-        window: a.window,
+        // Here, not when the first batch goes out: that waits for a learner (up to a day).
+        batch: if a.batch > 0 { a.batch } else { anyhow::bail!("--batch must be at least 1") },
+        window: if a.window > 0 { a.window } else { anyhow::bail!("--window must be at least 1") },
         ack_timeout: finite(a.ack_timeout, "--ack-timeout")?,
         model_timeout: finite(a.model_timeout, "--model-timeout")?,
         select: a.select,

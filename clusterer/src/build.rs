@@ -372,6 +372,9 @@ mod tests {
             ("--ratio", "000"),
             ("--ratio", "1x2"),
             ("--cluster-count", "fixed:"),
+            ("--cluster-count", "fixed:0"),
+            ("--cluster-count", "threshold:nan"),
+            ("--cluster-count", "threshold:-1"),
             ("--action-weight", "1.5"),
             ("--valuation", "knn:x"),
         ] {

@@ -318,8 +318,21 @@ impl std::str::FromStr for ClusterCount {
                 }
                 ClusterCount::LargestGap { min, max }
             }
-            ["threshold", h] => ClusterCount::Threshold { height: h.parse().map_err(|_| bad())? },
-            ["fixed", n] => ClusterCount::Fixed { n: n.parse().map_err(|_| bad())? },
+            ["threshold", h] => {
+                let height: f64 = h.parse().map_err(|_| bad())?;
+                // NaN or a negative height cuts below every merge: one cluster per member.
+                if !(height.is_finite() && height >= 0.0) {
+                    return Err(format!("cluster_count '{s}': HEIGHT must be a finite number ≥ 0"));
+                }
+                ClusterCount::Threshold { height }
+            }
+            ["fixed", n] => {
+                let n: usize = n.parse().map_err(|_| bad())?;
+                if n == 0 {
+                    return Err(format!("cluster_count '{s}': N must be at least 1"));
+                }
+                ClusterCount::Fixed { n }
+            }
             _ => return Err(bad()),
         })
     }

@@ -373,7 +373,9 @@ impl TrainConfig {
         merged.extend(flags);
         let config: TrainConfig = merged.try_into().map_err(|e: toml::de::Error| {
             let source = file.map_or("flags".to_string(), |p| p.display().to_string());
-            anyhow::anyhow!("invalid configuration ({source}): {}", e.message())
+            // Display, not message(): it names the key at fault.
+            let what = e.to_string().trim().replace('\n', " ");
+            anyhow::anyhow!("invalid configuration ({source}): {what}")
         })?;
         config.validate()?;
         Ok(config)
@@ -398,6 +400,7 @@ impl TrainConfig {
             ("update_every", self.update_every),
             ("critic_updates", self.critic_updates as u64),
             ("policy_every", self.policy_every as u64),
+            ("policy_updates", self.policy_updates as u64),
             ("target_every", self.target_every as u64),
             ("utd", self.utd as u64),
             ("eval_episodes", self.eval_episodes as u64),

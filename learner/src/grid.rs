@@ -17,6 +17,9 @@
 //! ratio = "110"
 //! seeds = [1, 2, 3, 4, 5]           # this config's own seeds instead of the grid's
 //! ```
+//!
+//! A config may not set `steps`, `env` or `seed` (the grid's `steps`, `envs` and `seeds` do);
+//! its runs take `threads = 1` unless it sets `threads`, since `parallel` runs share the cores.
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -173,6 +176,10 @@ pub fn run(file: &Path, only: &[String], parallel: Option<usize>) -> anyhow::Res
     for (label, table) in &grid.configs {
         let mut table = table.clone();
         let seeds = own_seeds(label, &mut table, &grid.seeds).with_context(|| format!("{}", file.display()))?;
+        // The grid sets these for every run; a config's own would be dropped without a word.
+        if let Some(key) = ["steps", "env", "seed"].into_iter().find(|k| table.contains_key(*k)) {
+            bail!("{}: [configs.{label}] sets {key}, which the grid sets for every run (steps, envs, seeds)", file.display());
+        }
         configs.push((label, table, seeds));
     }
     // The grid's seeds in its order, then any that only some configs have; each once, since a

@@ -807,6 +807,9 @@ fn a_grid_refuses_a_bad_configuration_before_it_starts_any_run() {
         ("[configs.z-px]\ncrossq = true\nenv_config = { observation = \"image\" }\n", "crossq is built for vector observations"),
         ("[configs.z-seeds]\nseeds = [-1]\n", "configs.z-seeds.seeds"),
         ("[configs.z-none]\nseeds = []\n", "configs.z-none.seeds"),
+        ("[configs.z-steps]\nsteps = 50\n", "[configs.z-steps] sets steps"),
+        // TOML's own error for a value of the wrong kind names the key.
+        ("[configs.z-neg]\nbatch_size = -1\n", "batch_size"),
     ] {
         let file = d.join("grid.toml");
         std::fs::write(&file, format!("{head}{config}")).unwrap();
