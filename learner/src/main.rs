@@ -152,10 +152,11 @@ struct NetArgs {
     /// A zenoh JSON5 config (TLS, credentials); --listen/--connect are applied on top.
     #[arg(long)]
     zenoh_config: Option<PathBuf>,
-    /// Publish the policy every this many critic updates. 128 is what four actors have in
-    /// flight (4 × window 1 × batch 32), so their batches arrive about one version behind.
-    #[arg(long, default_value_t = 128)]
-    publish_every: u64,
+    /// Publish the policy every this many critic updates [default: 128, or the resumed run's,
+    /// kept in its serve.toml]. 128 is what four actors have in flight (4 × window 1 × batch
+    /// 32), so their batches arrive about one version behind.
+    #[arg(long)]
+    publish_every: Option<u64>,
     /// Serve Prometheus metrics on this address, e.g. 0.0.0.0:9100.
     #[arg(long)]
     metrics: Option<std::net::SocketAddr>,

@@ -15,12 +15,13 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
 use actor::collect::EpisodeEnd;
-use anyhow::Context;
+use anyhow::{Context, bail};
 use proto::bus::{self, Latest, Link, Sender};
 use proto::keys;
 use proto::nets::NetSpec;
 use proto::telemetry as tm;
 use proto::wire::{self, Ack, Body, Hello, PolicyWeights, Role, RunId, TransitionBatch};
+use serde::{Deserialize, Serialize};
 use zenoh::Wait;
 
 use crate::config::TrainConfig;
@@ -32,9 +33,44 @@ use crate::train::{Core, Driver, Incoming, Summary, Trainer};
 pub struct ServeOptions {
     pub link: Link,
     pub zenoh_config: Option<PathBuf>,
-    /// Publish the policy every this many critic updates.
-    pub publish_every: u64,
+    /// Publish the policy every this many critic updates; `None`: the run's own on a resume,
+    /// else [`PUBLISH_EVERY`].
+    pub publish_every: Option<u64>,
     pub metrics: Option<SocketAddr>,
+}
+
+/// `--publish-every`'s default.
+pub const PUBLISH_EVERY: u64 = 128;
+
+/// The serving settings a run keeps beside its config.toml (which holds only `TrainConfig`):
+/// they number the policy versions, so a resume must go on with the same ones.
+#[derive(Debug, Serialize, Deserialize)]
+struct ServeSettings {
+    publish_every: u64,
+}
+
+/// `--publish-every` for `out`: the flag (or the default) on a new run, the run's own on a
+/// resume, where a flag that differs is refused rather than renumbering the versions.
+fn publish_every(out: &Path, resume: bool, flag: Option<u64>) -> anyhow::Result<u64> {
+    let path = out.join("serve.toml");
+    let saved = match resume && path.exists() {
+        true => {
+            let text = std::fs::read_to_string(&path).with_context(|| format!("cannot read {}", path.display()))?;
+            let s: ServeSettings = toml::from_str(&text).with_context(|| format!("{} is malformed", path.display()))?;
+            Some(s.publish_every)
+        }
+        false => None,
+    };
+    let value = match (saved, flag) {
+        (Some(saved), Some(f)) if f != saved => {
+            bail!("--publish-every {f}: the run publishes every {saved} updates ({}); drop the flag", path.display())
+        }
+        (Some(saved), _) => saved,
+        (None, f) => f.unwrap_or(PUBLISH_EVERY),
+    };
+    anyhow::ensure!(value > 0, "--publish-every must be at least 1");
+    crate::durable::write(&path, toml::to_string(&ServeSettings { publish_every: value })?)?;
+    Ok(value)
 }
 
 /// The run id of `out`: read back when resuming, so actors of the run keep being accepted.
@@ -67,7 +103,6 @@ pub fn policy_weights(sac: &Sac, env: &str, version: u64, updates: u64) -> anyho
 /// Trains from the actors until `cfg.steps` env steps have been inserted or `stop` is raised.
 pub fn serve(cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions, stop: &AtomicBool) -> anyhow::Result<Summary> {
     tm::serve(opts.metrics)?;
-    anyhow::ensure!(opts.publish_every > 0, "--publish-every must be at least 1");
     anyhow::ensure!(cfg.envs == 1, "envs = {}: a distributed run's envs are its actors' (actor --envs N)", cfg.envs);
     anyhow::ensure!(
         !cfg.bootstrap_proposals,
@@ -75,11 +110,12 @@ pub fn serve(cfg: TrainConfig, out: &Path, resume: bool, opts: &ServeOptions, st
     );
     // The run's lock first: a second learner on `out` must be refused before it writes a run id.
     let core = Core::for_actors(cfg.clone(), out, resume)?;
+    let publish_every = publish_every(out, resume, opts.publish_every)?;
     let run = run_id(out, resume)?;
     let session = bus::open(&opts.link, opts.zenoh_config.as_deref())?;
     let _span = tracing::info_span!("learner", run = %run).entered();
     tracing::info!(link = ?opts.link, "learner session open");
-    let mut zenoh = Zenoh::new(&session, run, &cfg, core.sac().spec().clone(), opts.publish_every)?;
+    let mut zenoh = Zenoh::new(&session, run, &cfg, core.sac().spec().clone(), publish_every)?;
     if resume {
         tracing::info!(
             step = core.step(),
@@ -309,6 +345,24 @@ mod tests {
         let odd = batch(vec![3.0, 0.5, 3.0, 3.0]);
         assert_eq!(check(&vector, &odd), Ok(()));
         assert_eq!(check(&picture, &odd), Err(wire::BatchError::NotPicture { index: 1, field: "obs", value: 0.5 }));
+    }
+
+    /// A run keeps its publication interval: a resume without the flag goes on with it, one
+    /// with another value is refused by name, and a run from before serve.toml takes the flag.
+    #[test]
+    fn a_resumed_run_keeps_its_publication_interval() {
+        let out = std::env::temp_dir().join(format!("ss-publish-every-{}", std::process::id()));
+        std::fs::create_dir_all(&out).unwrap();
+        assert_eq!(publish_every(&out, false, None).unwrap(), PUBLISH_EVERY);
+        assert_eq!(publish_every(&out, false, Some(64)).unwrap(), 64);
+        assert_eq!(publish_every(&out, true, None).unwrap(), 64);
+        assert_eq!(publish_every(&out, true, Some(64)).unwrap(), 64);
+        let err = publish_every(&out, true, Some(32)).unwrap_err().to_string();
+        assert!(err.contains("--publish-every 32") && err.contains("every 64") && err.contains("serve.toml"), "{err}");
+        assert!(publish_every(&out, false, Some(0)).is_err());
+        std::fs::remove_file(out.join("serve.toml")).unwrap();
+        assert_eq!(publish_every(&out, true, Some(16)).unwrap(), 16);
+        std::fs::remove_dir_all(&out).unwrap();
     }
 
     /// Rounds of 1, 2 and 3 critic updates: one publication per `publish_every` updates either
