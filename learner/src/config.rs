@@ -378,6 +378,14 @@ impl TrainConfig {
             anyhow::anyhow!("invalid configuration ({source}): {what}")
         })?;
         config.validate()?;
+        // Legitimate for measuring ingest alone (scripts/bench-distributed.sh), so not an error.
+        if config.learning_starts >= config.steps {
+            tracing::warn!(
+                learning_starts = config.learning_starts,
+                steps = config.steps,
+                "learning_starts is not below steps: the run takes random actions and never updates"
+            );
+        }
         Ok(config)
     }
 
