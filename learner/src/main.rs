@@ -164,6 +164,13 @@ struct NetArgs {
 
 /// `args`' hyperparameters that `given` (the ids set on the command line) names, as TOML.
 fn given_settings(hyper: &TrainConfig, given: &[String]) -> anyhow::Result<toml::Table> {
+    // TOML's integers are i64: name the flag past that, not "u64 value was too large".
+    let json = serde_json::to_value(hyper).context("reading flags")?;
+    for key in given {
+        if let Some(v) = json.get(key).and_then(serde_json::Value::as_u64).filter(|&v| v > i64::MAX as u64) {
+            anyhow::bail!("--{} {v} is beyond 2^63 - 1, the largest value a config file holds", key.replace('_', "-"));
+        }
+    }
     let mut table = toml::Table::try_from(hyper).context("reading flags")?;
     table.retain(|key, _| given.iter().any(|g| g == key));
     Ok(table)

@@ -143,6 +143,10 @@ fn bad_flags_and_configs_are_named_in_the_error() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(!out.status.success() && err.contains("--seed"), "{err}");
     ok(train(&d.join("seed-max"), &["--seed", &i64::MAX.to_string(), "--steps", "50"]));
+    // And so is any other count past it.
+    let out = train(&d.join("steps"), &["--buffer-size", "18446744073709551615"]);
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(!out.status.success() && err.contains("--buffer-size 18446744073709551615"), "{err}");
     // Expert mixing from a dataset with no transitions (one episode of zero steps) is refused
     // with the dataset's name, where it used to panic in the sampler.
     let empty = actor::dataset::Dataset {
