@@ -3,8 +3,10 @@
 # Usage: scripts/bench-learning.sh STEPS "ENV ..." "SEED ..." [PRESET] [extra learner flags...]
 #   e.g. scripts/bench-learning.sh 100000 "hopper-v3 halfcheetah-v3" "1 2 3"
 # Runs land in results/runs/sac-PRESET/ENV/seed-S/ (eval.csv, curve.png, ...); a run that was
-# stopped resumes from its checkpoint, a finished one is skipped. Aggregate with
-#   target/release/learner aggregate results/runs/sac-PRESET
+# stopped resumes from its checkpoint, a finished one is skipped. At the end it aggregates
+# (summary.md, summary.csv, one PNG per env with ±1 std bands) into results/runs/sac-PRESET/,
+# as `target/release/learner aggregate --out results/runs/sac-PRESET --budgets STEPS
+# sac-PRESET=results/runs/sac-PRESET` does. `learner grid` does all of this from a TOML file.
 set -euo pipefail
 root=$(cd "$(dirname "${BASH_SOURCE[0]}")/.." && pwd)
 cd "$root"
@@ -19,7 +21,8 @@ run_one() {
   mkdir -p "$dir"
   if [ -f "$dir/eval.csv" ] && tail -n1 "$dir/eval.csv" | grep -q "^$steps,"; then echo "done: $dir"; return; fi
   local resume=()
-  [ -d "$dir/checkpoint" ] && resume=(--resume)
+  # checkpoint.old alone: a crash mid-swap, still a run to resume.
+  { [ -d "$dir/checkpoint" ] || [ -d "$dir/checkpoint.old" ]; } && resume=(--resume)
   echo "start: $dir ${resume[*]}"
   # One tensor thread each: two runs share the two cores without contending.
   # shellcheck disable=SC2086
@@ -30,3 +33,4 @@ run_one() {
 export -f run_one; export steps preset
 export extra_flags="${extra[*]:-}"
 printf '%s\n' "${jobs[@]}" | xargs -P 2 -I{} bash -c 'run_one {}'
+target/release/learner aggregate --out "results/runs/sac-$preset" --budgets "$steps" "sac-$preset=results/runs/sac-$preset"

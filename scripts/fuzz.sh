@@ -65,7 +65,7 @@ for t in "${targets[@]}"; do
   fi
   cargo +nightly fuzz run --fuzz-dir tests/fuzz -s none -a -O "$t" "tests/fuzz/corpus/$t" "tests/fuzz/seeds/$t" -- \
     -runs="$runs" -max_total_time="${FUZZ_MAX_SECONDS:-0}" -rss_limit_mb=$rss_mb -malloc_limit_mb=$rss_mb -timeout=30 -print_final_stats=1 "${fork[@]}" 2>&1 |
-    tee "target/fuzz-$t.log" | grep -E "^(#[0-9]+ +DONE|stat::|==[0-9]+== ERROR|SUMMARY|Done|INFO: fuzzed for|INFO: exiting)" || true
+    tee "target/fuzz-$t.log" | grep -E "^(#[0-9]+ +(DONE|pulse)|#[0-9]+: |stat::|==[0-9]+== ERROR|SUMMARY|Done|INFO: fuzzed for|INFO: exiting)" || true
   [ -z "$dog" ] || kill "$dog" 2> /dev/null || true
   if [ ${#fork[@]} -eq 0 ]; then
     grep -qE "^Done [0-9]+ runs" "target/fuzz-$t.log" || { echo "$t stopped early (a finding?): see target/fuzz-$t.log" >&2; exit 1; }

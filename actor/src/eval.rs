@@ -41,6 +41,7 @@ pub enum Driver<'a> {
 pub fn record(env: &mut dyn Env, driver: Driver, episodes: u32, seed: u64) -> anyhow::Result<crate::dataset::Dataset> {
     let (obs_dim, act_dim) = (env.spec().observation.dim(), env.spec().action.dim());
     let mut out = Vec::with_capacity(episodes as usize);
+    let started = std::time::Instant::now();
     for i in 0..episodes {
         let s = seed.wrapping_add(u64::from(i));
         let mut ep = crate::dataset::Episode {
@@ -75,6 +76,15 @@ pub fn record(env: &mut dyn Env, driver: Driver, episodes: u32, seed: u64) -> an
                 break;
             }
         }
+        // Recording pictures, or many episodes, takes a while: one line an episode, with an ETA.
+        let done = i + 1;
+        let per = started.elapsed().as_secs_f64() / f64::from(done);
+        let ret: f64 = ep.rewards.iter().sum();
+        eprintln!(
+            "record: episode {done}/{episodes}, {} steps, return {ret:.1}, ETA {:.0}s",
+            ep.len(),
+            per * f64::from(episodes - done)
+        );
         out.push(ep);
     }
     Ok(crate::dataset::Dataset { obs_dim, act_dim, episodes: out, env_id: Some(env.spec().id.clone()) })

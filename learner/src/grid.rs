@@ -108,6 +108,24 @@ fn finished(dir: &Path, steps: u64, wall_limit: u64) -> bool {
     step == Some(steps) || (wall_limit > 0 && wall.is_some_and(|w| w >= wall_limit as f64))
 }
 
+/// How often the grid reports its running runs.
+const PROGRESS_EVERY: Duration = Duration::from_secs(300);
+
+/// A running run's step, rate and ETA, from the last complete row of its train.csv.
+fn run_progress(dir: &Path, steps: u64, running: Duration) -> String {
+    let last = crate::metrics::csv::read(&dir.join("train.csv")).ok().and_then(|(header, rows)| {
+        let rate = header.iter().position(|h| h == "steps_per_s")?;
+        rows.last().map(|r| (r[0], r[rate]))
+    });
+    match last {
+        Some((step, rate)) if rate > 0.0 => {
+            let eta = (steps as f64 - step).max(0.0) / rate;
+            format!("{} at step {step:.0}/{steps} ({rate:.0} steps/s), ETA {eta:.0}s", dir.display())
+        }
+        _ => format!("{} running for {:.0} s, no train.csv row yet", dir.display(), running.as_secs_f64()),
+    }
+}
+
 fn wall_limit(config: &toml::Table) -> u64 {
     config.get("wall_limit").and_then(|v| v.as_integer()).and_then(|v| u64::try_from(v).ok()).unwrap_or(0)
 }
@@ -228,7 +246,15 @@ pub fn run(file: &Path, only: &[String], parallel: Option<usize>) -> anyhow::Res
     // same command later resumes them. Without this, `kill` on the grid would orphan its runs.
     let stop = crate::train::stop_on_signals()?;
     let mut forwarded = false;
+    let mut reported = Instant::now();
     while !queue.is_empty() || !running.is_empty() {
+        // The runs' own progress lines go to their log.txt: a line here every few minutes.
+        if reported.elapsed() >= PROGRESS_EVERY {
+            reported = Instant::now();
+            for (job, _, started) in &running {
+                eprintln!("grid: {}", run_progress(&job.dir, grid.steps, started.elapsed()));
+            }
+        }
         if stop.load(Ordering::Relaxed) && !forwarded {
             for (job, child, _) in &running {
                 eprintln!("grid: stopping {}", job.dir.display());
@@ -305,6 +331,18 @@ mod tests {
         assert_eq!(some.keys().collect::<Vec<_>>(), ["sac", "ss-112"]);
         let err = keep(&mut configs(), &["sac".into(), "ss-11".into()]).unwrap_err().to_string();
         assert!(err.contains("\"ss-11\"") && err.contains("\"rlpd\""), "{err}");
+    }
+
+    #[test]
+    fn a_running_run_reports_its_step_rate_and_eta() {
+        let dir = std::env::temp_dir().join(format!("ss-grid-progress-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let line = run_progress(&dir, 1000, Duration::from_secs(7));
+        assert!(line.contains("running for 7 s"), "{line}");
+        std::fs::write(dir.join("train.csv"), "step,wall_s,steps_per_s\n200,10.0,40\n400,20.0,20\n").unwrap();
+        let line = run_progress(&dir, 1000, Duration::from_secs(20));
+        assert!(line.ends_with("at step 400/1000 (20 steps/s), ETA 30s"), "{line}");
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]

@@ -470,7 +470,13 @@ impl Core {
         let mut state = self.loop_state(wall_s);
         driver.save(&mut state, self.selective.is_some());
         checkpoint::save(&self.out, &self.sac, &self.replay, &state)
-            .with_context(|| format!("writing a checkpoint in {}", self.out.display()))
+            .with_context(|| format!("writing a checkpoint in {}", self.out.display()))?;
+        // The curve so far, so a run hours in (or stopped) has one to look at. Before the first
+        // evaluation there is nothing to draw, which is not an error of the checkpoint.
+        if let Err(e) = self.plot() {
+            tracing::debug!("no curve.png yet: {e:#}");
+        }
+        Ok(())
     }
 
     fn note_rejected(&mut self, e: UpdateError) -> anyhow::Result<()> {

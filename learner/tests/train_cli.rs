@@ -113,6 +113,7 @@ fn a_run_stopped_by_sigint_resumes_to_the_same_returns() {
     assert!(out.status.success(), "SIGINT must end the run cleanly: {}", String::from_utf8_lossy(&out.stderr));
     let said = String::from_utf8_lossy(&out.stdout);
     assert!(said.contains("stopped at step"), "{said}");
+    assert!(parts.join("curve.png").is_file(), "a stopped run has its curve so far (drawn at each checkpoint)");
 
     // A second start without --resume must refuse rather than overwrite the run.
     let refused = train(&parts, &steps);

@@ -157,7 +157,9 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
         if report.elapsed() > Duration::from_secs(10) {
             let rate = (steps - report_steps) as f64 / report.elapsed().as_secs_f64();
             let dropped = writer.stats().dropped_batches;
-            tracing::info!(steps, steps_per_s = format!("{rate:.0}"), policy_version = version, using_model = using_model.unwrap_or(false), last_return = ?last_return.map(|r: f64| (r * 10.0).round() / 10.0), dropped, "actor progress");
+            // Only a bounded actor (`--max-steps`) has an end to estimate.
+            let eta_s = opts.max_steps.filter(|_| rate > 0.0).map(|m| (m.saturating_sub(steps) as f64 / rate).round());
+            tracing::info!(steps, steps_per_s = format!("{rate:.0}"), eta_s = ?eta_s, policy_version = version, using_model = using_model.unwrap_or(false), last_return = ?last_return.map(|r: f64| (r * 10.0).round() / 10.0), dropped, "actor progress");
             (report, report_steps) = (Instant::now(), steps);
         }
     }
