@@ -114,19 +114,17 @@ pub fn save(run: &Path, sac: &Sac, replay: &ReplayBuffer, state: &LoopState) -> 
     let old = old_dir(run);
     let _ = std::fs::remove_dir_all(&tmp);
     std::fs::create_dir_all(&tmp).with_context(|| format!("cannot create {}", tmp.display()))?;
-    let mut files = vec!["weights.safetensors", "optimizer.safetensors", "replay.safetensors", "state.json"];
-    io::save(&weights, &tmp.join(files[0]))?;
-    io::save(&opt, &tmp.join(files[1]))?;
-    io::save_mixed(&rep, &rep_bytes, &tmp.join(files[2]))?;
-    std::fs::write(tmp.join(files[3]), serde_json::to_vec_pretty(state)?)?;
+    io::save(&weights, &tmp.join("weights.safetensors"))?;
+    io::save(&opt, &tmp.join("optimizer.safetensors"))?;
+    io::save_mixed(&rep, &rep_bytes, &tmp.join("replay.safetensors"))?;
+    std::fs::write(tmp.join("state.json"), serde_json::to_vec_pretty(state)?)?;
     if let Some(e) = &state.cluster_encoder {
-        files.push("cluster_encoder.safetensors");
         io::save(e, &tmp.join("cluster_encoder.safetensors"))?;
     }
     // On disk before the renames, or a power cut could leave renamed but empty files and no
     // previous checkpoint.
-    for f in files {
-        sync(&tmp.join(f))?;
+    for entry in std::fs::read_dir(&tmp).with_context(|| format!("cannot list {}", tmp.display()))? {
+        sync(&entry.with_context(|| format!("cannot list {}", tmp.display()))?.path())?;
     }
     sync(&tmp)?;
     if final_dir.exists() {

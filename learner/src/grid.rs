@@ -98,14 +98,11 @@ fn check(config: &toml::Table) -> anyhow::Result<()> {
 /// Whether `dir/eval.csv` already has its final row: at `steps`, or past the run's
 /// `wall_limit` seconds (its second column) when it has one.
 fn finished(dir: &Path, steps: u64, wall_limit: u64) -> bool {
-    let Ok(text) = std::fs::read_to_string(dir.join("eval.csv")) else { return false };
-    // A last line without its newline was cut off by a crash: the run resumes and rewrites it.
-    let complete = text.rfind('\n').map_or("", |end| &text[..end]);
-    let Some(last) = complete.lines().last() else { return false };
-    let mut cells = last.split(',');
-    let step = cells.next().and_then(|c| c.parse::<u64>().ok());
-    let wall = cells.next().and_then(|c| c.parse::<f64>().ok());
-    step == Some(steps) || (wall_limit > 0 && wall.is_some_and(|w| w >= wall_limit as f64))
+    // csv::read leaves out a last line without its newline (cut off by a crash): such a run
+    // resumes and writes it again.
+    let Ok((_, rows)) = crate::metrics::csv::read(&dir.join("eval.csv")) else { return false };
+    let Some(last) = rows.last() else { return false };
+    last[0] == steps as f64 || (wall_limit > 0 && last[1] >= wall_limit as f64)
 }
 
 /// How often the grid reports its running runs.

@@ -471,10 +471,10 @@ impl Core {
         driver.save(&mut state, self.selective.is_some());
         checkpoint::save(&self.out, &self.sac, &self.replay, &state)
             .with_context(|| format!("writing a checkpoint in {}", self.out.display()))?;
-        // The curve so far, so a run hours in (or stopped) has one to look at. Before the first
-        // evaluation there is nothing to draw, which is not an error of the checkpoint.
+        // The curve so far, so a run hours in (or stopped) has one to look at; this is also the
+        // end's curve (a run ends with a checkpoint). A picture that fails is not worth the run.
         if let Err(e) = self.plot() {
-            tracing::debug!("no curve.png yet: {e:#}");
+            tracing::warn!("curve.png not drawn: {e:#}");
         }
         Ok(())
     }
@@ -573,8 +573,12 @@ impl Core {
     }
 
     /// `DIR/curve.png` from `DIR/eval.csv`.
+    /// Draws curve.png from eval.csv; nothing before the first evaluation.
     pub fn plot(&self) -> anyhow::Result<()> {
         let (_, rows) = csv::read(&self.out.join("eval.csv"))?;
+        if rows.is_empty() {
+            return Ok(());
+        }
         let points = rows.iter().map(|r| (r[0], r[2], r[3])).collect();
         let title = format!("SAC ({:?}) on {}, seed {}", self.cfg.preset, self.cfg.env, self.cfg.seed);
         plot::learning_curves(&self.out.join("curve.png"), &title, &[Curve { label: "eval return", points }])
@@ -678,7 +682,6 @@ impl<D: Driver> Trainer<D> {
             observation_bytes_per_transition = core.replay.observation_bytes() / core.replay.len().max(1),
             "replay memory"
         );
-        core.plot()?;
         let how = match outcome {
             Outcome::OutOfTime { .. } => format!("out of time ({} s)", core.cfg.wall_limit),
             _ => "done".into(),

@@ -98,11 +98,17 @@ impl BatchWriter {
         }
         let waited = Instant::now();
         while self.acked < self.seq && waited.elapsed() < grace {
-            match self.acks.recv_timeout(Duration::from_millis(50)) {
-                Ok(Some(sample)) => self.note_ack(&sample),
-                Ok(None) => {}
-                Err(e) => anyhow::bail!("ack subscriber closed: {e}"),
-            }
+            self.await_ack()?;
+        }
+        Ok(())
+    }
+
+    /// One acknowledgement, if it comes within 50 ms.
+    fn await_ack(&mut self) -> anyhow::Result<()> {
+        match self.acks.recv_timeout(Duration::from_millis(50)) {
+            Ok(Some(sample)) => self.note_ack(&sample),
+            Ok(None) => {}
+            Err(e) => anyhow::bail!("ack subscriber closed: {e}"),
         }
         Ok(())
     }
@@ -134,11 +140,7 @@ impl BatchWriter {
     fn wait_for_window(&mut self, stop: &AtomicBool) -> anyhow::Result<()> {
         let waited = Instant::now();
         while self.seq - self.acked >= self.window && !stop.load(Ordering::Relaxed) {
-            match self.acks.recv_timeout(Duration::from_millis(50)) {
-                Ok(Some(sample)) => self.note_ack(&sample),
-                Ok(None) => {}
-                Err(e) => anyhow::bail!("ack subscriber closed: {e}"),
-            }
+            self.await_ack()?;
             if waited.elapsed() > self.ack_timeout {
                 let lost = self.seq - self.acked;
                 self.dropped += lost;
