@@ -155,6 +155,7 @@ mod tests {
             values: vec![0.0],
             expert_fraction_top5: 1.0,
             eta_std: 0.0,
+            build_s: 0.25,
             neighbours: None,
             proposals: Some(Proposals { states: (0..n * obs_dim).map(|i| i as f32 * 0.1).collect(), actions: vec![5.0; n] }),
             encoder_version: None,

@@ -20,6 +20,7 @@
 
 pub mod bench;
 pub mod collect;
+pub mod diagnostics;
 /// Expert datasets: their own crate (the clusterer reads them without the envs).
 pub use dataset;
 pub mod env;

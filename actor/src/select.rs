@@ -356,6 +356,7 @@ mod tests {
             values,
             expert_fraction_top5: 0.0,
             eta_std: 1.0,
+            build_s: 0.25,
             neighbours: None,
             proposals: None,
             encoder_version: None,

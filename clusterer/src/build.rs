@@ -331,6 +331,7 @@ pub fn build(
         values,
         expert_fraction_top5,
         eta_std,
+        build_s: (linkage_s + kmeans_s) as f32,
         neighbours,
         proposals,
         encoder_version: None,

@@ -249,6 +249,7 @@ pub fn bench_update(cfg: &TrainConfig, iters: u32) -> anyhow::Result<UpdateBench
         centroids: km.centroids,
         expert_fraction_top5: 0.0,
         eta_std: 1.0,
+        build_s: 0.25,
         neighbours: None,
         proposals: None,
         encoder_version: None,

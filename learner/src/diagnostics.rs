@@ -1,120 +1,107 @@
 //! What selective sampling's choices looked like since the last `selection.csv` row: how long
 //! they took, how sure they were, how often the model could not tell the candidates apart, and
 //! whether the values chosen predicted the return that followed (`return_corr`, `margin_corr`).
+//! The choices are counted where they are made ([`actor::diagnostics`]); this sums the reports
+//! of the synchronous trainer's envs, or of a distributed run's actors, into the rows.
 
-use actor::explore::Decision;
-use actor::informed::ReturnCorrelation;
-use clusterer::build::BuildStats;
+use std::collections::BTreeMap;
+
+use proto::wire::{ModelSummary, SelectionCounts, SelectionReport};
 
 use crate::metrics::run_log::Cell;
 
-/// Choices are scored against the discounted return of this many following steps, over the
-/// latest `RETURN_WINDOW` of them.
-const RETURN_HORIZON: u32 = 100;
-const RETURN_WINDOW: usize = 5000;
-
-/// The selection diagnostics of one run: counts since the last row, and two rolling
-/// correlations that a checkpoint keeps (they span rows).
-#[derive(Clone, Debug)]
-pub struct SelectionStats {
-    selections: u64,
-    select_s: f64,
-    entropy_sum: f64,
-    /// Steps that fell back to a plain sample for want of a model (over the whole run).
+/// The reports since the last row, and what spans rows.
+#[derive(Clone, Debug, Default)]
+pub struct SelectionLog {
+    counts: SelectionCounts,
+    /// Steps that fell back to a plain sample for want of a model, since the run (or its
+    /// resume) started.
     fallbacks: u64,
-    one_cluster: u64,
-    /// Choices that took an expert proposal over the policy's samples.
-    proposed: u64,
-    spread_sum: f64,
-    spread_count: u64,
-    /// The chosen value, and its margin over the candidates' mean, against the return that
-    /// followed.
-    returns: ReturnCorrelation,
-    margins: ReturnCorrelation,
+    /// Each reporter's latest correlations: they are rolling windows, so the newest stands.
+    correlations: BTreeMap<u32, [Option<f64>; 2]>,
+    /// The newest model any reporter chose with.
+    model: Option<ModelSummary>,
 }
 
-impl SelectionStats {
-    /// Fresh counts, with the correlations a checkpoint saved (or new ones, discounted by `gamma`).
-    pub fn new(gamma: f64, saved: Option<(ReturnCorrelation, ReturnCorrelation)>) -> Self {
-        let (returns, margins) = saved.unwrap_or_else(|| {
-            (
-                ReturnCorrelation::new(RETURN_HORIZON, gamma, RETURN_WINDOW),
-                ReturnCorrelation::new(RETURN_HORIZON, gamma, RETURN_WINDOW),
-            )
-        });
-        Self {
-            selections: 0,
-            select_s: 0.0,
-            entropy_sum: 0.0,
-            fallbacks: 0,
-            one_cluster: 0,
-            proposed: 0,
-            spread_sum: 0.0,
-            spread_count: 0,
-            returns,
-            margins,
+impl SelectionLog {
+    /// One reporter's counts (the trainer is reporter 0; actors report by their id).
+    pub fn absorb(&mut self, reporter: u32, report: &SelectionReport) {
+        self.counts.add(&report.counts);
+        self.fallbacks = self.fallbacks.saturating_add(report.counts.fallbacks);
+        self.correlations.insert(reporter, [report.return_corr, report.margin_corr]);
+        if report.model.is_some_and(|m| self.model.is_none_or(|have| m.version >= have.version)) {
+            self.model = report.model;
         }
     }
 
-    /// One step's choice, made in `act_s`; `track_return` for the env whose return is followed.
-    pub fn note(&mut self, decision: &Decision, act_s: f64, track_return: bool) {
-        self.selections += 1;
-        self.select_s += act_s;
-        match decision {
-            Decision::Sample { fallback } => self.fallbacks += u64::from(*fallback),
-            Decision::Chosen(choice) => {
-                self.entropy_sum += choice.entropy() as f64;
-                self.one_cluster += u64::from(choice.one_cluster);
-                self.proposed += u64::from(choice.proposed);
-                if let Some(spread) = choice.value_spread {
-                    self.spread_sum += spread as f64;
-                    self.spread_count += 1;
-                }
-                if let Some(v) = choice.value.filter(|_| track_return) {
-                    self.returns.chose(v);
-                }
-                if let Some(v) = choice.margin.filter(|_| track_return) {
-                    self.margins.chose(v);
-                }
-            }
-            Decision::Uniform => {}
-        }
-    }
-
-    /// The reward that followed the followed env's choice, and whether its episode ended.
-    pub fn reward(&mut self, reward: f64, episode_end: bool) {
-        self.returns.reward(reward, episode_end);
-        self.margins.reward(reward, episode_end);
-    }
-
-    /// The `selection.csv` row (after the step and wall columns) given the last rebuild and
-    /// the model's version; the counts start again.
-    pub fn row(&mut self, build: &BuildStats, model_version: u64) -> [Cell; 12] {
-        let n = self.selections.max(1) as f64;
-        let spread = (self.spread_count > 0).then(|| self.spread_sum / self.spread_count as f64);
+    /// The `selection.csv` row (after the step and wall columns); the counts start again.
+    /// With several actors the correlations are the mean of theirs (each over its own first env).
+    pub fn row(&mut self) -> [Cell; 12] {
+        let c = std::mem::take(&mut self.counts);
+        let n = c.selections.max(1) as f64;
+        let spread = (c.spread_count > 0).then(|| c.spread_sum / c.spread_count as f64);
+        let mean = |which: usize| {
+            let v: Vec<f64> = self.correlations.values().filter_map(|c| c[which]).collect();
+            (!v.is_empty()).then(|| v.iter().sum::<f64>() / v.len() as f64)
+        };
         let cell = |v: Option<f64>| v.map_or(Cell::Blank, |v| Cell::Fixed(v, 4));
-        let cells = [
-            Cell::Int(build.n_clusters as u64),
-            Cell::Fixed(build.linkage_s + build.kmeans_s, 4),
-            Cell::Fixed(self.select_s / n * 1e6, 1),
-            Cell::Fixed(self.entropy_sum / n, 4),
-            Cell::F32(build.expert_fraction_top5),
+        let m = self.model.unwrap_or_default();
+        [
+            Cell::Int(m.n_clusters),
+            Cell::Fixed(m.build_s, 4),
+            Cell::Fixed(c.select_s / n * 1e6, 1),
+            Cell::Fixed(c.entropy_sum / n, 4),
+            Cell::F32(m.expert_fraction_top5),
             Cell::Int(self.fallbacks),
-            Cell::Int(model_version),
-            Cell::Fixed(self.one_cluster as f64 / n, 4),
+            Cell::Int(m.version),
+            Cell::Fixed(c.one_cluster as f64 / n, 4),
             cell(spread),
-            cell(self.returns.spearman()),
-            cell(self.margins.spearman()),
-            Cell::Fixed(self.proposed as f64 / n, 4),
-        ];
-        // `fallbacks` counts over the whole run; the rest since the last row.
-        (self.selections, self.select_s, self.entropy_sum, self.one_cluster, self.proposed) = (0, 0.0, 0.0, 0, 0);
-        (self.spread_sum, self.spread_count) = (0.0, 0);
-        cells
+            cell(mean(0)),
+            cell(mean(1)),
+            Cell::Fixed(c.proposed as f64 / n, 4),
+        ]
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn report(selections: u64, one_cluster: u64, fallbacks: u64, version: u64, corr: f64) -> SelectionReport {
+        SelectionReport {
+            counts: SelectionCounts {
+                selections,
+                one_cluster,
+                fallbacks,
+                select_s: 1e-4 * selections as f64,
+                ..Default::default()
+            },
+            model: Some(ModelSummary { version, n_clusters: 10 + version, build_s: 0.5, expert_fraction_top5: 0.25 }),
+            return_corr: Some(corr),
+            margin_corr: None,
+        }
     }
 
-    /// What a checkpoint keeps: the two correlations' windows.
-    pub fn saved(&self) -> (ReturnCorrelation, ReturnCorrelation) {
-        (self.returns.clone(), self.margins.clone())
+    fn text(cells: &[Cell]) -> Vec<String> {
+        cells.iter().map(|c| c.text()).collect()
+    }
+
+    /// Two actors' reports make one row: their counts summed, the newest model, the mean of
+    /// their correlations; the next row counts afresh but keeps the run's fallbacks.
+    #[test]
+    fn actors_reports_sum_into_one_row_and_the_counts_start_again() {
+        let mut log = SelectionLog::default();
+        log.absorb(1, &report(30, 30, 2, 3, 0.5));
+        log.absorb(2, &report(10, 0, 1, 2, -0.1));
+        let row = text(&log.row());
+        // n_clusters and version of model 3, one_cluster 30 of 40, fallbacks 3, mean ρ 0.2.
+        assert_eq!((row[0].as_str(), row[5].as_str(), row[6].as_str()), ("13", "3", "3"));
+        assert_eq!((row[7].as_str(), row[9].as_str(), row[10].as_str()), ("0.7500", "0.2000", ""));
+        assert_eq!(row[2], "100.0", "select_us is the mean over choices");
+        log.absorb(2, &report(10, 5, 1, 4, 0.3));
+        let row = text(&log.row());
+        assert_eq!((row[0].as_str(), row[5].as_str(), row[6].as_str()), ("14", "4", "4"));
+        // Actor 1 has not reported again: its last correlation still counts.
+        assert_eq!((row[7].as_str(), row[9].as_str()), ("0.5000", "0.4000"));
     }
 }

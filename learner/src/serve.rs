@@ -170,7 +170,12 @@ impl Zenoh {
         let hello = Latest::serve(session, keys::hello(run))?;
         hello.set(wire::encode(
             run,
-            &Body::Hello(Hello { env: cfg.env.clone(), spec: spec.clone(), learning_starts: cfg.learning_starts }),
+            &Body::Hello(Hello {
+                env: cfg.env.clone(),
+                spec: spec.clone(),
+                learning_starts: cfg.learning_starts,
+                gamma: cfg.gamma,
+            }),
         )?);
         // Sized for many actors' windows; actors never have more than a few batches in flight.
         let transitions = bus::queue(session, &keys::all_transitions(run), 4096)?;
@@ -276,7 +281,13 @@ impl Driver for Zenoh {
             .iter()
             .map(|e| EpisodeEnd { episode_return: e.episode_return, length: u32::try_from(e.length).unwrap_or(u32::MAX) })
             .collect();
-        Ok(Some(Incoming { actor_id: batch.actor_id, seq: batch.seq, transitions: batch.transitions, episodes }))
+        Ok(Some(Incoming {
+            actor_id: batch.actor_id,
+            seq: batch.seq,
+            transitions: batch.transitions,
+            episodes,
+            selection: batch.selection,
+        }))
     }
 
     fn consumed(&mut self, batch: &Incoming, step: u64) -> anyhow::Result<()> {
@@ -340,6 +351,7 @@ mod tests {
             env_steps: 1,
             transitions: vec![t(vec![0.0, 1.0, 2.0, 255.0]), t(obs)],
             episodes: vec![],
+            selection: None,
         };
         assert_eq!(check(&picture, &batch(vec![3.0; 4])), Ok(()));
         let odd = batch(vec![3.0, 0.5, 3.0, 3.0]);

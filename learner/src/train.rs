@@ -21,7 +21,7 @@ use proto::cluster::{ClusterModel, Source};
 
 use crate::checkpoint::{self, FORMAT_VERSION, LoopState};
 use crate::config::{Eta, TrainConfig};
-use crate::diagnostics::SelectionStats;
+use crate::diagnostics::SelectionLog;
 use crate::frames::FrameLayout;
 use crate::metrics::csv;
 use crate::metrics::plot::{self, Curve};
@@ -37,6 +37,9 @@ pub struct Incoming {
     pub seq: u64,
     pub transitions: Vec<proto::Transition>,
     pub episodes: Vec<EpisodeEnd>,
+    /// How an actor's selective choices went over these steps (`None` for the local envs,
+    /// whose choices the trainer counts itself, and for actors that do not select).
+    pub selection: Option<proto::wire::SelectionReport>,
 }
 
 /// Where a run's experience comes from, and what it is told back: the one seam between the
@@ -117,6 +120,10 @@ pub struct Core {
     last_actor: ActorStats,
     log: RunLog,
     selective: Option<Selective>,
+    /// selection.csv's counts: from the local choices, or from the actors' reports (a
+    /// distributed run opens the table with the first report, as only the actors know
+    /// whether they select).
+    selection: Option<SelectionLog>,
     /// The expert data as a buffer of its own, for `expert_mix` minibatches.
     expert_replay: Option<ReplayBuffer>,
     _lock: crate::lock::RunLock,
@@ -159,7 +166,7 @@ struct Selective {
     embed: Option<proto::nets::Encoder>,
     rebuilder: Rebuilder<Rng64>,
     last_build: Option<clusterer::build::BuildStats>,
-    stats: SelectionStats,
+    choices: actor::diagnostics::ChoiceStats,
 }
 
 /// Policy samples per buffer member that the advantage's baseline averages over.
@@ -306,7 +313,7 @@ impl Selective {
                 state.and_then(|s| s.cluster_rng.clone()).unwrap_or_else(|| stream(cfg.seed, STREAM_CLUSTER)),
             ),
             last_build: state.and_then(|s| s.cluster_stats.clone()),
-            stats: SelectionStats::new(cfg.gamma, saved_stats),
+            choices: actor::diagnostics::ChoiceStats::new(cfg.gamma, saved_stats),
         })
     }
 }
@@ -330,11 +337,15 @@ impl Core {
             _ => Some(Selective::new(&cfg, &spec, expert, state.as_ref())?),
         };
         let mut tables = vec![Table::Eval, Table::Episodes, Table::Train];
-        tables.extend(selective.as_ref().map(|_| Table::Selection));
+        // A resumed distributed run whose actors reported keeps their rows up to the checkpoint.
+        let reported = distributed && state.is_some() && out.join(Table::Selection.file()).exists();
+        let selection = (selective.is_some() || reported).then(SelectionLog::default);
+        tables.extend(selection.as_ref().map(|_| Table::Selection));
         let s = state.as_ref();
         Ok(Self {
             log: RunLog::open(&out, &tables, s.map(|s| s.step))?,
             selective,
+            selection,
             expert_replay,
             _lock: lock,
             eval_env,
@@ -405,8 +416,8 @@ impl Core {
             cluster_rng: self.selective.as_ref().map(|s| s.rebuilder.rng().clone()),
             select_rng: None,
             cluster_stats: self.selective.as_ref().and_then(|s| s.last_build.clone()),
-            select_returns: self.selective.as_ref().map(|s| s.stats.saved().0),
-            select_margins: self.selective.as_ref().map(|s| s.stats.saved().1),
+            select_returns: self.selective.as_ref().map(|s| s.choices.saved().0),
+            select_margins: self.selective.as_ref().map(|s| s.choices.saved().1),
             cluster_encoder: self.selective.as_ref().and_then(|s| s.embed.as_ref()).map(|e| e.weights_named(CLUSTER_ENCODER)),
         }
     }
@@ -460,9 +471,31 @@ impl Core {
     }
 
     fn log_selection(&mut self, wall_s: f64) -> anyhow::Result<()> {
-        let Some(sel) = self.selective.as_mut() else { return Ok(()) };
-        let cells = sel.stats.row(&sel.last_build.clone().unwrap_or_default(), sel.rebuilder.version());
+        let Some(log) = self.selection.as_mut() else { return Ok(()) };
+        if let Some(sel) = self.selective.as_mut() {
+            let mut report = sel.choices.take();
+            // The model the rows name is the last one built (a checkpoint keeps its stats).
+            let b = sel.last_build.clone().unwrap_or_default();
+            report.model = Some(proto::wire::ModelSummary {
+                version: sel.rebuilder.version(),
+                n_clusters: b.n_clusters as u64,
+                build_s: b.linkage_s + b.kmeans_s,
+                expert_fraction_top5: b.expert_fraction_top5,
+            });
+            log.absorb(0, &report);
+        }
+        let cells = log.row();
         self.log.row(Table::Selection, self.step, wall_s, &cells)
+    }
+
+    /// An actor's account of its choices; the first one opens selection.csv.
+    fn absorb_selection(&mut self, actor_id: u32, report: &proto::wire::SelectionReport) -> anyhow::Result<()> {
+        if self.selection.is_none() {
+            self.log.add(&self.out, Table::Selection)?;
+            tracing::info!(actor = actor_id, "the actors select: writing selection.csv from their reports");
+        }
+        self.selection.get_or_insert_with(SelectionLog::default).absorb(actor_id, report);
+        Ok(())
     }
 
     fn checkpoint(&mut self, driver: &impl Driver, wall_s: f64) -> anyhow::Result<()> {
@@ -639,6 +672,9 @@ impl<D: Driver> Trainer<D> {
             }
             let Some(incoming) = driver.next(core)? else { continue };
             let mut checkpoint_due = false;
+            if let Some(report) = &incoming.selection {
+                core.absorb_selection(incoming.actor_id, report)?;
+            }
             for transition in &incoming.transitions {
                 if core.step == core.cfg.steps {
                     break;
@@ -764,14 +800,14 @@ impl Driver for LocalEnvs {
         if let (Some(sel), true) = (core.selective.as_mut(), learning) {
             for (i, d) in stepped.decisions.iter().enumerate() {
                 // The return that followed a choice is followed in the first env only.
-                sel.stats.note(d, stepped.act_s, i == 0);
+                sel.choices.note(d, stepped.act_s, i == 0);
             }
             // A lost simulator loses its episode, and its step is not counted.
             if let Some(first) = stepped.transitions.first() {
-                sel.stats.reward(first.reward as f64, first.terminated || first.truncated);
+                sel.choices.reward(first.reward as f64, first.terminated || first.truncated);
             }
         }
-        Ok(Some(Incoming { actor_id: 0, seq: 0, transitions: stepped.transitions, episodes: stepped.episodes }))
+        Ok(Some(Incoming { actor_id: 0, seq: 0, transitions: stepped.transitions, episodes: stepped.episodes, selection: None }))
     }
 
     fn borrow_env(&mut self) -> Option<&mut Collector> {

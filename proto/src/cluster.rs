@@ -70,6 +70,10 @@ pub struct ClusterModel {
     /// every η: the std of η over the buffer, or (expert-knn) of the agent's own members' scores.
     #[serde(default)]
     pub eta_std: f32,
+    /// Seconds the build took (linkage and k-means), for the actors' diagnostics (0 in the
+    /// checkpoints of runs from before it).
+    #[serde(default)]
+    pub build_s: f32,
     /// With these, a candidate is valued by its nearest buffer members instead of its cluster.
     #[serde(default)]
     pub neighbours: Option<Neighbours>,

@@ -15,8 +15,9 @@ pub const MAGIC: [u8; 4] = *b"SSZ1";
 /// Bumped whenever a message changes shape; peers with another schema are refused.
 /// 4: `NetSpec` carries the image encoder. 5: `ClusterModel` carries expert proposals.
 /// 8: the encoder has `strided` convolutions. 9: `CriticSpec` carries batch
-/// renormalisation (CrossQ) and the critics' own widths.
-pub const SCHEMA_VERSION: u16 = 9;
+/// renormalisation (CrossQ) and the critics' own widths. 10: batches carry the actor's
+/// [`SelectionReport`]; `ClusterModel` its build time.
+pub const SCHEMA_VERSION: u16 = 10;
 const HEADER: usize = 4 + 2 + 16;
 /// No frame may exceed this: a 512-512 policy is ~2.5 MB, a transition batch far less.
 pub const MAX_FRAME: usize = 64 << 20;
@@ -61,6 +62,90 @@ pub struct TransitionBatch {
     pub transitions: Vec<Transition>,
     /// Training episodes that ended inside this batch.
     pub episodes: Vec<EpisodeReport>,
+    /// How the actor's selective choices went over this batch's steps; `None` from an actor
+    /// that does not select (plain SAC).
+    pub selection: Option<SelectionReport>,
+}
+
+/// Selective sampling's choices over some steps, counted where they are made: the synchronous
+/// trainer sums them in-process, a distributed learner from its actors' batches, and both write
+/// the same `selection.csv` from them.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SelectionCounts {
+    /// Choices made (one per env per step).
+    pub selections: u64,
+    /// Seconds spent choosing (policy and selection).
+    pub select_s: f64,
+    /// Sum over choices of the entropy of the candidates' group distribution.
+    pub entropy_sum: f64,
+    /// Steps that fell back to a plain sample for want of a fresh model.
+    pub fallbacks: u64,
+    /// Choices whose candidates all fell in one cluster (the model could not tell them apart).
+    pub one_cluster: u64,
+    /// Choices that took an expert proposal over the policy's samples.
+    pub proposed: u64,
+    pub spread_sum: f64,
+    pub spread_count: u64,
+}
+
+impl SelectionCounts {
+    pub fn add(&mut self, other: &SelectionCounts) {
+        self.selections = self.selections.saturating_add(other.selections);
+        self.select_s += other.select_s;
+        self.entropy_sum += other.entropy_sum;
+        self.fallbacks = self.fallbacks.saturating_add(other.fallbacks);
+        self.one_cluster = self.one_cluster.saturating_add(other.one_cluster);
+        self.proposed = self.proposed.saturating_add(other.proposed);
+        self.spread_sum += other.spread_sum;
+        self.spread_count = self.spread_count.saturating_add(other.spread_count);
+    }
+}
+
+/// The cluster model a set of choices was made with, as the diagnostics name it.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct ModelSummary {
+    pub version: u64,
+    pub n_clusters: u64,
+    /// Seconds the clusterer took to build it (linkage and k-means).
+    pub build_s: f64,
+    pub expert_fraction_top5: f32,
+}
+
+impl ModelSummary {
+    pub fn of(model: &ClusterModel) -> Self {
+        Self {
+            version: model.version,
+            n_clusters: model.values.len() as u64,
+            build_s: f64::from(model.build_s),
+            expert_fraction_top5: model.expert_fraction_top5,
+        }
+    }
+}
+
+/// An actor's [`SelectionCounts`] since its previous batch, the newest model it chose with,
+/// and its rolling rank correlations of the chosen value (and margin) with the return that
+/// followed in its first env.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Serialize, Deserialize)]
+pub struct SelectionReport {
+    pub counts: SelectionCounts,
+    pub model: Option<ModelSummary>,
+    pub return_corr: Option<f64>,
+    pub margin_corr: Option<f64>,
+}
+
+impl SelectionReport {
+    /// The first value that no actor could have sent: a count of seconds or entropy that is
+    /// negative or not finite, a correlation outside [-1, 1].
+    fn fault(&self) -> Option<(&'static str, f64)> {
+        let c = &self.counts;
+        let sums = [("select_s", c.select_s), ("entropy_sum", c.entropy_sum), ("spread_sum", c.spread_sum)];
+        let model = self.model.map(|m| [("build_s", m.build_s), ("expert_fraction_top5", f64::from(m.expert_fraction_top5))]);
+        let sums = sums.into_iter().chain(model.into_iter().flatten()).find(|(_, v)| !(v.is_finite() && *v >= 0.0));
+        let corr = [("return_corr", self.return_corr), ("margin_corr", self.margin_corr)]
+            .into_iter()
+            .find_map(|(name, v)| v.filter(|v| !(-1.0..=1.0).contains(v)).map(|v| (name, v)));
+        sums.or(corr)
+    }
 }
 
 /// Why a batch that decoded cannot be used by a run.
@@ -76,6 +161,8 @@ pub enum BatchError {
     OutOfBounds { index: usize, dim: usize, value: f32, low: f64, high: f64 },
     #[error("transition {index}: {field} holds {value} where the run's observation is a picture (whole numbers 0-255)")]
     NotPicture { index: usize, field: &'static str, value: f32 },
+    #[error("the selection report's {field} is {value}")]
+    Selection { field: &'static str, value: f64 },
 }
 
 impl BatchError {
@@ -86,6 +173,7 @@ impl BatchError {
             BatchError::NotFinite { .. } => "non_finite",
             BatchError::OutOfBounds { .. } => "out_of_bounds",
             BatchError::NotPicture { .. } => "not_picture",
+            BatchError::Selection { .. } => "selection",
         }
     }
 }
@@ -96,9 +184,13 @@ const BOUND_SLACK: f64 = 1e-5;
 
 impl TransitionBatch {
     /// Checks every transition against the run's spaces (observation size, the action box
-    /// `low`..`high`): the learner and the clusterer take batches from any peer, so neither may
-    /// let one of another env, with a NaN, or with an action the env could not take in.
+    /// `low`..`high`), and the selection report's numbers: the learner and the clusterer take
+    /// batches from any peer, so neither may let one of another env, with a NaN, or with an
+    /// action the env could not take in.
     pub fn validate(&self, obs_dim: usize, low: &[f64], high: &[f64]) -> Result<(), BatchError> {
+        if let Some((field, value)) = self.selection.as_ref().and_then(SelectionReport::fault) {
+            return Err(BatchError::Selection { field, value });
+        }
         let act_dim = low.len();
         for (index, t) in self.transitions.iter().enumerate() {
             if t.obs.len() != obs_dim || t.next_obs.len() != obs_dim || t.action.len() != act_dim {
@@ -176,6 +268,9 @@ pub struct Hello {
     /// model waits for them, as a one-process run's does, so it is never built from warm-up
     /// actions alone.
     pub learning_starts: u64,
+    /// The run's discount: actors follow the return after their choices with it, as the
+    /// synchronous trainer does, for `return_corr` and `margin_corr`.
+    pub gamma: f64,
 }
 
 #[derive(Clone, Debug, PartialEq, Serialize, Deserialize)]

@@ -179,6 +179,15 @@ pub fn eval_rows(run: &Path) -> Vec<(u64, f64)> {
         .collect()
 }
 
+/// A run's CSV table by column name: the header's names, each row's cells by name (empty
+/// cells kept as empty strings).
+pub fn csv_table(path: &Path) -> Vec<std::collections::HashMap<String, String>> {
+    let text = std::fs::read_to_string(path).unwrap_or_default();
+    let mut lines = text.lines();
+    let header: Vec<&str> = lines.next().map(|h| h.split(',').collect()).unwrap_or_default();
+    lines.map(|l| header.iter().map(|h| h.to_string()).zip(l.split(',').map(str::to_string)).collect()).collect()
+}
+
 /// A fresh folder for one test under the system temp dir.
 pub fn scratch(name: &str) -> PathBuf {
     let dir = std::env::temp_dir().join(format!("ss-system-{name}-{}", std::process::id()));

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-use system_tests::{Proc, bin, eval_rows, free_port, metric, scrape, scratch, strings, wait_until};
+use system_tests::{Proc, bin, csv_table, eval_rows, free_port, metric, scrape, scratch, strings, wait_until};
 
 #[path = "../../actor/tests/svl_standin/mod.rs"]
 mod svl_standin;
@@ -98,6 +98,22 @@ fn learner_clusterer_and_two_actors_learn_pendulum() {
         if a.log_count("selective sampling with the clusterer's model") == 0 {
             fail(&format!("{} never used a cluster model", a.name), &[a, &c]);
         }
+    }
+    // The actors' accounts of their choices make the run's selection.csv, as in one process:
+    // a row every log interval once they select, naming the clusterer's models.
+    let rows = csv_table(&out.join("selection.csv"));
+    let num = |r: &std::collections::HashMap<String, String>, k: &str| r.get(k).and_then(|v| v.parse::<f64>().ok());
+    let last = rows.last().cloned().unwrap_or_default();
+    let sane = rows.len() >= 5
+        && num(&last, "step") == Some(10000.0)
+        && num(&last, "model_version").is_some_and(|v| v >= 5.0)
+        && num(&last, "n_clusters").is_some_and(|v| v >= 1.0)
+        && num(&last, "rebuild_s").is_some_and(|v| v > 0.0)
+        && num(&last, "select_us").is_some_and(|v| v > 0.0)
+        && num(&last, "one_cluster_frac").is_some_and(|v| (0.0..=1.0).contains(&v))
+        && num(&last, "return_corr").is_some_and(|v| (-1.0..=1.0).contains(&v));
+    if !sane {
+        fail(&format!("selection.csv does not account for the actors' choices: {} rows, last {last:?}", rows.len()), &[&l]);
     }
     // The learner records what it used: the actors' and clusterer's settings are theirs.
     let saved = std::fs::read_to_string(out.join("config.toml")).expect("the learner's config.toml");
@@ -336,6 +352,7 @@ fn malformed_oversized_and_foreign_frames_on_every_key_are_rejected_and_counted(
             truncated: false,
         }],
         episodes: vec![],
+        selection: None,
     });
     proto::bus::Sender::new(&session, run, proto::keys::transitions(run, 77))
         .put_raw(proto::wire::encode(run, &wild).expect("encodes"))

@@ -10,6 +10,8 @@ use proto::keys;
 use proto::telemetry as tm;
 use proto::wire::{Body, EpisodeReport, RunId, TransitionBatch};
 
+use crate::diagnostics::ChoiceStats;
+
 pub struct BatchWriter {
     sender: Sender,
     acks: Queue,
@@ -27,6 +29,8 @@ pub struct BatchWriter {
     episodes: Vec<EpisodeReport>,
     /// The policy version of the batch's first transition.
     version: Option<u64>,
+    /// A selecting actor's count of its choices, sent (and started again) with every batch.
+    choices: Option<ChoiceStats>,
 }
 
 /// What a writer did, for the actor's summary.
@@ -62,7 +66,19 @@ impl BatchWriter {
             transitions: Vec::with_capacity(batch_size),
             episodes: Vec::new(),
             version: None,
+            choices: None,
         })
+    }
+
+    /// Batches carry the account of the actor's choices that `choices` keeps.
+    pub fn counting(mut self, choices: ChoiceStats) -> Self {
+        self.choices = Some(choices);
+        self
+    }
+
+    /// Where the actor counts its choices, if it selects.
+    pub fn choices(&mut self) -> Option<&mut ChoiceStats> {
+        self.choices.as_mut()
     }
 
     pub fn stats(&self) -> WriterStats {
@@ -123,6 +139,7 @@ impl BatchWriter {
             env_steps,
             transitions: std::mem::take(&mut self.transitions),
             episodes: std::mem::take(&mut self.episodes),
+            selection: self.choices.as_mut().map(ChoiceStats::take),
         });
         if let Err(e) = self.sender.send(&body) {
             tracing::warn!("cannot send a batch: {e}");

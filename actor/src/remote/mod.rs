@@ -18,6 +18,7 @@ use proto::telemetry as tm;
 use proto::wire::{EpisodeReport, Role, RunId};
 use zenoh::Wait;
 
+use crate::diagnostics::ChoiceStats;
 use crate::env;
 use crate::explore::{Decision, NeedsCritic};
 use crate::rollout::Rollout;
@@ -107,6 +108,12 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
     let pictures = rollout.collectors()[0].env().picture().is_some();
     let client = PolicyClient::connect(&session, run, &opts.env, &spec, opts.select.mode.uses_clusters(), pictures)?;
     let mut writer = BatchWriter::new(&session, run, opts.id, opts.batch, opts.window, opts.ack_timeout)?;
+    if opts.select.mode.uses_clusters() {
+        // The learner writes selection.csv from what the batches say of the choices.
+        let gamma = bus::announced(&session, run, Duration::from_secs(24 * 3600))?.gamma;
+        anyhow::ensure!((0.0..=1.0).contains(&gamma), "the learner of run {run} announced a discount of {gamma}");
+        writer = writer.counting(ChoiceStats::new(gamma, None));
+    }
     let _beat = bus::heartbeat(&session, run, Role::Actor, opts.id);
 
     let (mut steps, mut fallbacks) = (0u64, 0u64);
@@ -131,6 +138,18 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             using_model = Some(model.is_some());
         }
         let stepped = rollout.step(policy.as_ref().map(|(_, p)| p.as_ref()), model.as_deref(), None, embed.as_deref())?;
+        if let (Some(choices), Some(_)) = (writer.choices(), &policy) {
+            // As the trainer: choices count from the first policy, the return in the first env.
+            for (i, d) in stepped.decisions.iter().enumerate() {
+                choices.note(d, stepped.act_s, i == 0);
+            }
+            if let Some(first) = stepped.transitions.first() {
+                choices.reward(first.reward as f64, first.terminated || first.truncated);
+            }
+            if let Some(m) = &model {
+                choices.model(proto::wire::ModelSummary::of(m));
+            }
+        }
         for d in &stepped.decisions {
             match d {
                 Decision::Sample { fallback: true } => {

@@ -237,6 +237,7 @@ mod tests {
             values: vec![0.0],
             expert_fraction_top5: 0.0,
             eta_std: 0.0,
+            build_s: 0.25,
             neighbours: None,
             proposals: None,
             encoder_version,

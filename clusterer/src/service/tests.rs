@@ -54,6 +54,7 @@ fn pictures_are_kept_as_bytes_and_other_values_refused() {
         env_steps: 1,
         transitions: vec![t(3.0), t(x)],
         episodes: Vec::new(),
+        selection: None,
     };
     assert!(p.accepts(&batch(17.0)).is_ok());
     for bad in [0.5, 256.0, -1.0] {

@@ -31,7 +31,7 @@ pub enum Cell {
 }
 
 impl Cell {
-    fn text(self) -> String {
+    pub(crate) fn text(self) -> String {
         match self {
             Cell::Int(v) => v.to_string(),
             Cell::F64(v) => v.to_string(),
@@ -130,6 +130,14 @@ impl RunLog {
             .map(|&t| Ok((t, CsvLog::open(&out.join(t.file()), &t.header(), keep_through)?)))
             .collect::<anyhow::Result<_>>()?;
         Ok(Self { tables, tb: EventWriter::create(&out.join("tb"))? })
+    }
+
+    /// Opens `table` in `out` for a run that only now knows it has one (a new file).
+    pub fn add(&mut self, out: &Path, table: Table) -> anyhow::Result<()> {
+        if self.tables.iter().all(|(t, _)| *t != table) {
+            self.tables.push((table, CsvLog::open(&out.join(table.file()), &table.header(), None)?));
+        }
+        Ok(())
     }
 
     /// One row of `table` at `step`: `cells` in the order of its columns.

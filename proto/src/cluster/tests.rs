@@ -11,6 +11,7 @@ fn model() -> ClusterModel {
         values: vec![-1.0, 3.0],
         expert_fraction_top5: 0.0,
         eta_std: 1.0,
+        build_s: 0.25,
         neighbours: None,
         proposals: None,
         encoder_version: None,

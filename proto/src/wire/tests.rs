@@ -21,6 +21,18 @@ fn samples() -> Vec<Body> {
             env_steps: 4096,
             transitions: vec![t.clone(), t],
             episodes: vec![EpisodeReport { episode_return: -12.25, length: 200 }],
+            selection: Some(SelectionReport {
+                counts: SelectionCounts {
+                    selections: 64,
+                    select_s: 0.01,
+                    one_cluster: 3,
+                    spread_count: 61,
+                    ..Default::default()
+                },
+                model: Some(ModelSummary { version: 4, n_clusters: 12, build_s: 0.5, expert_fraction_top5: 0.25 }),
+                return_corr: Some(0.125),
+                margin_corr: None,
+            }),
         }),
         Body::Weights(PolicyWeights {
             version: 9,
@@ -50,6 +62,7 @@ fn samples() -> Vec<Body> {
             values: vec![1.0, -1.0],
             expert_fraction_top5: 0.5,
             eta_std: 1.0,
+            build_s: 0.25,
             neighbours: Some(crate::cluster::Neighbours {
                 k: 1,
                 points: vec![0.0, 1.0],
@@ -63,6 +76,7 @@ fn samples() -> Vec<Body> {
         Body::Hello(Hello {
             env: "hopper-v3".into(),
             learning_starts: 5000,
+            gamma: 0.99,
             spec: NetSpec {
                 obs_dim: 11,
                 act_dim: 3,
@@ -120,19 +134,27 @@ fn random_bytes_and_huge_length_claims_never_panic() {
     }
     // A transitions body claiming 2^60 entries must be refused, not allocated. The prefix is
     // the encoder's own, so a field added to the batch cannot make the claim land elsewhere.
-    let empty =
-        TransitionBatch { actor_id: 3, seq: 11, policy_version: 17, env_steps: 4096, transitions: vec![], episodes: vec![] };
+    let empty = TransitionBatch {
+        actor_id: 3,
+        seq: 11,
+        policy_version: 17,
+        env_steps: 4096,
+        transitions: vec![],
+        episodes: vec![],
+        selection: None,
+    };
     let mut frame = encode(RUN, &Body::Transitions(empty.clone())).unwrap();
-    // The body ends with the two empty lengths, transitions' then episodes', one byte each.
-    assert_eq!(frame[frame.len() - 2..], [0, 0]);
-    frame.truncate(frame.len() - 2);
+    // The body ends with the two empty lengths, transitions' then episodes', one byte each, and
+    // the absent selection report's tag.
+    assert_eq!(frame[frame.len() - 3..], [0, 0, 0]);
+    frame.truncate(frame.len() - 3);
     let mut claim = frame.clone();
     claim.push(253); // varint marker: a u64 follows
     claim.extend_from_slice(&(1u64 << 60).to_le_bytes());
-    claim.push(0);
+    claim.extend_from_slice(&[0, 0]);
     assert!(matches!(decode(&claim, Some(RUN)), Err(WireError::Malformed(_))));
     // The same prefix with honest lengths is the batch again: the claim sat where the count goes.
-    frame.extend_from_slice(&[0, 0]);
+    frame.extend_from_slice(&[0, 0, 0]);
     assert_eq!(decode(&frame, Some(RUN)), Ok((RUN, Body::Transitions(empty))));
     let big = vec![0u8; MAX_FRAME + 1];
     assert_eq!(decode(&big, None), Err(WireError::Oversized { len: MAX_FRAME + 1 }));
@@ -162,6 +184,7 @@ fn batches_of_another_shape_or_with_a_nan_are_named() {
         env_steps: 1,
         transitions: ts,
         episodes: vec![],
+        selection: None,
     };
     let (low, high) = ([-1.0], [1.0]);
     assert_eq!(batch(vec![t.clone(), t.clone()]).validate(3, &low, &high), Ok(()));
@@ -182,6 +205,18 @@ fn batches_of_another_shape_or_with_a_nan_are_named() {
     let mut edge = t;
     edge.action[0] = 1.0 + f32::EPSILON;
     assert_eq!(batch(vec![edge.clone()]).validate(3, &low, &high), Ok(()));
+    // A selection report no actor could send: a NaN, a negative time, a correlation past 1.
+    let report = SelectionReport { return_corr: Some(1.0), margin_corr: Some(-1.0), ..Default::default() };
+    let reported = |r: SelectionReport| TransitionBatch { selection: Some(r), ..batch(vec![edge.clone()]) };
+    assert_eq!(reported(report).validate(3, &low, &high), Ok(()));
+    let nan_time = SelectionReport { counts: SelectionCounts { select_s: f64::NAN, ..Default::default() }, ..report };
+    let err = reported(nan_time).validate(3, &low, &high).unwrap_err();
+    assert_eq!((err.reason(), err.to_string().contains("select_s is NaN")), ("selection", true), "{err}");
+    let model = ModelSummary { build_s: -1.0, ..Default::default() };
+    let err = reported(SelectionReport { model: Some(model), ..report }).validate(3, &low, &high).unwrap_err();
+    assert_eq!(err, BatchError::Selection { field: "build_s", value: -1.0 });
+    let err = reported(SelectionReport { margin_corr: Some(1.5), ..report }).validate(3, &low, &high).unwrap_err();
+    assert_eq!(err, BatchError::Selection { field: "margin_corr", value: 1.5 });
     // A finite value that is no picture byte passes `validate` but not `validate_pictures`,
     // in either observation.
     let mut pictures = edge;
@@ -224,6 +259,7 @@ fn pictures_cross_the_wire_as_bytes_and_vectors_as_f32() {
             env_steps: 32,
             transitions: vec![t(obs); 32],
             episodes: vec![],
+            selection: None,
         })
     };
     let pictures = batch(picture.clone());

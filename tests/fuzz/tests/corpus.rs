@@ -158,6 +158,7 @@ mod seeds {
             values: vec![0.5, -0.5],
             expert_fraction_top5: 0.25,
             eta_std: 0.7,
+            build_s: 0.25,
             neighbours: neighbours.then(|| Neighbours {
                 k: 2,
                 points: vec![0.0, 0.0, 0.1, 1.0, 1.0, 0.9, 0.5, 0.5, 0.5],
@@ -213,6 +214,18 @@ mod seeds {
                     env_steps: 4096,
                     transitions: vec![t.clone(), t],
                     episodes: vec![EpisodeReport { episode_return: -12.25, length: 200 }],
+                    // A selecting actor's account, so the fuzzer starts from one.
+                    selection: Some(proto::wire::SelectionReport {
+                        counts: proto::wire::SelectionCounts { selections: 32, select_s: 0.004, ..Default::default() },
+                        model: Some(proto::wire::ModelSummary {
+                            version: 2,
+                            n_clusters: 9,
+                            build_s: 0.1,
+                            expert_fraction_top5: 0.5,
+                        }),
+                        return_corr: Some(0.25),
+                        margin_corr: Some(-0.5),
+                    }),
                 }),
             ),
             (
@@ -230,7 +243,7 @@ mod seeds {
             ("model-knn", Body::ClusterModel(model(true))),
             ("ack", Body::Ack(Ack { actor_id: 3, seq: 11, learner_steps: 8192, policy_version: 17 })),
             ("heartbeat", Body::Heartbeat(Heartbeat { role: Role::Clusterer, id: 0, uptime_s: 12.5 })),
-            ("hello", Body::Hello(Hello { env: "hopper-v3".into(), spec: spec.clone(), learning_starts: 5000 })),
+            ("hello", Body::Hello(Hello { env: "hopper-v3".into(), spec: spec.clone(), learning_starts: 5000, gamma: 0.99 })),
             (
                 // A policy with an image encoder in front, as a picture run publishes it.
                 "weights-pictures",
