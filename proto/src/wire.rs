@@ -134,17 +134,21 @@ pub struct SelectionReport {
 }
 
 impl SelectionReport {
-    /// The first value that no actor could have sent: a count of seconds or entropy that is
-    /// negative or not finite, a correlation outside [-1, 1].
+    /// The first value that no actor could have sent: one that is not finite, a time that is
+    /// negative, a fraction or a correlation outside its range. (An entropy summed from rounded
+    /// probabilities may dip a hair below 0: it is only required finite.)
     fn fault(&self) -> Option<(&'static str, f64)> {
-        let c = &self.counts;
-        let sums = [("select_s", c.select_s), ("entropy_sum", c.entropy_sum), ("spread_sum", c.spread_sum)];
-        let model = self.model.map(|m| [("build_s", m.build_s), ("expert_fraction_top5", f64::from(m.expert_fraction_top5))]);
-        let sums = sums.into_iter().chain(model.into_iter().flatten()).find(|(_, v)| !(v.is_finite() && *v >= 0.0));
-        let corr = [("return_corr", self.return_corr), ("margin_corr", self.margin_corr)]
-            .into_iter()
-            .find_map(|(name, v)| v.filter(|v| !(-1.0..=1.0).contains(v)).map(|v| (name, v)));
-        sums.or(corr)
+        let (c, m) = (&self.counts, self.model.unwrap_or_default());
+        let checks = [
+            ("select_s", c.select_s, 0.0, f64::INFINITY),
+            ("entropy_sum", c.entropy_sum, f64::NEG_INFINITY, f64::INFINITY),
+            ("spread_sum", c.spread_sum, 0.0, f64::INFINITY),
+            ("build_s", m.build_s, 0.0, f64::INFINITY),
+            ("expert_fraction_top5", f64::from(m.expert_fraction_top5), 0.0, 1.0),
+            ("return_corr", self.return_corr.unwrap_or(0.0), -1.0, 1.0),
+            ("margin_corr", self.margin_corr.unwrap_or(0.0), -1.0, 1.0),
+        ];
+        checks.into_iter().find(|&(_, v, lo, hi)| !(v.is_finite() && (lo..=hi).contains(&v))).map(|(name, v, _, _)| (name, v))
     }
 }
 
