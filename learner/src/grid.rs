@@ -108,12 +108,30 @@ fn finished(dir: &Path, steps: u64, wall_limit: u64) -> bool {
 /// How often the grid reports its running runs.
 const PROGRESS_EVERY: Duration = Duration::from_secs(300);
 
-/// A running run's step, rate and ETA, from the last complete row of its train.csv.
-fn run_progress(dir: &Path, steps: u64, running: Duration) -> String {
-    let last = crate::metrics::csv::read(&dir.join("train.csv")).ok().and_then(|(header, rows)| {
+/// The last complete row of a run's train.csv: its step and steps/s.
+fn last_row(dir: &Path) -> Option<(f64, f64)> {
+    crate::metrics::csv::read(&dir.join("train.csv")).ok().and_then(|(header, rows)| {
         let rate = header.iter().position(|h| h == "steps_per_s")?;
         rows.last().map(|r| (r[0], r[rate]))
-    });
+    })
+}
+
+/// Steps a run still has to go (all of them before its first row; a resumed run goes on from
+/// its checkpoint, at most a row behind).
+fn steps_left(dir: &Path, steps: u64) -> u64 {
+    steps.saturating_sub(last_row(dir).map_or(0, |(step, _)| step as u64))
+}
+
+/// The grid's ETA: the steps left over all runs at the wall seconds per step of the runs this
+/// command finished (a per-run mean would count a resumed run's last few steps as a whole run).
+fn grid_eta_s(finished: &[(f64, u64)], steps_left: u64, parallel: usize) -> Option<f64> {
+    let (wall, steps) = finished.iter().fold((0.0, 0u64), |(w, n), &(s, k)| (w + s, n + k));
+    (steps > 0).then(|| wall / steps as f64 * steps_left as f64 / parallel.max(1) as f64)
+}
+
+/// A running run's step, rate and ETA, from the last complete row of its train.csv.
+fn run_progress(dir: &Path, steps: u64, running: Duration) -> String {
+    let last = last_row(dir);
     match last {
         Some((step, rate)) if rate > 0.0 => {
             let eta = (steps as f64 - step).max(0.0) / rate;
@@ -234,11 +252,12 @@ pub fn run(file: &Path, only: &[String], parallel: Option<usize>) -> anyhow::Res
     let mut queue: Vec<Job> = jobs.into_iter().filter(|j| !finished(&j.dir, grid.steps, wall_limit(&j.config))).collect();
     queue.reverse();
     eprintln!("grid: {total} runs, {} to do, {} at a time", queue.len(), grid.parallel);
-    let mut running: Vec<(Job, Child, Instant)> = Vec::new();
+    // Each running run's job, process, start and steps left at its start.
+    let mut running: Vec<(Job, Child, Instant, u64)> = Vec::new();
     let mut failed = Vec::new();
     let mut done = total - queue.len();
-    // Wall seconds of the runs this command finished: the ETA's rate (resumed runs make it low).
-    let mut took = Vec::new();
+    // Wall seconds and steps of the runs this command finished: the ETA's rate.
+    let mut took: Vec<(f64, u64)> = Vec::new();
     // A stop (SIGINT, SIGTERM) goes on to the runs, which checkpoint; nothing new starts, and the
     // same command later resumes them. Without this, `kill` on the grid would orphan its runs.
     let stop = crate::train::stop_on_signals()?;
@@ -248,12 +267,12 @@ pub fn run(file: &Path, only: &[String], parallel: Option<usize>) -> anyhow::Res
         // The runs' own progress lines go to their log.txt: a line here every few minutes.
         if reported.elapsed() >= PROGRESS_EVERY {
             reported = Instant::now();
-            for (job, _, started) in &running {
+            for (job, _, started, _) in &running {
                 eprintln!("grid: {}", run_progress(&job.dir, grid.steps, started.elapsed()));
             }
         }
         if stop.load(Ordering::Relaxed) && !forwarded {
-            for (job, child, _) in &running {
+            for (job, child, _, _) in &running {
                 eprintln!("grid: stopping {}", job.dir.display());
                 terminate(child);
             }
@@ -264,25 +283,26 @@ pub fn run(file: &Path, only: &[String], parallel: Option<usize>) -> anyhow::Res
             let Some(job) = queue.pop() else { break };
             eprintln!("grid: start {}", job.dir.display());
             let child = start(&bin, &job)?;
-            running.push((job, child, Instant::now()));
+            let left = steps_left(&job.dir, grid.steps);
+            running.push((job, child, Instant::now(), left));
         }
         std::thread::sleep(Duration::from_millis(500));
         let mut i = 0;
         while i < running.len() {
             if let Some(status) = running[i].1.try_wait()? {
-                let (job, _, started) = running.swap_remove(i);
+                let (job, _, started, left_at_start) = running.swap_remove(i);
                 if status.success() && finished(&job.dir, grid.steps, wall_limit(&job.config)) {
                     done += 1;
-                    took.push(started.elapsed().as_secs_f64());
-                    let left = queue.len() + running.len();
-                    let eta = took.iter().sum::<f64>() / took.len() as f64 * left as f64 / grid.parallel.max(1) as f64;
+                    let wall = started.elapsed().as_secs_f64();
+                    took.push((wall, left_at_start));
+                    let left: u64 =
+                        queue.iter().chain(running.iter().map(|r| &r.0)).map(|j| steps_left(&j.dir, grid.steps)).sum();
+                    let eta = grid_eta_s(&took, left, grid.parallel).map_or("?".into(), |s| format!("{:.1}", s / 3600.0));
                     eprintln!(
-                        "grid: done {} in {:.0} s; {done} of {total} done, {} running, {} queued, ETA ~{:.1} h",
+                        "grid: done {} in {wall:.0} s; {done} of {total} done, {} running, {} queued, ETA ~{eta} h",
                         job.dir.display(),
-                        took[took.len() - 1],
                         running.len(),
                         queue.len(),
-                        eta / 3600.0
                     );
                 } else if (forwarded || stop.load(Ordering::Relaxed)) && status.success() {
                     // Ctrl-C reaches the whole process group: a run may stop before the grid does.
@@ -328,6 +348,21 @@ mod tests {
         assert_eq!(some.keys().collect::<Vec<_>>(), ["sac", "ss-112"]);
         let err = keep(&mut configs(), &["sac".into(), "ss-11".into()]).unwrap_err().to_string();
         assert!(err.contains("\"ss-11\"") && err.contains("\"rlpd\""), "{err}");
+    }
+
+    /// A resumed run that had 100 steps left must not make the ETA count whole runs as 100
+    /// steps' time: the rate is per step.
+    #[test]
+    fn the_grid_eta_is_the_steps_left_at_the_finished_runs_seconds_per_step() {
+        assert_eq!(grid_eta_s(&[], 5000, 2), None);
+        // 10 s for 100 steps and 990 s for 9900: 0.1 s a step; 20,000 steps left, 2 at a time.
+        assert_eq!(grid_eta_s(&[(10.0, 100), (990.0, 9900)], 20_000, 2), Some(1000.0));
+        let dir = std::env::temp_dir().join(format!("ss-grid-left-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        assert_eq!(steps_left(&dir, 1000), 1000);
+        std::fs::write(dir.join("train.csv"), "step,wall_s,steps_per_s\n400,20.0,20\n").unwrap();
+        assert_eq!(steps_left(&dir, 1000), 600);
+        std::fs::remove_dir_all(&dir).unwrap();
     }
 
     #[test]
