@@ -199,6 +199,23 @@ pub struct BuildStats {
     pub expert_fraction_top5: f32,
 }
 
+impl BuildStats {
+    /// Seconds the whole build took (linkage and k-means).
+    pub fn build_s(&self) -> f64 {
+        self.linkage_s + self.kmeans_s
+    }
+
+    /// What `selection.csv` says of the model this build made, as version `version`.
+    pub fn summary(&self, version: u64) -> proto::wire::ModelSummary {
+        proto::wire::ModelSummary {
+            version,
+            n_clusters: self.n_clusters as u64,
+            build_s: self.build_s(),
+            expert_fraction_top5: self.expert_fraction_top5,
+        }
+    }
+}
+
 /// The std of the expert-distance score over (up to 256 of) the agent's own members.
 fn own_score_std(nb: &Neighbours, points: &[f32], sources: &[Source], obs_dim: usize, dim: usize) -> f32 {
     let own: Vec<&[f32]> =

@@ -447,17 +447,12 @@ impl Core {
             Ok(values)
         })?;
         let stats = built.stats;
-        tracing::debug!(
-            step = self.step,
-            n_clusters = stats.n_clusters,
-            rebuild_s = stats.linkage_s + stats.kmeans_s,
-            "cluster model rebuilt"
-        );
+        tracing::debug!(step = self.step, n_clusters = stats.n_clusters, rebuild_s = stats.build_s(), "cluster model rebuilt");
         self.log.scalars(
             self.step,
             &[
                 ("cluster/n_clusters", stats.n_clusters as f64),
-                ("cluster/rebuild_s", stats.linkage_s + stats.kmeans_s),
+                ("cluster/rebuild_s", stats.build_s()),
                 ("cluster/expert_fraction_top5", stats.expert_fraction_top5 as f64),
             ],
         )?;
@@ -475,13 +470,7 @@ impl Core {
         if let Some(sel) = self.selective.as_mut() {
             let mut report = sel.choices.take();
             // The model the rows name is the last one built (a checkpoint keeps its stats).
-            let b = sel.last_build.clone().unwrap_or_default();
-            report.model = Some(proto::wire::ModelSummary {
-                version: sel.rebuilder.version(),
-                n_clusters: b.n_clusters as u64,
-                build_s: b.linkage_s + b.kmeans_s,
-                expert_fraction_top5: b.expert_fraction_top5,
-            });
+            report.model = Some(sel.last_build.clone().unwrap_or_default().summary(sel.rebuilder.version()));
             log.absorb(0, &report);
         }
         let cells = log.row();

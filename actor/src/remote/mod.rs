@@ -138,19 +138,12 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
             using_model = Some(model.is_some());
         }
         let stepped = rollout.step(policy.as_ref().map(|(_, p)| p.as_ref()), model.as_deref(), None, embed.as_deref())?;
-        if let (Some(choices), Some(_)) = (writer.choices(), &policy) {
-            // As the trainer: choices count from the first policy, the return in the first env.
-            for (i, d) in stepped.decisions.iter().enumerate() {
+        // As the trainer: choices count from the first policy, the return in the first env.
+        let mut choices = writer.choices().filter(|_| policy.is_some());
+        for (i, d) in stepped.decisions.iter().enumerate() {
+            if let Some(choices) = choices.as_deref_mut() {
                 choices.note(d, stepped.act_s, i == 0);
             }
-            if let Some(first) = stepped.transitions.first() {
-                choices.reward(first.reward as f64, first.terminated || first.truncated);
-            }
-            if let Some(m) = &model {
-                choices.model(proto::wire::ModelSummary::of(m));
-            }
-        }
-        for d in &stepped.decisions {
             match d {
                 Decision::Sample { fallback: true } => {
                     fallbacks += 1;
@@ -161,6 +154,14 @@ pub fn run(opts: &ActorOptions) -> anyhow::Result<()> {
                     metrics::counter!(tm::ACTOR_PROPOSED).increment(u64::from(c.proposed));
                 }
                 _ => {}
+            }
+        }
+        if let Some(choices) = choices {
+            if let Some(first) = stepped.transitions.first() {
+                choices.reward(first.reward as f64, first.terminated || first.truncated);
+            }
+            if let Some(m) = &model {
+                choices.model(proto::wire::ModelSummary::of(m));
             }
         }
         metrics::counter!(tm::ACTOR_ENV_RESTARTS).increment(stepped.restarts as u64);
