@@ -338,6 +338,7 @@ pub fn build(
             Some(nb)
         }
     };
+    let stats = BuildStats { n_clusters: kc, linkage_s, kmeans_s, expert_fraction_top5 };
     let model = ClusterModel {
         version,
         env_steps,
@@ -348,12 +349,12 @@ pub fn build(
         values,
         expert_fraction_top5,
         eta_std,
-        build_s: (linkage_s + kmeans_s) as f32,
+        build_s: stats.build_s() as f32,
         neighbours,
         proposals,
         encoder_version: None,
     };
-    Ok((model, BuildStats { n_clusters: kc, linkage_s, kmeans_s, expert_fraction_top5 }))
+    Ok((model, stats))
 }
 
 #[cfg(test)]
