@@ -78,8 +78,10 @@ def ms(v, scale=1.0, digits=0):
     if not v:
         return "–"
     m = statistics.mean(v) / scale
-    s = statistics.stdev(v) / scale if len(v) > 1 else 0.0
-    return f"{m:.{digits}f} ± {s:.{digits}f}"
+    if len(v) < 2:
+        # One seed has no sample std; "± 0" would claim a spread of none.
+        return f"{m:.{digits}f}"
+    return f"{m:.{digits}f} ± {statistics.stdev(v) / scale:.{digits}f}"
 
 
 def change(v, base):
