@@ -9,7 +9,8 @@ steps, −28.5 % wall time for selective sampling against SAC on LGSVL pictures)
 Mann-Whitney p of the held steps against SAC's (with the number of configs compared: read the
 smallest p with that many in mind), and the picture runs' one_cluster_frac and margin_corr
 (mean over selection.csv rows from step 6000 on, then over seeds). A seed that never reached the
-threshold counts at the end of its run, and is counted in the "reached" column. Uses scipy.
+threshold counts at the end of its run, and is counted in the "reached" column. Then each
+seed's first / held steps and last return, for the per-seed table in docs/benchmarks.md. Uses scipy.
 
     .deps/venv/bin/python scripts/fig7-pixels.py [PICTURE_GRID] [THRESHOLD]
 """
@@ -143,6 +144,19 @@ for c in configs:
           f"{'' if c == 'sac' else change(t['held_steps'], base and base['held_steps'])} | "
           f"{'' if c == 'sac' else change(t['held_wall'], base and base['held_wall'])} | {'' if c == 'sac' else p} | "
           f"{diag('one_cluster_frac')} | {diag('margin_corr')} |")
+print()
+print("Per seed, steps to the threshold first / held (k steps; – never), and the last evaluation's return:")
+print()
+seeds = sorted({os.path.basename(run) for c in configs for run in pic[c]["runs"]}, key=lambda s: int(s.split("-")[1]))
+header("config", *seeds)
+for c in configs:
+    cells = {}
+    for run, rows in finished_runs(PICTURES, c):
+        (f, _, f_ok), (h, _, h_ok) = reach(rows, False), reach(rows, True)
+        k = lambda v, ok: f"{v / 1000:g}k" if ok else "–"
+        cells[os.path.basename(run)] = f"{k(f, f_ok)} / {k(h, h_ok)}, {rows[-1][2]:.0f}"
+    if cells:
+        print(f"| {c} | " + " | ".join(cells.get(s, "") for s in seeds) + " |")
 print()
 print("The vector observation (seeds 1-10, the 30k-step driving grids), the same configs:")
 print()
