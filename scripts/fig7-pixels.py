@@ -103,6 +103,7 @@ def summarise(runs):
         "held_wall": [w for _, w, _ in held],
         "first_reached": sum(ok for _, _, ok in first),
         "held_reached": sum(ok for _, _, ok in held),
+        "per_seed": [(run, f, h, rows[-1][2]) for (run, rows), f, h in zip(runs, first, held)],
     }
 
 
@@ -149,12 +150,13 @@ print("Per seed, steps to the threshold first / held (k steps; – never), and t
 print()
 seeds = sorted({os.path.basename(run) for c in configs for run in pic[c]["runs"]}, key=lambda s: int(s.split("-")[1]))
 header("config", *seeds)
+def kilo(step, reached):
+    return f"{step / 1000:g}k" if reached else "–"
+
+
 for c in configs:
-    cells = {}
-    for run, rows in finished_runs(PICTURES, c):
-        (f, _, f_ok), (h, _, h_ok) = reach(rows, False), reach(rows, True)
-        k = lambda v, ok: f"{v / 1000:g}k" if ok else "–"
-        cells[os.path.basename(run)] = f"{k(f, f_ok)} / {k(h, h_ok)}, {rows[-1][2]:.0f}"
+    cells = {os.path.basename(run): f"{kilo(f[0], f[2])} / {kilo(h[0], h[2])}, {last:.0f}"
+             for run, f, h, last in pic[c]["per_seed"]}
     if cells:
         print(f"| {c} | " + " | ".join(cells.get(s, "") for s in seeds) + " |")
 print()
